@@ -1,0 +1,105 @@
+"""The ``r3l`` command line.
+
+    r3l tasks            the task table (state, action, goal, reward, horizon, bounds)
+    r3l demo [--task T]  a short demonstration of a task and its exact snapshots
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = ["main", "task_table"]
+
+
+def _fmt_bounds(low: np.ndarray, high: np.ndarray, names: Sequence[str]) -> str:
+    if len(names) > 13:
+        return f"{len(names)} dims; see `TaskSpec.state_low/high`"
+    return ", ".join(f"{n} [{lo:.4g}, {hi:.4g}]" for n, lo, hi in zip(names, low, high))
+
+
+def task_table() -> str:
+    """The Markdown table of every task, generated from the task definitions."""
+    import gymnasium as gym
+
+    import r3l_torchrl
+    from r3l_torchrl.envs import get_task
+
+    rows = [
+        "| id | state | action | goal set | reward | horizon | sampling bounds |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for task_id in r3l_torchrl.TASK_IDS:
+        spec = get_task(task_id)
+        env = gym.make(task_id).unwrapped
+        space = env.action_space
+        env.close()
+        names = spec.state_names
+        state = f"{len(names)}-d: " + (", ".join(names) if len(names) <= 13 else
+                                          "24 joint pos, 24 joint vel, 5 fingertip xyz, 5 goal xyz")
+        action = f"{space.shape[0]}-d in [{space.low.min():g}, {space.high.max():g}]"
+        rows.append(
+            f"| `{task_id}` | {state} | {action} | {spec.goal_text} | {spec.reward_text} "
+            f"| {spec.horizon} | {_fmt_bounds(spec.state_low, spec.state_high, names)} |"
+        )
+    return "\n".join(rows)
+
+
+def _demo(task_id: str, seed: int) -> int:
+    import gymnasium as gym
+
+    from r3l_torchrl.envs import make_env
+
+    env = gym.make(task_id).unwrapped
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    print(f"{task_id}: state {obs.shape[0]}-d, snapshot {env.snapshot_size} float64 values")
+    for _ in range(10):
+        env.step(rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32))
+    snap = env.save_snapshot()
+    actions = rng.uniform(env.action_space.low, env.action_space.high,
+                          size=(50, *env.action_space.shape)).astype(np.float32)
+    first = [env.step(a)[:4] for a in actions]
+    env.restore_snapshot(snap)
+    again = [env.step(a)[:4] for a in actions]
+    same = all((a[0] == b[0]).all() and a[1:] == b[1:] for a, b in zip(first, again))
+    print(f"gymnasium level: 50 steps replayed from a mid-episode snapshot, identical: {same}")
+
+    tenv = make_env(task_id)
+    tenv.set_seed(seed)
+    rollout = tenv.rollout(20)
+    mid = rollout[9]["next"].select("snapshot").clone()
+    restored = tenv.reset(mid, set_state=True)
+    exact = bool((restored["observation"] == rollout[9]["next", "observation"]).all())
+    print(f"TorchRL level: reset(td, set_state=True) restores the observation exactly: {exact}")
+    return 0 if same and exact else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="r3l", description="R3L for TorchRL")
+    sub = parser.add_subparsers(dest="command", required=True)
+    sub.add_parser("tasks", help="print the task table (Markdown)")
+    demo = sub.add_parser("demo", help="show a task and its exact snapshots")
+    demo.add_argument("--task", default="r3l/MountainCarSparse-v0", help="task id")
+    demo.add_argument("--seed", type=int, default=0, help="seed of the episode and actions")
+    args = parser.parse_args(argv)
+
+    if args.command == "tasks":
+        print(task_table())
+        return 0
+    if args.command == "demo":
+        from r3l_torchrl.envs import get_task
+
+        try:
+            get_task(args.task)
+        except ValueError as err:
+            parser.error(str(err))
+        return _demo(args.task, args.seed)
+    return 2  # unreachable: argparse requires a command
+
+
+if __name__ == "__main__":
+    sys.exit(main())

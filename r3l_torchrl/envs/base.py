@@ -1,0 +1,103 @@
+"""The gymnasium base class shared by every sparse task of this package."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+
+from r3l_torchrl.envs.snapshot import SnapshotLayout
+from r3l_torchrl.envs.tasks import TaskSpec, get_task
+
+__all__ = ["SparseTaskEnv"]
+
+
+class SparseTaskEnv(gym.Env):
+    """A gymnasium env whose reward, termination and horizon come from its :class:`TaskSpec`.
+
+    Subclasses provide the physics (``_physics_*`` methods) and set ``task_id``; this
+    class counts steps toward the horizon itself (so the counter is part of the
+    snapshot; register these envs without gymnasium's ``TimeLimit``), computes the
+    reward and the goal test on the observation through the one task definition, and
+    implements the :class:`~r3l_torchrl.envs.snapshot.SnapshotEnv` protocol.
+
+    ``step`` returns ``info["is_goal"]``: whether the new state is in the goal set.
+    """
+
+    task_id: ClassVar[str]
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+
+    def __init__(self) -> None:
+        self.task: TaskSpec = get_task(self.task_id)
+        self._elapsed_steps = 0
+        self._layout = SnapshotLayout(self.task_id, self._physics_state_size())
+        self.snapshot_size: int = self._layout.size
+
+    # --- what subclasses implement -------------------------------------------------
+    def _physics_reset(self, rng: np.random.Generator) -> None:
+        raise NotImplementedError
+
+    def _physics_step(self, action: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _observe(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def _physics_state(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def _set_physics_state(self, payload: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _physics_state_size(self) -> int:
+        raise NotImplementedError
+
+    # --- gymnasium API ------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Resets to a start state; ``options={"snapshot": s}`` restores ``s`` instead."""
+        super().reset(seed=seed)
+        if options and "snapshot" in options:
+            obs = self.restore_snapshot(options["snapshot"])
+        else:
+            self._physics_reset(self.np_random)
+            self._elapsed_steps = 0
+            obs = self._observe()
+        return obs, {"is_goal": bool(self.task.is_goal(obs.astype(np.float64)))}
+
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        space = self.action_space
+        action = np.clip(np.asarray(action, dtype=np.float64).reshape(space.shape),
+                         space.low, space.high)
+        self._physics_step(action)
+        self._elapsed_steps += 1
+        obs = self._observe()
+        in_goal = bool(self.task.is_goal(obs.astype(np.float64)))
+        reward = float(self.task.reward(obs.astype(np.float64), np.asarray(in_goal)))
+        terminated = in_goal and self.task.terminate_at_goal
+        truncated = (not terminated) and self._elapsed_steps >= self.task.horizon
+        return obs, reward, terminated, truncated, {"is_goal": in_goal}
+
+    # --- snapshot protocol ----------------------------------------------------------
+    def save_snapshot(self) -> np.ndarray:
+        """The physics state and the step counter, as ``[tag, steps, physics...]``."""
+        return self._layout.pack(self._elapsed_steps, self._physics_state())
+
+    def restore_snapshot(self, snapshot: np.ndarray) -> np.ndarray:
+        """Restores a snapshot of this task and returns its observation.
+
+        Raises:
+            ValueError: wrong size or dtype, or a snapshot of another task.
+        """
+        steps, payload = self._layout.unpack(snapshot)
+        self._set_physics_state(payload)
+        self._elapsed_steps = steps
+        return self._observe()
+
+    @property
+    def elapsed_steps(self) -> int:
+        return self._elapsed_steps

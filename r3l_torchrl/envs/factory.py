@@ -1,0 +1,62 @@
+"""``make_env``: a task id (or a protocol env) to a snapshot-capable TorchRL env."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import torch
+from torchrl.envs import TransformedEnv
+
+from r3l_torchrl.envs.transforms import (
+    DEFAULT_SNAPSHOT_KEY,
+    SnapshotGymWrapper,
+    SnapshotTransform,
+    check_snapshot_env,
+)
+
+__all__ = ["make_env"]
+
+
+def make_env(
+    task: str | gym.Env,
+    *,
+    device: torch.device | str | None = None,
+    snapshot_key: str = DEFAULT_SNAPSHOT_KEY,
+    **gym_kwargs: Any,
+) -> TransformedEnv:
+    """Returns the TorchRL env of a task, with snapshots in every tensordict.
+
+    Args:
+        task: a task id (``"r3l/MountainCarSparse-v0"``, ...) or a gymnasium env whose
+            ``unwrapped`` implements :class:`~r3l_torchrl.envs.snapshot.SnapshotEnv`.
+
+    Keyword Args:
+        device: the TorchRL device of the tensordicts.
+        snapshot_key: the key of the snapshot entry.
+        **gym_kwargs: passed to ``gymnasium.make`` when ``task`` is an id.
+
+    Raises:
+        ValueError: an unknown task id.
+        TypeError: an env that does not implement the snapshot protocol.
+
+    Examples:
+        >>> from torchrl.envs.utils import check_env_specs
+        >>> from r3l_torchrl.envs import make_env
+        >>> env = make_env("r3l/PendulumSparse-v0")
+        >>> check_env_specs(env, seed=0)
+        >>> env.rollout(3)["next", "snapshot"].shape
+        torch.Size([3, 4])
+    """
+    if isinstance(task, str):
+        from r3l_torchrl.envs.tasks import get_task
+
+        get_task(task)  # clear error for an unknown id, before building anything
+        env = gym.make(task, **gym_kwargs)
+    else:
+        if gym_kwargs:
+            raise ValueError(f"gym_kwargs {sorted(gym_kwargs)} apply only to a task id")
+        env = task
+    check_snapshot_env(env)
+    base = SnapshotGymWrapper(env, snapshot_key=snapshot_key, device=device)
+    return TransformedEnv(base, SnapshotTransform(snapshot_key=snapshot_key))

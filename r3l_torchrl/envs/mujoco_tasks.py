@@ -1,0 +1,352 @@
+"""The MuJoCo sparse tasks: Reacher, Fetch Reach and Hand Reach.
+
+Each task holds its simulator (gymnasium's ``ReacherEnv``, gymnasium-robotics'
+``MujocoFetchReachEnv`` / ``MujocoHandReachEnv``) by composition and steps it with
+exactly the calls the simulator's own ``step`` makes, then reads the flat state of
+Appendix C. A snapshot stores MuJoCo's full integration state
+(``mjSTATE_INTEGRATION``: time, positions, velocities, actuation, controls, applied
+forces, mocap, warm start) plus the goal where the goal lives outside the physics.
+
+Bounds were measured with ``python benchmarks/measure_bounds.py`` (random-action
+rollouts from start states; the range seen, widened by a margin); they are about what
+the agent can move (the authors' +-200 rad/s Reacher velocity bounds and target-only
+goal dimensions were their mistake 3).
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from r3l_torchrl.envs.base import SparseTaskEnv
+from r3l_torchrl.envs.classic import wrap_angle
+from r3l_torchrl.envs.tasks import TaskSpec, register_task, sparse_reward
+
+__all__ = [
+    "FetchReachSparseEnv",
+    "HandReachSparseEnv",
+    "ReacherSparseEnv",
+    "reacher_fingertip",
+    "reacher_inverse_kinematics",
+]
+
+_STATE_KIND = mujoco.mjtState.mjSTATE_INTEGRATION
+PI = math.pi
+
+
+class _MujocoTask(SparseTaskEnv):
+    """Snapshots and reset plumbing shared by the MuJoCo tasks."""
+
+    goal_size: int = 0  # goal entries stored beside the MuJoCo state
+
+    def __init__(self) -> None:
+        self._sim = self._make_sim()
+        self._mj_size = mujoco.mj_stateSize(self._sim.model, _STATE_KIND)
+        super().__init__()
+        self.action_space = gym.spaces.Box(
+            -1.0, 1.0, shape=self._sim.action_space.shape, dtype=np.float32
+        )
+        d = self.task.state_dim
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(d,), dtype=np.float32)
+
+    def _make_sim(self) -> gym.Env:
+        raise NotImplementedError
+
+    def _advance(self, action: np.ndarray) -> None:
+        """The simulator's own step calls (without its observation and reward)."""
+        raise NotImplementedError
+
+    def _physics_step(self, action: np.ndarray) -> None:
+        self._advance(action)
+        # After mj_step, site positions are those computed before the last
+        # integration (gymnasium-robotics reads fingertips one substep stale). A
+        # forward pass makes the observation a function of the state, which is what
+        # a restored snapshot returns; it changes no state the next step reads.
+        mujoco.mj_forward(self._sim.model, self._sim.data)
+
+    def _physics_reset(self, rng: np.random.Generator) -> None:
+        self._sim.reset(seed=int(rng.integers(2**31 - 1)))
+
+    def _physics_state_size(self) -> int:
+        return self._mj_size + self.goal_size
+
+    def _physics_state(self) -> np.ndarray:
+        out = np.empty(self._physics_state_size(), dtype=np.float64)
+        mujoco.mj_getState(self._sim.model, self._sim.data, out[: self._mj_size], _STATE_KIND)
+        if self.goal_size:
+            out[self._mj_size :] = self._sim.goal
+        return out
+
+    def _set_physics_state(self, payload: np.ndarray) -> None:
+        model, data = self._sim.model, self._sim.data
+        mujoco.mj_setState(model, data, np.ascontiguousarray(payload[: self._mj_size]), _STATE_KIND)
+        mujoco.mj_forward(model, data)
+        if self.goal_size:
+            self._sim.goal = payload[self._mj_size :].copy()
+
+    def close(self) -> None:
+        self._sim.close()
+
+
+# --------------------------------------------------------------------------- Reacher
+REACHER_LINKS = (0.1, 0.11)  # arm link, then forearm up to the fingertip (reacher.xml)
+
+
+def reacher_fingertip(theta0: np.ndarray, theta1: np.ndarray) -> np.ndarray:
+    """Forward kinematics of the two-link Reacher: fingertip ``[..., 2]`` in the plane."""
+    l1, l2 = REACHER_LINKS
+    return np.stack(
+        [
+            l1 * np.cos(theta0) + l2 * np.cos(theta0 + theta1),
+            l1 * np.sin(theta0) + l2 * np.sin(theta0 + theta1),
+        ],
+        -1,
+    )
+
+
+def reacher_inverse_kinematics(target: np.ndarray, elbow: float = 1.0) -> np.ndarray:
+    """Closed-form two-link inverse kinematics: joint angles putting the fingertip on ``target``.
+
+    Args:
+        target: ``[..., 2]`` planar target.
+        elbow: +1 or -1, which of the two solutions.
+
+    Targets out of reach get the nearest reachable configuration (the cosine is
+    clipped); the elbow angle is limited to the joint's range of +-3 rad.
+    """
+    l1, l2 = REACHER_LINKS
+    x, y = target[..., 0], target[..., 1]
+    c2 = np.clip((x**2 + y**2 - l1**2 - l2**2) / (2 * l1 * l2), -1.0, 1.0)
+    theta1 = np.clip(elbow * np.arccos(c2), -3.0, 3.0)
+    theta0 = np.arctan2(y, x) - np.arctan2(l2 * np.sin(theta1), l1 + l2 * np.cos(theta1))
+    return np.stack([wrap_angle(theta0), theta1], -1)
+
+
+def _reacher_goal(states: np.ndarray) -> np.ndarray:
+    tip = reacher_fingertip(states[..., 0], states[..., 1])
+    return np.linalg.norm(tip - states[..., 2:4], axis=-1) < 0.01
+
+
+def _reacher_goal_values(state: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    return reacher_inverse_kinematics(np.asarray(state[2:4]), elbow=rng.choice([-1.0, 1.0]))
+
+
+register_task(
+    TaskSpec(
+        id="r3l/ReacherSparse-v0",
+        horizon=50,
+        state_names=("theta_0", "theta_1", "target_x", "target_y", "theta_0_dot", "theta_1_dot"),
+        # Velocities: uniform-random actions reach about +-37 and +-31 rad/s in an
+        # episode; bang-bang reaches 126, which sampling need not cover.
+        state_low=np.array([-PI, -PI, -0.2, -0.2, -40.0, -40.0]),
+        state_high=np.array([PI, PI, 0.2, 0.2, 40.0, 40.0]),
+        goal_dims=(0, 1),
+        goal_values=_reacher_goal_values,
+        is_goal=_reacher_goal,
+        terminate_at_goal=True,
+        reward=sparse_reward,
+        goal_text="fingertip (forward kinematics) within 0.01 of the target (terminates)",
+        reward_text="-1 per step",
+    )
+)
+
+
+class ReacherSparseEnv(_MujocoTask):
+    """Sparse Reacher on gymnasium's Reacher-v5 model (frame skip 2, dt 0.02).
+
+    State ``[theta_0, theta_1, target_x, target_y, theta_0_dot, theta_1_dot]``;
+    ``theta_0`` (an unlimited hinge) wrapped to ``[-pi, pi)``, ``theta_1`` as the joint
+    reports it (limited to +-3 rad, softly). Start as gymnasium: joints +-0.1 rad, target uniform in
+    the disc of radius 0.2, joint velocities +-0.005.
+    """
+
+    task_id = "r3l/ReacherSparse-v0"
+
+    def _make_sim(self) -> gym.Env:
+        from gymnasium.envs.mujoco.reacher_v5 import ReacherEnv
+
+        return ReacherEnv()
+
+    def _advance(self, action: np.ndarray) -> None:
+        self._sim.do_simulation(action, self._sim.frame_skip)
+
+    def _observe(self) -> np.ndarray:
+        qpos, qvel = self._sim.data.qpos, self._sim.data.qvel
+        return np.array(
+            [wrap_angle(qpos[0]), qpos[1], qpos[2], qpos[3], qvel[0], qvel[1]],
+            dtype=np.float32,
+        )
+
+
+# --------------------------------------------------------------------------- Fetch Reach
+FETCH_GOAL_OFFSET = (0.1, 0.15)  # per-axis |goal - initial gripper| range
+
+
+def _fetch_goal(states: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(states[..., 0:3] - states[..., 10:13], axis=-1) < 0.05
+
+
+def _fetch_goal_values(state: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    return np.asarray(state[10:13], dtype=np.float64).copy()
+
+
+_FETCH_NAMES = (
+    "grip_x", "grip_y", "grip_z", "finger_l", "finger_r",
+    "grip_vx", "grip_vy", "grip_vz", "finger_vl", "finger_vr",
+    "goal_x", "goal_y", "goal_z",
+)
+_FETCH_CENTRE = np.array([1.3419, 0.7491, 0.5347])  # initial gripper position
+
+# Gripper: uniform-random actions move it about +-0.3 from its start (x, y) and over
+# the table (z); fingers are blocked in FetchReach; velocities are per-step
+# displacements. Goals lie within +-0.15 of the initial gripper position.
+register_task(
+    TaskSpec(
+        id="r3l/FetchReachSparse-v0",
+        horizon=50,
+        state_names=_FETCH_NAMES,
+        state_low=np.concatenate(
+            [_FETCH_CENTRE[:2] - 0.3, [0.40], [-0.01, -0.01], [-0.04] * 3, [-0.03, -0.03],
+             _FETCH_CENTRE - 0.15]
+        ),
+        state_high=np.concatenate(
+            [_FETCH_CENTRE[:2] + 0.3, [0.85], [0.01, 0.01], [0.04] * 3, [0.03, 0.03],
+             _FETCH_CENTRE + 0.15]
+        ),
+        goal_dims=(0, 1, 2),
+        goal_values=_fetch_goal_values,
+        is_goal=_fetch_goal,
+        terminate_at_goal=True,
+        reward=sparse_reward,
+        goal_text=(
+            "gripper within 0.05 of the goal; goal = initial gripper + U(0.1, 0.15) "
+            "per axis, random sign (terminates)"
+        ),
+        reward_text="-1 per step",
+    )
+)
+
+
+class FetchReachSparseEnv(_MujocoTask):
+    """Sparse Fetch Reach: gymnasium-robotics FetchReach-v4 with far goals, flat 13-d state.
+
+    State: the 10-d Fetch observation (gripper position, finger positions, gripper
+    velocity, finger velocities) then the 3-d goal. Goals are the initial gripper
+    position plus U(0.1, 0.15) per axis with a random sign (the paper's "only far
+    goals"), drawn from this env's seeded generator.
+    """
+
+    task_id = "r3l/FetchReachSparse-v0"
+    goal_size = 3
+
+    def _make_sim(self) -> gym.Env:
+        from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv
+
+        return MujocoFetchReachEnv()
+
+    def _physics_reset(self, rng: np.random.Generator) -> None:
+        super()._physics_reset(rng)
+        low, high = FETCH_GOAL_OFFSET
+        offset = rng.uniform(low, high, size=3) * rng.choice([-1.0, 1.0], size=3)
+        self._sim.goal = self._sim.initial_gripper_xpos[:3] + offset
+
+    def _advance(self, action: np.ndarray) -> None:
+        sim = self._sim
+        sim._set_action(action)
+        sim._mujoco_step(action)
+        sim._step_callback()
+
+    def _observe(self) -> np.ndarray:
+        obs = self._sim._get_obs()["observation"]
+        return np.concatenate([obs, self._sim.goal]).astype(np.float32)
+
+
+# --------------------------------------------------------------------------- Hand Reach
+def _hand_goal(states: np.ndarray) -> np.ndarray:
+    tips = states[..., 48:63].reshape(*states.shape[:-1], 5, 3)
+    goal = states[..., 63:78].reshape(*states.shape[:-1], 5, 3)
+    return np.all(np.linalg.norm(tips - goal, axis=-1) < 0.02, axis=-1)
+
+
+def _hand_goal_values(state: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    return np.asarray(state[63:78], dtype=np.float64).copy()
+
+
+_HAND_NAMES = tuple(
+    [f"qpos_{i}" for i in range(24)]
+    + [f"qvel_{i}" for i in range(24)]
+    + [f"tip{f}_{c}" for f in range(5) for c in "xyz"]
+    + [f"goal{f}_{c}" for f in range(5) for c in "xyz"]
+)
+# Joint positions: the model's joint ranges (``model.jnt_range``) widened by 0.05 for
+# the soft limits; velocities: uniform-random actions reach about +-9 (one joint 13.5);
+# fingertips and their targets stay inside one box.
+_HAND_QPOS_LOW = np.array([
+    -0.489, -0.698, -0.349, 0.0, 0.0, 0.0, -0.349, 0.0, 0.0, 0.0, -0.349, 0.0,
+    0.0, 0.0, 0.0, -0.349, 0.0, 0.0, 0.0, -1.047, 0.0, -0.209, -0.524, -1.571,
+]) - 0.05
+_HAND_QPOS_HIGH = np.array([
+    0.14, 0.489, 0.349, 1.571, 1.571, 1.571, 0.349, 1.571, 1.571, 1.571, 0.349, 1.571,
+    1.571, 1.571, 0.785, 0.349, 1.571, 1.571, 1.571, 1.047, 1.222, 0.209, 0.524, 0.0,
+]) + 0.05
+_HAND_VEL = 12.0
+_HAND_TIP_LOW = np.array([0.85, 0.75, 0.0])
+_HAND_TIP_HIGH = np.array([1.16, 1.01, 0.30])
+
+register_task(
+    TaskSpec(
+        id="r3l/HandReachSparse-v0",
+        horizon=50,
+        state_names=_HAND_NAMES,
+        state_low=np.concatenate(
+            [_HAND_QPOS_LOW, [-_HAND_VEL] * 24, np.tile(_HAND_TIP_LOW, 10)]
+        ),
+        state_high=np.concatenate(
+            [_HAND_QPOS_HIGH, [_HAND_VEL] * 24, np.tile(_HAND_TIP_HIGH, 10)]
+        ),
+        goal_dims=tuple(range(48, 63)),
+        goal_values=_hand_goal_values,
+        is_goal=_hand_goal,
+        terminate_at_goal=True,
+        reward=sparse_reward,
+        goal_text="every fingertip within 0.02 of its target (terminates)",
+        reward_text="-1 per step",
+    )
+)
+
+
+class HandReachSparseEnv(_MujocoTask):
+    """Sparse Hand Reach: gymnasium-robotics HandReach-v3, flat 78-d state.
+
+    State: the 63-d observation (24 joint positions, 24 joint velocities, 5 fingertip
+    positions) then the 15-d goal (5 fingertip targets, sampled as gymnasium-robotics
+    does: thumb and one finger meet). Goal: every fingertip within 0.02 of its target.
+    gymnasium-robotics keeps the start's own fingertip positions as the goal in 10% of
+    resets; such a goal is met before any step, so it is drawn again.
+    """
+
+    task_id = "r3l/HandReachSparse-v0"
+    goal_size = 15
+
+    def _physics_reset(self, rng: np.random.Generator) -> None:
+        super()._physics_reset(rng)
+        while self.task.is_goal(self._observe().astype(np.float64)):
+            self._sim.goal = self._sim._sample_goal().copy()
+
+    def _make_sim(self) -> gym.Env:
+        from gymnasium_robotics.envs.shadow_dexterous_hand.reach import MujocoHandReachEnv
+
+        return MujocoHandReachEnv()
+
+    def _advance(self, action: np.ndarray) -> None:
+        sim = self._sim
+        sim._set_action(action)
+        sim._mujoco_step(action)
+        sim._step_callback()
+
+    def _observe(self) -> np.ndarray:
+        obs = self._sim._get_obs()["observation"]
+        return np.concatenate([obs, self._sim.goal]).astype(np.float32)

@@ -1,0 +1,142 @@
+"""The snapshot protocol: save the whole state of an episode, restore it exactly.
+
+A snapshot is a flat ``float64`` NumPy array holding everything needed to continue an
+episode exactly: the physics state, the goal, the time-limit counter and any randomness
+the step uses. ``float64`` stores every ``float32`` and ``float64`` physics value, and
+every integer below 2**53, without loss.
+
+Any gymnasium env (its ``unwrapped`` object) can take part by implementing
+:class:`SnapshotEnv`; :class:`r3l_torchrl.envs.SnapshotTransform` then makes it a
+snapshot-capable TorchRL env. The tasks of this package lay their snapshots out as
+``[task tag, elapsed steps, payload...]`` through :class:`SnapshotLayout`, which is what
+lets a snapshot from another task be recognised and named.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = [
+    "SNAPSHOT_METHODS",
+    "SnapshotEnv",
+    "SnapshotLayout",
+    "missing_snapshot_methods",
+    "task_tag",
+]
+
+#: The members a snapshot-capable env must provide (checked at wrap time).
+SNAPSHOT_METHODS: tuple[str, ...] = ("snapshot_size", "save_snapshot", "restore_snapshot")
+
+
+@runtime_checkable
+class SnapshotEnv(Protocol):
+    """What a gymnasium env implements to be saved and restored exactly.
+
+    Attributes:
+        snapshot_size: the length of every snapshot this env saves and accepts.
+
+    Implement it on the env itself (the object ``gym_env.unwrapped`` returns): gymnasium
+    wrappers do not forward unknown attributes, and an env that counts its own steps
+    toward the horizon keeps the time-limit counter inside the snapshot.
+
+    Examples:
+        >>> import gymnasium as gym
+        >>> import numpy as np
+        >>> import r3l_torchrl
+        >>> env = gym.make("r3l/PendulumSparse-v0").unwrapped
+        >>> _ = env.reset(seed=0)
+        >>> snap = env.save_snapshot()
+        >>> a = np.array([1.0], dtype=np.float32)
+        >>> first = env.step(a)[0]
+        >>> _ = env.restore_snapshot(snap)
+        >>> bool((env.step(a)[0] == first).all())
+        True
+    """
+
+    snapshot_size: int
+
+    def save_snapshot(self) -> np.ndarray:
+        """Returns a new 1-d ``float64`` array of length ``snapshot_size``."""
+        ...
+
+    def restore_snapshot(self, snapshot: np.ndarray) -> np.ndarray:
+        """Puts the env back into ``snapshot``'s state and returns its observation.
+
+        Raises:
+            ValueError: the snapshot has the wrong size or comes from another env.
+        """
+        ...
+
+
+def missing_snapshot_methods(env: object) -> list[str]:
+    """Names the members of :class:`SnapshotEnv` that ``env`` lacks (empty if none)."""
+    return [name for name in SNAPSHOT_METHODS if not hasattr(env, name)]
+
+
+def task_tag(task_id: str) -> float:
+    """A float that identifies ``task_id`` exactly (its CRC-32, below 2**32)."""
+    return float(zlib.crc32(task_id.encode()))
+
+
+_KNOWN_TAGS: dict[float, str] = {}
+
+
+@dataclass(frozen=True)
+class SnapshotLayout:
+    """The ``[tag, elapsed steps, payload...]`` layout of this package's snapshots.
+
+    Args:
+        task_id: the task whose snapshots these are.
+        payload_size: the number of ``float64`` values after the two header entries.
+    """
+
+    task_id: str
+    payload_size: int
+
+    def __post_init__(self) -> None:
+        _KNOWN_TAGS[task_tag(self.task_id)] = self.task_id
+
+    @property
+    def size(self) -> int:
+        return 2 + self.payload_size
+
+    def pack(self, elapsed_steps: int, payload: np.ndarray) -> np.ndarray:
+        out = np.empty(self.size, dtype=np.float64)
+        out[0] = task_tag(self.task_id)
+        out[1] = elapsed_steps
+        out[2:] = payload
+        return out
+
+    def unpack(self, snapshot: object) -> tuple[int, np.ndarray]:
+        """Checks ``snapshot`` and returns ``(elapsed_steps, payload)``.
+
+        Raises:
+            ValueError: wrong type, shape or size, or a snapshot of another task.
+        """
+        arr = np.asarray(snapshot)
+        if arr.ndim != 1 or arr.shape[0] != self.size:
+            raise ValueError(
+                f"{self.task_id}: expected a 1-d snapshot of {self.size} float64 values, "
+                f"got an array of shape {tuple(arr.shape)}"
+            )
+        if arr.dtype != np.float64:
+            raise ValueError(
+                f"{self.task_id}: expected a float64 snapshot (float32 loses state), "
+                f"got dtype {arr.dtype}"
+            )
+        tag = float(arr[0])
+        expected = task_tag(self.task_id)
+        if tag != expected:
+            source = _KNOWN_TAGS.get(tag, f"an unknown source (tag {tag!r})")
+            raise ValueError(
+                f"snapshot from another task: expected one of {self.task_id}, "
+                f"got one of {source}"
+            )
+        steps = arr[1]
+        if steps != int(steps) or steps < 0:
+            raise ValueError(f"{self.task_id}: elapsed-step counter {steps!r} is not a count")
+        return int(steps), arr[2:].copy()

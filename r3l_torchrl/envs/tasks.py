@@ -1,0 +1,116 @@
+"""Task data a planner can read: bounds, goal predicate, goal sampler, horizon.
+
+Every sparse task of this package is described by one :class:`TaskSpec`. The env, the
+planner, the demonstrations and the RL pipeline all read the same object, so there is
+one definition of each task (the authors' code had two that disagreed).
+
+Predicates and samplers are module-level functions (picklable, so specs travel to
+worker processes) working on the env's own observation vector, batched over any
+leading dimensions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["TaskSpec", "TASKS", "get_task", "register_task"]
+
+GoalPredicate = Callable[[np.ndarray], np.ndarray]
+GoalValues = Callable[[np.ndarray, np.random.Generator], np.ndarray]
+RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """The planner-readable definition of a sparse task.
+
+    Args:
+        id: the gymnasium id, e.g. ``"r3l/MountainCarSparse-v0"``.
+        horizon: episode length; the env truncates at this many steps.
+        state_names: one name per observation dimension.
+        state_low: lower sampling bound per dimension (Assumption 1 of the paper).
+        state_high: upper sampling bound per dimension; together with ``state_low``
+            these cover what the agent can actually reach, and define the normalised
+            space ``[-1, 1]^d`` the planner works in.
+        goal_dims: the dimensions a goal-biased sample overwrites.
+        goal_values: ``(state, rng) -> values`` for ``goal_dims`` (shape
+            ``[len(goal_dims)]``), given a state of the episode (its root, say; goals
+            that are part of the state, like Reacher's target, are read from it).
+        is_goal: ``states [..., d] -> bool [...]``, the goal set.
+        terminate_at_goal: whether reaching the goal ends the episode.
+        reward: ``(states [..., d], in_goal [...]) -> reward [...]``.
+        goal_text: the goal set in words, for the task table.
+        reward_text: the reward in words, for the task table.
+    """
+
+    id: str
+    horizon: int
+    state_names: tuple[str, ...]
+    state_low: np.ndarray
+    state_high: np.ndarray
+    goal_dims: tuple[int, ...]
+    goal_values: GoalValues
+    is_goal: GoalPredicate
+    terminate_at_goal: bool
+    reward: RewardFn
+    goal_text: str = ""
+    reward_text: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        d = len(self.state_names)
+        low = np.asarray(self.state_low, dtype=np.float64)
+        high = np.asarray(self.state_high, dtype=np.float64)
+        if low.shape != (d,) or high.shape != (d,):
+            raise ValueError(
+                f"{self.id}: bounds must have shape ({d},), got {low.shape} and {high.shape}"
+            )
+        if not np.all(high > low):
+            bad = [self.state_names[i] for i in np.flatnonzero(~(high > low))]
+            raise ValueError(f"{self.id}: state_high must exceed state_low; not so for {bad}")
+        if any(not 0 <= i < d for i in self.goal_dims):
+            raise ValueError(f"{self.id}: goal_dims {self.goal_dims} outside 0..{d - 1}")
+        object.__setattr__(self, "state_low", low)
+        object.__setattr__(self, "state_high", high)
+
+    @property
+    def state_dim(self) -> int:
+        return len(self.state_names)
+
+    def normalize(self, states: np.ndarray) -> np.ndarray:
+        """Maps states to the planner's ``[-1, 1]`` space (linear in the bounds)."""
+        return 2.0 * (states - self.state_low) / (self.state_high - self.state_low) - 1.0
+
+    def denormalize(self, states: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`normalize`."""
+        return self.state_low + (states + 1.0) * 0.5 * (self.state_high - self.state_low)
+
+
+def sparse_reward(states: np.ndarray, in_goal: np.ndarray) -> np.ndarray:
+    """-1 per step, whatever the state."""
+    return np.full(np.shape(in_goal), -1.0)
+
+
+TASKS: dict[str, TaskSpec] = {}
+
+
+def register_task(spec: TaskSpec) -> TaskSpec:
+    TASKS[spec.id] = spec
+    return spec
+
+
+def get_task(task_id: str) -> TaskSpec:
+    """The :class:`TaskSpec` of a registered task id.
+
+    Raises:
+        ValueError: the id is not one of this package's tasks.
+    """
+    try:
+        return TASKS[task_id]
+    except KeyError:
+        raise ValueError(
+            f"unknown task {task_id!r}; known tasks: {', '.join(sorted(TASKS))}"
+        ) from None

@@ -1,0 +1,370 @@
+"""``R3LCollector``: R3L exploration as a TorchRL collector that produces demonstrations.
+
+Iterating yields TensorDicts of tree transitions (every node but a root is the
+transition from its parent) with TorchRL's keys; each solved run also yields a
+demonstration, the root-to-goal path, as a TensorDict ``[T]`` in the env's own
+observation space, with each step's snapshot. Runs are independent trees (the paper's
+N runs): run ``r`` uses seed ``seed + r`` for its start state, its random stream and
+its local policy's features.
+
+The inner loop talks to the simulator through the snapshot protocol, never through
+TorchRL's per-step machinery; TensorDicts are built per batch, from the tree's arrays.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from threadpoolctl import threadpool_limits
+from torchrl.collectors import BaseCollector
+
+from r3l_torchrl.envs.snapshot import missing_snapshot_methods
+from r3l_torchrl.envs.tasks import TaskSpec, get_task
+from r3l_torchrl.modules.local_policy import BLRLocalPolicy, LocalPolicy, RandomLocalPolicy
+from r3l_torchrl.planning.rrt import R3LPlanner
+from r3l_torchrl.planning.samplers import GoalBiasedSampler, SuccessCriterion
+from r3l_torchrl.planning.tree import SearchTree
+
+__all__ = ["R3LCollector", "RunSummary"]
+
+LocalPolicyArg = Literal["blr", "random"] | LocalPolicy | Callable[..., LocalPolicy]
+
+
+@dataclass
+class RunSummary:
+    """One exploration run: its seed, whether it succeeded, timesteps, path length."""
+
+    run: int
+    seed: int
+    success: bool
+    timesteps: int
+    trajectory_length: int
+    demo_return: float | None
+
+
+def _protocol_env(env: Any) -> Any:
+    """The gymnasium-level snapshot env behind a task id, a TorchRL env, or a gym env."""
+    if isinstance(env, str):
+        import gymnasium as gym
+
+        get_task(env)
+        return gym.make(env).unwrapped
+    base = getattr(env, "base_env", env)
+    inner = getattr(base, "snapshot_env", None)
+    if inner is None:
+        inner = getattr(getattr(base, "_env", base), "unwrapped", base)
+    missing = missing_snapshot_methods(inner)
+    if missing:
+        raise TypeError(
+            f"R3LCollector needs a snapshot-capable env; {type(inner).__name__} is "
+            f"missing {', '.join(missing)} (build it with r3l_torchrl.envs.make_env)"
+        )
+    return inner
+
+
+def _edges_tensordict(tree: SearchTree, start: int, stop: int, run: int) -> TensorDict:
+    """Transitions parent -> node for nodes ``start..stop-1`` of a tree."""
+    ids = np.arange(start, stop)
+    par = tree.parent[ids]
+    return _transitions(tree, par, ids, run)
+
+
+def _transitions(tree: SearchTree, src: np.ndarray, dst: np.ndarray, run: int) -> TensorDict:
+    n = len(dst)
+    term = torch.from_numpy(tree.terminated[dst].copy()).unsqueeze(-1)
+    trunc = torch.from_numpy(tree.truncated[dst].copy()).unsqueeze(-1)
+    t = torch.from_numpy
+    return TensorDict(
+        {
+            "observation": t(tree.observation[src].copy()),
+            "snapshot": t(tree.snapshot[src].copy()),
+            "action": t(tree.action[dst].copy()),
+            "next": {
+                "observation": t(tree.observation[dst].copy()),
+                "snapshot": t(tree.snapshot[dst].copy()),
+                "reward": t(tree.reward[dst].astype(np.float32)).unsqueeze(-1),
+                "terminated": term,
+                "truncated": trunc,
+                "done": term | trunc,
+                "is_goal": t(tree.is_goal[dst].copy()).unsqueeze(-1),
+            },
+            "collector": {"traj_ids": torch.full((n,), run, dtype=torch.int64)},
+            "tree": {"node": t(dst.astype(np.int64)), "parent": t(src.astype(np.int64)),
+                     "depth": t(tree.depth[dst].copy())},
+        },
+        batch_size=[n],
+    )
+
+
+class R3LCollector(BaseCollector):
+    """R3L exploration (Algorithm 1) as a TorchRL collector.
+
+    Args:
+        create_env_fn: a task id, a snapshot-capable TorchRL env (from
+            :func:`r3l_torchrl.envs.make_env`), a gymnasium env implementing the
+            snapshot protocol, or a callable returning one of those.
+        policy: unused (R3L acts with its own local policy); accepted so that TorchRL's
+            multi-process collectors can pass it.
+
+    Keyword Args:
+        frames_per_batch: tree transitions per yielded batch.
+        total_frames: transitions to yield in all (``-1``: until the runs are done).
+        n_demos: demonstrations wanted; runs go on (new seeds, new start states) until
+            this many succeed, or ``max_runs`` runs have been made.
+        max_runs: the most runs (default ``2 * n_demos``).
+        budget: timesteps per run (the paper's ``k``), discarded steps included.
+        p_g: goal sampling probability (default 0.05).
+        local_policy: ``"blr"`` (default), ``"random"``, a :class:`LocalPolicy`
+            instance, or a factory ``(state_dim, action_low, action_high, seed) ->
+            LocalPolicy`` called per run.
+        local_policy_kwargs: passed to :class:`BLRLocalPolicy` for ``"blr"``.
+        steer_step: the planner's steering step (``None``: steer to ``s_rand``).
+        success: a success criterion (default: the goal set is reached).
+        task: the :class:`TaskSpec`, for an env that does not carry ``env.task``.
+        seed: the first run's seed.
+        replay_buffer: if given, demonstrations are written into it and iteration
+            yields ``None`` per batch (TorchRL's convention).
+        **kwargs: other TorchRL collector arguments, accepted and ignored.
+
+    Raises:
+        ValueError: ``p_g`` outside ``[0, 1]``, a non-positive budget, frames, demos.
+        TypeError: an env without snapshots.
+
+    Examples:
+        >>> from r3l_torchrl.collectors import R3LCollector
+        >>> collector = R3LCollector("r3l/MountainCarSparse-v0", frames_per_batch=500,
+        ...                          n_demos=1, budget=5000, seed=0)
+        >>> batch = next(iter(collector))
+        >>> batch.batch_size, batch["next", "observation"].shape
+        (torch.Size([500]), torch.Size([500, 2]))
+        >>> for _ in collector:
+        ...     pass
+        >>> demo = collector.demonstrations[0]
+        >>> bool(demo["next", "is_goal"][-1])
+        True
+        >>> collector.shutdown()
+    """
+
+    _use_buffers = False
+
+    def __init__(
+        self,
+        create_env_fn: Any = None,
+        policy: Any = None,
+        *,
+        frames_per_batch: int = 1000,
+        total_frames: int = -1,
+        n_demos: int = 1,
+        max_runs: int | None = None,
+        budget: int = 50_000,
+        p_g: float = 0.05,
+        local_policy: LocalPolicyArg = "blr",
+        local_policy_kwargs: dict[str, Any] | None = None,
+        steer_step: float | None = 0.1,
+        success: SuccessCriterion | None = None,
+        task: TaskSpec | str | None = None,
+        seed: int = 0,
+        replay_buffer: Any = None,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__()
+        if create_env_fn is None:
+            raise ValueError("R3LCollector needs create_env_fn: a task id or a snapshot-capable env")
+        if not 0.0 <= p_g <= 1.0:
+            raise ValueError(f"p_g (goal sampling probability) must be in [0, 1], got {p_g}")
+        if budget <= 0:
+            raise ValueError(f"budget must be a positive number of timesteps, got {budget}")
+        if frames_per_batch <= 0:
+            raise ValueError(f"frames_per_batch must be > 0, got {frames_per_batch}")
+        if total_frames == 0 or total_frames < -1:
+            raise ValueError(f"total_frames must be > 0 or -1 (unbounded), got {total_frames}")
+        if n_demos <= 0:
+            raise ValueError(f"n_demos must be > 0, got {n_demos}")
+        max_runs = 2 * n_demos if max_runs is None else max_runs
+        if max_runs < n_demos:
+            raise ValueError(f"max_runs ({max_runs}) must be >= n_demos ({n_demos})")
+        if isinstance(local_policy, str) and local_policy not in ("blr", "random"):
+            raise ValueError(f"local_policy must be 'blr', 'random', a LocalPolicy or a factory, got {local_policy!r}")
+        env_like = create_env_fn
+        if callable(env_like) and not isinstance(env_like, str) and not hasattr(env_like, "reset"):
+            env_like = env_like()
+        self._torchrl_env = env_like if hasattr(env_like, "base_env") else None
+        self.env = _protocol_env(env_like)
+        if isinstance(task, str):
+            task = get_task(task)
+        self.task: TaskSpec = task if task is not None else getattr(self.env, "task", None)
+        if self.task is None:
+            raise ValueError("the env carries no `task`; pass task=TaskSpec(...)")
+        # Checks that fail before any step: the goal sampler against the state size.
+        self._sampler = GoalBiasedSampler(self.task, p_g)
+        obs, _ = self.env.reset(seed=seed)
+        self._sampler.set_root(obs.astype(np.float64))
+
+        self.frames_per_batch = self.requested_frames_per_batch = int(frames_per_batch)
+        self.total_frames = int(total_frames)
+        self.n_demos, self.max_runs, self.budget = int(n_demos), int(max_runs), int(budget)
+        self.p_g, self.steer_step, self.seed = float(p_g), steer_step, int(seed)
+        self.local_policy_arg = local_policy
+        self.local_policy_kwargs = dict(local_policy_kwargs or {})
+        self.replay_buffer = replay_buffer
+        self._success = success
+        self._ignored_kwargs = kwargs
+        self._planner: R3LPlanner | None = None
+        self._reset_progress()
+
+    # ------------------------------------------------------------------ state
+    def _reset_progress(self) -> None:
+        self.runs: list[RunSummary] = []
+        self.demonstrations: list[TensorDict] = []
+        self._run = -1
+        self._emitted_upto = 1  # next node of the current tree to emit (root excluded)
+        self._frames = 0
+        self._iter = 0
+        self.timesteps = 0  # environment steps over all runs
+        self._planner = None
+
+    def _make_local_policy(self, run_seed: int) -> LocalPolicy:
+        space = self.env.action_space
+        arg = self.local_policy_arg
+        if arg == "blr":
+            return BLRLocalPolicy(self.task.state_dim, space.low, space.high, seed=run_seed,
+                                  **self.local_policy_kwargs)
+        if arg == "random":
+            return RandomLocalPolicy(space.low, space.high)
+        if isinstance(arg, LocalPolicy):
+            return arg
+        return arg(self.task.state_dim, space.low, space.high, run_seed)
+
+    def _new_planner(self) -> R3LPlanner:
+        run_seed = self.seed + self._run
+        return R3LPlanner(self.env, self.task, self._make_local_policy(run_seed), self._sampler,
+                          success=self._success, steer_step=self.steer_step)
+
+    def _start_next_run(self) -> bool:
+        if self._run + 1 >= self.max_runs or len(self.demonstrations) >= self.n_demos:
+            return False
+        self._run += 1
+        self._planner = self._new_planner()
+        self._planner.start(seed=self.seed + self._run)
+        self._emitted_upto = 1
+        return True
+
+    def _finish_run(self) -> None:
+        planner = self._planner
+        result = planner.result()
+        demo_return = None
+        if result.solved:
+            demo = _transitions(result.tree, result.path[:-1], result.path[1:], self._run)
+            demo_return = float(result.tree.ret[result.leaf])
+            self.demonstrations.append(demo)
+            if self.replay_buffer is not None:
+                self.replay_buffer.extend(demo)
+        self.runs.append(RunSummary(self._run, self.seed + self._run, result.solved,
+                                    result.timesteps, result.trajectory_length, demo_return))
+        self.last_tree = result.tree
+        self._planner = None
+
+    def _frames_left(self) -> int:
+        return self.frames_per_batch if self.total_frames < 0 else min(
+            self.frames_per_batch, self.total_frames - self._frames)
+
+    def _next_batch(self) -> TensorDict | None:
+        """Runs the planner until a batch is full (or all runs are done)."""
+        want = self._frames_left()
+        chunks: list[TensorDict] = []
+        got = 0
+        with threadpool_limits(1):
+            while got < want:
+                if self._planner is None and not self._start_next_run():
+                    break
+                planner = self._planner
+                tree = planner.tree
+                while got + (len(tree) - self._emitted_upto) < want and planner.status.value == "running":
+                    before = planner.timesteps
+                    planner.run(want - got - (len(tree) - self._emitted_upto), budget=self.budget)
+                    self.timesteps += planner.timesteps - before
+                stop = min(len(tree), self._emitted_upto + want - got)
+                if stop > self._emitted_upto:
+                    chunks.append(_edges_tensordict(tree, self._emitted_upto, stop, self._run))
+                    got += stop - self._emitted_upto
+                    self._emitted_upto = stop
+                if planner.status.value != "running" and self._emitted_upto >= len(tree):
+                    self._finish_run()
+        if not chunks:
+            return None
+        batch = torch.cat(chunks) if len(chunks) > 1 else chunks[0]
+        self._frames += batch.shape[0]
+        self._iter += 1
+        return batch
+
+    # ------------------------------------------------------------------ BaseCollector API
+    def iterator(self) -> Iterator[TensorDictBase | None]:
+        while self.total_frames < 0 or self._frames < self.total_frames:
+            batch = self._next_batch()
+            if batch is None:
+                return
+            if self._post_collect_hook is not None:
+                self._post_collect_hook(batch)
+            yield None if self.replay_buffer is not None else batch
+
+    def collect(self) -> list[TensorDict]:
+        """Runs every run to its end and returns the demonstrations."""
+        for _ in self:
+            pass
+        return self.demonstrations
+
+    def set_seed(self, seed: int, static_seed: bool = False) -> int:
+        """Sets the first run's seed (later runs use ``seed + r``); restarts the runs."""
+        self.seed = int(seed)
+        self._reset_progress()
+        return self.seed
+
+    def state_dict(self) -> OrderedDict:
+        """The runs so far, the current tree, the local policy and every random state."""
+        return OrderedDict(
+            run=self._run,
+            emitted_upto=self._emitted_upto,
+            frames=self._frames,
+            iter=self._iter,
+            timesteps=self.timesteps,
+            seed=self.seed,
+            runs=[asdict(r) for r in self.runs],
+            demonstrations=[d.to_dict() for d in self.demonstrations],
+            planner=None if self._planner is None else self._planner.state_dict(),
+        )
+
+    def load_state_dict(self, state_dict: OrderedDict) -> None:
+        """Continues exactly where :meth:`state_dict` was taken."""
+        self._reset_progress()
+        self._run = int(state_dict["run"])
+        self._emitted_upto = int(state_dict["emitted_upto"])
+        self._frames, self._iter = int(state_dict["frames"]), int(state_dict["iter"])
+        self.timesteps, self.seed = int(state_dict["timesteps"]), int(state_dict["seed"])
+        self.runs = [RunSummary(**r) for r in state_dict["runs"]]
+        self.demonstrations = [
+            TensorDict.from_dict(d, batch_dims=1) for d in state_dict["demonstrations"]
+        ]
+        if state_dict["planner"] is not None:
+            self._planner = self._new_planner()
+            self._planner.load_state_dict(state_dict["planner"])
+
+    def shutdown(self, timeout: float | None = None, close_env: bool = True,
+                 raise_on_error: bool = True) -> None:
+        if close_env:
+            self.env.close()
+
+    def update_policy_weights_(self, *args: Any, **kwargs: Any) -> None:
+        """A no-op: R3L explores with its own local policy, learned inside each run."""
+
+    def _maybe_fallback_update(self, *args: Any, **kwargs: Any) -> None:
+        return None
+
+    def __repr__(self) -> str:
+        return (f"R3LCollector(task={self.task.id}, runs={len(self.runs)}, "
+                f"demos={len(self.demonstrations)}/{self.n_demos}, frames={self._frames})")

@@ -1,0 +1,276 @@
+"""The R3L local policy ``pi_l``: which action takes state ``s`` by ``delta``.
+
+The paper learns ``pi_l(s, delta) -> a`` online by Bayesian linear regression on random
+Fourier features of the normalised input ``x = [s, delta]``, trained on the tree's own
+transitions (``x = [s, s' - s]``, target the action applied). Defaults are the paper's:
+300 features (150 frequencies, cos and sin) of a squared-exponential kernel with
+lengthscale 0.3, prior precision 0.1, noise precision 1.0.
+
+The posterior is kept as covariance ``S = A^-1`` and mean ``mu`` and updated by a
+rank-1 (Sherman-Morrison) step per transition, O(D^2) with BLAS ``dsymv``/``dsyr``
+(about 14 microseconds for D = 300). For numerical stability over long runs the exact
+precision ``A = alpha I + beta Phi^T Phi`` and ``b = beta Phi^T Y`` are accumulated too
+(in blocks, by one matrix product per block) and ``S`` and ``mu`` are recomputed from
+them by a Cholesky solve every ``refresh_every`` updates.
+
+Actions (the default ``action_mode="mixed"``, as the authors ran it): the posterior mean,
+except a uniform random action with probability ``random_prob`` = 0.2. The random share
+keeps the tree growing in directions the regression has not seen (a mean-only policy
+repeats its own mistakes, and early on the mean is near 0, i.e. no push at all);
+``"mean"`` and ``"sample"`` (a draw from the posterior predictive) are options. The
+benchmark ``benchmarks/table1.py`` measures the choice.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+from scipy.linalg import blas, cho_factor, cho_solve
+
+__all__ = [
+    "BLRLocalPolicy",
+    "LocalPolicy",
+    "RandomFourierFeatures",
+    "RandomLocalPolicy",
+    "blr_posterior",
+]
+
+
+class RandomFourierFeatures:
+    """Random Fourier features of a squared-exponential kernel, for any input size.
+
+    ``phi(x) = sqrt(1/F) [cos(W x), sin(W x)]`` with ``W ~ N(0, 1/lengthscale^2)`` of
+    shape ``[F, in_dim]``, so that ``phi(x) . phi(y) ~= exp(-|x - y|^2 / (2 l^2))``.
+
+    Args:
+        in_dim: input dimension.
+        n_features: output dimension ``2 F`` (even).
+        lengthscale: kernel lengthscale.
+        seed: seeds ``W`` (an int, or a ``numpy.random.Generator``).
+    """
+
+    def __init__(self, in_dim: int, n_features: int = 300, lengthscale: float = 0.3,
+                 seed: int | np.random.Generator = 0) -> None:
+        if in_dim < 1:
+            raise ValueError(f"in_dim must be >= 1, got {in_dim}")
+        if n_features < 2 or n_features % 2:
+            raise ValueError(f"n_features must be a positive even number, got {n_features}")
+        if lengthscale <= 0:
+            raise ValueError(f"lengthscale must be > 0, got {lengthscale}")
+        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        self.in_dim, self.n_features, self.lengthscale = in_dim, n_features, lengthscale
+        self.W = rng.normal(0.0, 1.0 / lengthscale, size=(n_features // 2, in_dim))
+        self._scale = np.sqrt(2.0 / n_features)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """``x [..., in_dim] -> phi [..., n_features]``."""
+        z = x @ self.W.T
+        return self._scale * np.concatenate([np.cos(z), np.sin(z)], axis=-1)
+
+
+def blr_posterior(features: np.ndarray, targets: np.ndarray, prior_precision: float,
+                  noise_precision: float) -> tuple[np.ndarray, np.ndarray]:
+    """The closed-form Bayesian linear regression posterior ``(mean [D, k], cov [D, D])``.
+
+    ``cov = (alpha I + beta Phi^T Phi)^-1``, ``mean = beta cov Phi^T Y``.
+    """
+    d = features.shape[1]
+    precision = prior_precision * np.eye(d) + noise_precision * features.T @ features
+    cov = np.linalg.inv(precision)
+    return noise_precision * cov @ features.T @ targets, cov
+
+
+class LocalPolicy:
+    """What the planner needs of a local policy.
+
+    ``act(s, delta, rng)`` returns an action (in the env's bounds) meant to move the
+    normalised state ``s`` by ``delta``; ``update(s, delta, action)`` learns from a
+    transition that moved ``s`` by ``delta`` under ``action``. Both take 1-d arrays.
+    """
+
+    def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        raise NotImplementedError
+
+    def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        return None
+
+
+class RandomLocalPolicy(LocalPolicy):
+    """Uniformly random actions within the bounds (the paper's "Random pi_l")."""
+
+    def __init__(self, action_low: np.ndarray, action_high: np.ndarray) -> None:
+        self.low = np.asarray(action_low, dtype=np.float64)
+        self.high = np.asarray(action_high, dtype=np.float64)
+
+    def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return rng.uniform(self.low, self.high)
+
+    def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray) -> None:
+        return None
+
+
+_BLOCK = 512  # transitions folded into the exact statistics by one matrix product
+
+ActionMode = Literal["mixed", "mean", "sample"]
+
+
+class BLRLocalPolicy(LocalPolicy):
+    """Bayesian linear regression on random Fourier features, updated after every transition.
+
+    Args:
+        state_dim: dimension of the (normalised) state; the input is ``2 * state_dim``.
+        action_low: lower action bounds; actions are clipped to them.
+        action_high: upper action bounds.
+
+    Keyword Args:
+        n_features: random Fourier features (default 300, the paper's).
+        lengthscale: kernel lengthscale (default 0.3).
+        prior_precision: ``alpha`` (default 0.1).
+        noise_precision: ``beta`` (default 1.0).
+        action_mode: ``"mixed"`` (mean, random with ``random_prob``), ``"mean"`` or
+            ``"sample"`` (posterior predictive draw).
+        random_prob: share of uniform random actions in ``"mixed"`` mode (default 0.2).
+        refresh_every: updates between exact recomputations of the posterior (0: never).
+        seed: seeds the random features.
+
+    Examples:
+        >>> import numpy as np
+        >>> pi = BLRLocalPolicy(2, np.array([-1.0]), np.array([1.0]), seed=0)
+        >>> rng = np.random.default_rng(0)
+        >>> for _ in range(200):
+        ...     s, a = rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 1)
+        ...     pi.update(s, np.array([0.0, 0.05 * a[0]]), a)  # pushing moves velocity
+        >>> float(pi.mean(np.zeros(2), np.array([0.0, 0.05]))[0]) > 0.5
+        True
+    """
+
+    def __init__(self, state_dim: int, action_low: np.ndarray, action_high: np.ndarray, *,
+                 n_features: int = 300, lengthscale: float = 0.3,
+                 prior_precision: float = 0.1, noise_precision: float = 1.0,
+                 action_mode: ActionMode = "mixed", random_prob: float = 0.2,
+                 refresh_every: int = 5000, seed: int = 0) -> None:
+        if prior_precision <= 0 or noise_precision <= 0:
+            raise ValueError(
+                f"precisions must be > 0, got prior {prior_precision}, noise {noise_precision}"
+            )
+        if action_mode not in ("mixed", "mean", "sample"):
+            raise ValueError(f"action_mode must be 'mixed', 'mean' or 'sample', got {action_mode!r}")
+        if not 0.0 <= random_prob <= 1.0:
+            raise ValueError(f"random_prob must be in [0, 1], got {random_prob}")
+        self.low = np.asarray(action_low, dtype=np.float64).reshape(-1)
+        self.high = np.asarray(action_high, dtype=np.float64).reshape(-1)
+        if self.low.shape != self.high.shape or not np.all(self.high > self.low):
+            raise ValueError("action bounds must have equal shapes and high > low")
+        self.state_dim = state_dim
+        self.features = RandomFourierFeatures(2 * state_dim, n_features, lengthscale, seed)
+        self.alpha, self.beta = float(prior_precision), float(noise_precision)
+        self.action_mode, self.random_prob = action_mode, float(random_prob)
+        if refresh_every < 0:
+            raise ValueError(f"refresh_every must be >= 0, got {refresh_every}")
+        self.refresh_every = int(refresh_every)
+        self.reset()
+
+    @property
+    def n_features(self) -> int:
+        return self.features.n_features
+
+    def reset(self) -> None:
+        """Forgets every transition (back to the prior)."""
+        d, k = self.n_features, self.low.shape[0]
+        self.cov = np.asfortranarray(np.eye(d) / self.alpha)  # only the upper triangle is kept current
+        self.mu = np.zeros((d, k))
+        self._precision = self.alpha * np.eye(d)
+        self._b = np.zeros((d, k))
+        self._pending_phi = np.empty((_BLOCK, d))
+        self._pending_y = np.empty((_BLOCK, k))
+        self._n_pending = 0
+        self.n_updates = 0
+
+    def _phi(self, state: np.ndarray, delta: np.ndarray) -> np.ndarray:
+        return self.features(np.concatenate([state, delta]))
+
+    def mean(self, state: np.ndarray, delta: np.ndarray) -> np.ndarray:
+        """The posterior mean action (unclipped)."""
+        return self._phi(state, delta) @ self.mu
+
+    def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        if self.action_mode == "mixed" and rng.random() < self.random_prob:
+            return rng.uniform(self.low, self.high)
+        phi = self._phi(state, delta)
+        a = phi @ self.mu
+        if self.action_mode == "sample":
+            var = 1.0 / self.beta + phi @ blas.dsymv(1.0, self.cov, phi, lower=0)
+            a = a + np.sqrt(max(var, 0.0)) * rng.standard_normal(a.shape)
+        return np.clip(a, self.low, self.high)
+
+    def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray) -> None:
+        """Rank-1 posterior update with one transition (O(D^2))."""
+        phi = self._phi(state, delta)
+        y = np.asarray(action, dtype=np.float64).reshape(-1)
+        g = blas.dsymv(1.0, self.cov, phi, lower=0)  # S phi
+        denom = 1.0 / self.beta + phi @ g
+        self.mu += np.outer(g, (y - phi @ self.mu) / denom)
+        self.cov = blas.dsyr(-1.0 / denom, g, a=self.cov, lower=0, overwrite_a=1)
+        self._pending_phi[self._n_pending] = phi
+        self._pending_y[self._n_pending] = y
+        self._n_pending += 1
+        self.n_updates += 1
+        if self._n_pending == _BLOCK:
+            self._fold_pending()
+        if self.refresh_every and self.n_updates % self.refresh_every == 0:
+            self.refresh()
+
+    def _fold_pending(self) -> None:
+        n = self._n_pending
+        if n:
+            phi, y = self._pending_phi[:n], self._pending_y[:n]
+            self._precision += self.beta * phi.T @ phi
+            self._b += self.beta * phi.T @ y
+            self._n_pending = 0
+
+    def refresh(self) -> None:
+        """Recomputes the posterior exactly from the accumulated sufficient statistics."""
+        self._fold_pending()
+        factor = cho_factor(self._precision, lower=False)
+        self.mu = cho_solve(factor, self._b)
+        self.cov = np.asfortranarray(cho_solve(factor, np.eye(self.n_features)))
+
+    def covariance(self) -> np.ndarray:
+        """The full (symmetric) posterior covariance."""
+        upper = np.triu(self.cov)
+        return upper + np.triu(upper, 1).T
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "W": self.features.W.copy(),
+            "cov": np.array(self.cov),
+            "mu": self.mu.copy(),
+            "precision": self._precision.copy(),
+            "b": self._b.copy(),
+            "pending_phi": self._pending_phi[: self._n_pending].copy(),
+            "pending_y": self._pending_y[: self._n_pending].copy(),
+            "n_updates": self.n_updates,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state["W"].shape != self.features.W.shape:
+            raise ValueError(
+                f"feature matrix shape {state['W'].shape} does not match {self.features.W.shape}"
+            )
+        self.features.W = np.array(state["W"])
+        self.cov = np.asfortranarray(state["cov"])
+        self.mu = np.array(state["mu"])
+        self._precision = np.array(state["precision"])
+        self._b = np.array(state["b"])
+        n = len(state["pending_phi"])
+        self._pending_phi[:n] = state["pending_phi"]
+        self._pending_y[:n] = state["pending_y"]
+        self._n_pending = n
+        self.n_updates = int(state["n_updates"])

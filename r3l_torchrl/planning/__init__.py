@@ -1,0 +1,31 @@
+"""The R3L planner and its parts (samplers, success criteria, tree, nearest neighbours)."""
+
+from __future__ import annotations
+
+from r3l_torchrl.planning.nearest import BruteForceIndex, KDTreeIndex, NearestNeighbors
+from r3l_torchrl.planning.rrt import PlannerResult, PlannerStatus, R3LPlanner
+from r3l_torchrl.planning.samplers import (
+    GoalBiasedSampler,
+    GoalReached,
+    MinReturn,
+    StateSampler,
+    SuccessCriterion,
+    UniformSampler,
+)
+from r3l_torchrl.planning.tree import SearchTree
+
+__all__ = [
+    "BruteForceIndex",
+    "GoalBiasedSampler",
+    "GoalReached",
+    "KDTreeIndex",
+    "MinReturn",
+    "NearestNeighbors",
+    "PlannerResult",
+    "PlannerStatus",
+    "R3LPlanner",
+    "SearchTree",
+    "StateSampler",
+    "SuccessCriterion",
+    "UniformSampler",
+]

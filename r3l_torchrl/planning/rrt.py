@@ -1,0 +1,293 @@
+"""R3L exploration (Algorithm 1 of the paper): a kinodynamic RRT with a learned local policy.
+
+Shaped like OMPL's kinodynamic planners: everything the loop depends on is passed in
+(the propagator is the env through its snapshot protocol; the state sampler, the
+success criterion, the local policy and the nearest-neighbour index are objects of
+their own), and a planner has a fixed lifecycle (``start`` a tree, ``run`` until solved
+or out of budget) with a status.
+
+One iteration:
+
+1. ``s_rand`` from the state sampler (normalised space; goal-biased with ``p_g``);
+2. ``s_near``: the nearest expandable node;
+3. the local policy's action to move ``s_near`` by ``steer_step`` toward ``s_rand``
+   (the authors' fixed step of 0.1 in normalised space; ``steer_step=None`` steers to
+   ``s_rand`` itself);
+4. restore ``s_near``'s snapshot (skipped when the simulator already stands there)
+   and take one real env step: one timestep, whatever comes of it;
+5. a transition that does not move the state (``|ds| < min_move``) is discarded; any
+   other becomes a node, and trains the local policy on ``([s, s' - s], a)``;
+6. stop when the success criterion holds for the new node.
+
+A node where the env ends the episode (terminated, or truncated at the horizon) is in
+the tree but never expanded, so every root-to-node path is a feasible episode.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from r3l_torchrl.envs.snapshot import SnapshotEnv, missing_snapshot_methods
+from r3l_torchrl.envs.tasks import TaskSpec
+from r3l_torchrl.modules.local_policy import LocalPolicy
+from r3l_torchrl.planning.nearest import KDTreeIndex, NearestNeighbors
+from r3l_torchrl.planning.samplers import GoalReached, StateSampler, SuccessCriterion
+from r3l_torchrl.planning.tree import SearchTree
+
+__all__ = ["PlannerResult", "PlannerStatus", "R3LPlanner"]
+
+
+class PlannerStatus(enum.Enum):
+    """Where a planner stands (after OMPL's ``PlannerStatus``)."""
+
+    NOT_STARTED = "not started"
+    RUNNING = "running"
+    EXACT_SOLUTION = "exact solution"
+    TIMEOUT = "timeout"  # the budget of timesteps is spent
+
+
+@dataclass
+class PlannerResult:
+    """The outcome of one tree.
+
+    Attributes:
+        solved: whether the success criterion was met.
+        status: the final :class:`PlannerStatus`.
+        timesteps: environment steps used (discarded ones included).
+        leaf: the chosen successful node (highest return among them), or -1.
+        path: node indices from the root to ``leaf`` (empty if unsolved).
+        tree: the whole tree.
+    """
+
+    solved: bool
+    status: PlannerStatus
+    timesteps: int
+    leaf: int
+    path: np.ndarray
+    tree: SearchTree = field(repr=False)
+
+    @property
+    def trajectory_length(self) -> int:
+        return max(len(self.path) - 1, 0)
+
+
+class R3LPlanner:
+    """The R3L exploration planner.
+
+    Args:
+        env: the propagator: a gymnasium env (or its ``unwrapped``) implementing
+            :class:`~r3l_torchrl.envs.snapshot.SnapshotEnv`, whose ``step`` returns
+            ``info["is_goal"]``.
+        task: the task's data (bounds, goal set).
+        local_policy: ``pi_l``.
+        sampler: the state sampler (:class:`~r3l_torchrl.planning.samplers.GoalBiasedSampler`).
+
+    Keyword Args:
+        success: the success criterion (default: the goal set is reached).
+        nn_factory: ``dim -> NearestNeighbors`` (default :class:`KDTreeIndex`).
+        steer_step: length of the step toward ``s_rand`` in normalised space, or
+            ``None`` to steer to ``s_rand`` itself.
+        min_move: transitions moving less than this (normalised) are discarded.
+
+    Raises:
+        TypeError: the env lacks the snapshot protocol.
+        ValueError: the task's state size differs from the env's observation, or a
+            non-positive ``steer_step``.
+    """
+
+    def __init__(
+        self,
+        env: Any,
+        task: TaskSpec,
+        local_policy: LocalPolicy,
+        sampler: StateSampler,
+        *,
+        success: SuccessCriterion | None = None,
+        nn_factory: Callable[[int], NearestNeighbors] = KDTreeIndex,
+        steer_step: float | None = 0.1,
+        min_move: float = 1e-10,
+    ) -> None:
+        inner = getattr(env, "unwrapped", env)
+        missing = missing_snapshot_methods(inner)
+        if missing:
+            raise TypeError(
+                f"{type(inner).__name__} does not implement the snapshot protocol: "
+                f"missing {', '.join(missing)}"
+            )
+        obs_shape = getattr(getattr(inner, "observation_space", None), "shape", None)
+        if obs_shape is not None and obs_shape != (task.state_dim,):
+            raise ValueError(
+                f"{task.id}: the task's state has {task.state_dim} dimensions, "
+                f"the env's observation has shape {obs_shape}"
+            )
+        if steer_step is not None and not steer_step > 0:
+            raise ValueError(f"steer_step must be > 0 or None, got {steer_step}")
+        if sampler.dim != task.state_dim:
+            raise ValueError(
+                f"sampler draws {sampler.dim}-d states, the task's state has {task.state_dim}"
+            )
+        self.env: SnapshotEnv = inner
+        self.task, self.local_policy, self.sampler = task, local_policy, sampler
+        self.success = success if success is not None else GoalReached()
+        self.nn_factory, self.steer_step, self.min_move = nn_factory, steer_step, min_move
+        space = inner.action_space
+        self._action_low = np.asarray(space.low, dtype=np.float32)
+        self._action_high = np.asarray(space.high, dtype=np.float32)
+        self._action_shape = space.shape
+        self.status = PlannerStatus.NOT_STARTED
+        self.tree: SearchTree | None = None
+        self.timesteps = 0
+        self.rng = np.random.default_rng(0)
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self, *, seed: int, start_snapshot: np.ndarray | None = None) -> np.ndarray:
+        """Starts a new tree at a start state (``env.reset(seed)``, or a snapshot).
+
+        Returns the root's observation. The planner's random stream is seeded from
+        ``seed`` too.
+        """
+        env = self.env
+        if start_snapshot is None:
+            obs, _ = env.reset(seed=seed)
+        else:
+            obs = env.restore_snapshot(start_snapshot)
+        self.rng = np.random.default_rng([seed, 0x52334C])  # "R3L"
+        self.sampler.set_root(obs.astype(np.float64))
+        self.tree = SearchTree(obs.shape[0], env.snapshot_size, int(np.prod(self._action_shape)))
+        root_goal = bool(self.task.is_goal(obs.astype(np.float64)))
+        self.tree.add_root(obs, env.save_snapshot(), is_goal=root_goal)
+        self._norm = np.empty((self.tree.observation.shape[0], self.task.state_dim))
+        self._norm[0] = self.task.normalize(obs.astype(np.float64))
+        self.index = self.nn_factory(self.task.state_dim)
+        self.index.add(self._norm[0], 0)
+        self._env_at = 0
+        self.timesteps = 0
+        self.success_nodes: list[int] = []
+        self.status = PlannerStatus.RUNNING
+        return obs
+
+    @property
+    def solved(self) -> bool:
+        return self.status is PlannerStatus.EXACT_SOLUTION
+
+    def run(self, max_timesteps: int, *, budget: int | None = None) -> int:
+        """Runs iterations until solved, ``max_timesteps`` more timesteps, or ``budget`` in all.
+
+        Returns the number of timesteps this call used.
+        """
+        if self.status is PlannerStatus.NOT_STARTED:
+            raise RuntimeError("call start() before run()")
+        if max_timesteps < 0:
+            raise ValueError(f"max_timesteps must be >= 0, got {max_timesteps}")
+        begin = self.timesteps
+        stop = begin + max_timesteps
+        if budget is not None:
+            stop = min(stop, budget)
+        while self.status is PlannerStatus.RUNNING and self.timesteps < stop:
+            self._iterate()
+        if self.status is PlannerStatus.RUNNING and budget is not None and self.timesteps >= budget:
+            self.status = PlannerStatus.TIMEOUT
+        return self.timesteps - begin
+
+    def solve(self, budget: int) -> PlannerResult:
+        """Runs until solved or ``budget`` timesteps are spent; returns the result."""
+        if budget <= 0:
+            raise ValueError(f"budget must be a positive number of timesteps, got {budget}")
+        self.run(budget - self.timesteps, budget=budget)
+        return self.result()
+
+    def result(self) -> PlannerResult:
+        tree = self.tree
+        if tree is None:
+            raise RuntimeError("no tree: call start() first")
+        leaf = -1
+        if self.success_nodes:
+            nodes = np.asarray(self.success_nodes)
+            leaf = int(nodes[np.argmax(tree.ret[nodes])])
+        path = tree.path(leaf) if leaf >= 0 else np.empty(0, dtype=np.int64)
+        return PlannerResult(self.solved, self.status, self.timesteps, leaf, path, tree)
+
+    # ------------------------------------------------------------------ one iteration
+    def _iterate(self) -> None:
+        rng, task, tree = self.rng, self.task, self.tree
+        s_rand = self.sampler.sample(rng)
+        near = self.index.nearest(s_rand)
+        s_near = self._norm[near]
+        diff = s_rand - s_near
+        if self.steer_step is not None:
+            dist = float(np.sqrt(diff @ diff))
+            if dist > 0:
+                diff = diff * (self.steer_step / dist)
+        action = self.local_policy.act(s_near, diff, rng)
+        action = np.clip(np.asarray(action, dtype=np.float32).reshape(self._action_shape),
+                         self._action_low, self._action_high)
+        env = self.env
+        if self._env_at != near:
+            env.restore_snapshot(tree.snapshot[near])
+        obs, reward, terminated, truncated, info = env.step(action)
+        self.timesteps += 1
+        s_new = task.normalize(obs.astype(np.float64))
+        moved = s_new - s_near
+        if float(moved @ moved) < self.min_move**2:
+            self._env_at = -1  # the step counter moved on: the env is at no node
+            return
+        self.local_policy.update(s_near, moved, action.astype(np.float64).reshape(-1))
+        is_goal = bool(info["is_goal"]) if "is_goal" in info else bool(
+            task.is_goal(obs.astype(np.float64)))
+        node = tree.add(near, obs, env.save_snapshot(), action.reshape(-1), reward,
+                        is_goal, terminated, truncated)
+        if node >= self._norm.shape[0]:
+            self._norm = np.concatenate([self._norm, np.empty_like(self._norm)])
+        self._norm[node] = s_new
+        self._env_at = node
+        episode_end = terminated or truncated
+        if not episode_end:
+            self.index.add(s_new, node)
+        if self.success(is_goal=is_goal, ret=float(tree.ret[node]), episode_end=episode_end):
+            self.success_nodes.append(node)
+            self.status = PlannerStatus.EXACT_SOLUTION
+
+    # ------------------------------------------------------------------ persistence
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue exactly: tree, index, policy, random state."""
+        if self.tree is None:
+            return {"status": self.status.value}
+        return {
+            "status": self.status.value,
+            "tree": self.tree.state_dict(),
+            "norm": self._norm[: len(self.tree)].copy(),
+            "index": self.index.state_dict(),
+            "env_at": self._env_at,
+            "env_snapshot": self.env.save_snapshot(),
+            "timesteps": self.timesteps,
+            "success_nodes": list(self.success_nodes),
+            "rng": self.rng.bit_generator.state,
+            "sampler_root": getattr(self.sampler, "_root", None),
+            "local_policy": self.local_policy.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.status = PlannerStatus(state["status"])
+        if "tree" not in state:
+            return
+        t = state["tree"]
+        self.tree = SearchTree(t["observation"].shape[1], t["snapshot"].shape[1], t["action"].shape[1])
+        self.tree.load_state_dict(t)
+        self._norm = np.empty((self.tree.observation.shape[0], self.task.state_dim))
+        self._norm[: len(self.tree)] = state["norm"]
+        self.index = self.nn_factory(self.task.state_dim)
+        self.index.load_state_dict(state["index"])
+        self.env.restore_snapshot(state["env_snapshot"])
+        self._env_at = int(state["env_at"])
+        self.timesteps = int(state["timesteps"])
+        self.success_nodes = list(state["success_nodes"])
+        self.rng = np.random.default_rng()
+        self.rng.bit_generator.state = state["rng"]
+        if state.get("sampler_root") is not None:
+            self.sampler.set_root(state["sampler_root"])
+        self.local_policy.load_state_dict(state["local_policy"])

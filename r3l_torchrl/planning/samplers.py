@@ -1,0 +1,117 @@
+"""State samplers and success criteria, the planner's pluggable parts."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from r3l_torchrl.envs.tasks import TaskSpec
+
+__all__ = [
+    "GoalBiasedSampler",
+    "GoalReached",
+    "MinReturn",
+    "StateSampler",
+    "SuccessCriterion",
+    "UniformSampler",
+]
+
+
+class StateSampler:
+    """Draws ``s_rand`` in the planner's normalised space ``[-1, 1]^d``."""
+
+    dim: int
+
+    def set_root(self, root_state: np.ndarray) -> None:
+        """Called when a tree is started, with the root's (env-space) state."""
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        raise NotImplementedError
+
+
+class UniformSampler(StateSampler):
+    """Uniform in ``[-1, 1]^d`` (Assumption 1, after normalisation by the task's bounds)."""
+
+    def __init__(self, dim: int) -> None:
+        self.dim = dim
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        return rng.uniform(-1.0, 1.0, self.dim)
+
+
+class GoalBiasedSampler(StateSampler):
+    """Uniform, but with probability ``p_g`` the goal dimensions come from the goal set.
+
+    The task's ``goal_values(root_state, rng)`` gives values for ``goal_dims``, which
+    are normalised and written over those dimensions of a uniform sample (the
+    authors' scheme: the other dimensions stay random).
+
+    Raises:
+        ValueError: ``p_g`` outside ``[0, 1]``; and at :meth:`set_root`, a goal sampler
+            whose values do not match ``goal_dims``.
+    """
+
+    def __init__(self, task: TaskSpec, p_g: float = 0.05) -> None:
+        if not 0.0 <= p_g <= 1.0:
+            raise ValueError(f"p_g (goal sampling probability) must be in [0, 1], got {p_g}")
+        self.task, self.p_g, self.dim = task, float(p_g), task.state_dim
+        self._dims = np.asarray(task.goal_dims, dtype=np.int64)
+        self._root: np.ndarray | None = None
+
+    def set_root(self, root_state: np.ndarray) -> None:
+        root = np.asarray(root_state, dtype=np.float64)
+        if root.shape != (self.dim,):
+            raise ValueError(
+                f"{self.task.id}: root state has shape {root.shape}, the task's state has ({self.dim},)"
+            )
+        values = np.asarray(self.task.goal_values(root, np.random.default_rng(0)))
+        if values.shape != self._dims.shape:
+            raise ValueError(
+                f"{self.task.id}: goal sampler returned values of shape {values.shape} "
+                f"for {len(self._dims)} goal dimensions {tuple(self._dims)}"
+            )
+        self._root = root
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        s = rng.uniform(-1.0, 1.0, self.dim)
+        if self.p_g and rng.random() < self.p_g:
+            if self._root is None:
+                raise RuntimeError("GoalBiasedSampler.set_root was not called")
+            full = self.task.state_low.copy()
+            full[self._dims] = self.task.goal_values(self._root, rng)
+            s[self._dims] = self.task.normalize(full)[self._dims]
+        return s
+
+
+class SuccessCriterion:
+    """Decides whether a new node solves the problem."""
+
+    def __call__(self, *, is_goal: bool, ret: float, episode_end: bool) -> bool:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class GoalReached(SuccessCriterion):
+    """Success when the new state is in the task's goal set."""
+
+    def __call__(self, *, is_goal: bool, ret: float, episode_end: bool) -> bool:
+        return bool(is_goal)
+
+
+@dataclass(frozen=True)
+class MinReturn(SuccessCriterion):
+    """Success when a trajectory's return reaches ``threshold`` (Theorem 2, no goal set).
+
+    Args:
+        threshold: the minimum (undiscounted) return ``R_hat``.
+        at_episode_end: count only nodes where the episode ends (terminated or at the
+            horizon), so the return is that of a whole episode; with ``False`` any
+            node whose return from the root reaches the threshold succeeds.
+    """
+
+    threshold: float
+    at_episode_end: bool = True
+
+    def __call__(self, *, is_goal: bool, ret: float, episode_end: bool) -> bool:
+        return ret >= self.threshold and (episode_end or not self.at_episode_end)

@@ -1,7 +1,8 @@
 """The ``r3l`` command line.
 
-    r3l tasks            the task table (state, action, goal, reward, horizon, bounds)
-    r3l demo [--task T]  a short demonstration of a task and its exact snapshots
+    r3l explore --task T --seed S --out DIR   R3L exploration runs, demonstrations
+    r3l tasks                                  the task table (Markdown)
+    r3l demo [--task T]                        a task and its exact snapshots
 """
 
 from __future__ import annotations
@@ -81,12 +82,31 @@ def _demo(task_id: str, seed: int) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="r3l", description="R3L for TorchRL")
     sub = parser.add_subparsers(dest="command", required=True)
+    from r3l_torchrl.config import add_dataclass_arguments, config_from_args
+    from r3l_torchrl.explore import ExploreConfig
+
+    explore = sub.add_parser("explore", help="R3L exploration: trees and demonstrations",
+                             description=__import__("r3l_torchrl.explore").explore.__doc__,
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_dataclass_arguments(explore, ExploreConfig)
     sub.add_parser("tasks", help="print the task table (Markdown)")
     demo = sub.add_parser("demo", help="show a task and its exact snapshots")
     demo.add_argument("--task", default="r3l/MountainCarSparse-v0", help="task id")
     demo.add_argument("--seed", type=int, default=0, help="seed of the episode and actions")
     args = parser.parse_args(argv)
 
+    if args.command == "explore":
+        from r3l_torchrl.explore import explore as run_explore
+
+        try:
+            cfg = config_from_args(ExploreConfig, args)
+        except ValueError as err:
+            parser.error(str(err))
+        summary = run_explore(cfg)
+        solved = sum(r["success"] for r in summary["runs"])
+        print(f"{solved}/{len(summary['runs'])} runs solved; {summary['demos_found']} "
+              f"demonstrations in {cfg.out}/demos; {summary['wall_seconds']} s")
+        return 0 if summary["demos_found"] else 1
     if args.command == "tasks":
         print(task_table())
         return 0

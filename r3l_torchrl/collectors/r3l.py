@@ -21,13 +21,12 @@ from typing import Any, Literal
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from threadpoolctl import threadpool_limits
 from torchrl.collectors import BaseCollector
 
 from r3l_torchrl.envs.snapshot import missing_snapshot_methods
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
 from r3l_torchrl.modules.local_policy import BLRLocalPolicy, LocalPolicy, RandomLocalPolicy
-from r3l_torchrl.planning.rrt import R3LPlanner
+from r3l_torchrl.planning.rrt import PlannerStatus, R3LPlanner
 from r3l_torchrl.planning.samplers import GoalBiasedSampler, SuccessCriterion
 from r3l_torchrl.planning.tree import SearchTree
 
@@ -117,7 +116,7 @@ class R3LCollector(BaseCollector):
         total_frames: transitions to yield in all (``-1``: until the runs are done).
         n_demos: demonstrations wanted; runs go on (new seeds, new start states) until
             this many succeed, or ``max_runs`` runs have been made.
-        max_runs: the most runs (default ``2 * n_demos``).
+        max_runs: the most runs (default ``2 * n_demos``), counted from ``first_run``.
         budget: timesteps per run (the paper's ``k``), discarded steps included.
         p_g: goal sampling probability (default 0.05).
         local_policy: ``"blr"`` (default), ``"random"``, a :class:`LocalPolicy`
@@ -127,7 +126,8 @@ class R3LCollector(BaseCollector):
         steer_step: the planner's steering step (``None``: steer to ``s_rand``).
         success: a success criterion (default: the goal set is reached).
         task: the :class:`TaskSpec`, for an env that does not carry ``env.task``.
-        seed: the first run's seed.
+        seed: the base seed; run ``r`` uses ``seed + r``.
+        first_run: the index of the first run (to continue a set of runs elsewhere).
         replay_buffer: if given, demonstrations are written into it and iteration
             yields ``None`` per batch (TorchRL's convention).
         **kwargs: other TorchRL collector arguments, accepted and ignored.
@@ -170,6 +170,7 @@ class R3LCollector(BaseCollector):
         success: SuccessCriterion | None = None,
         task: TaskSpec | str | None = None,
         seed: int = 0,
+        first_run: int = 0,
         replay_buffer: Any = None,
         **kwargs: Any,
     ) -> None:
@@ -210,6 +211,9 @@ class R3LCollector(BaseCollector):
         self.total_frames = int(total_frames)
         self.n_demos, self.max_runs, self.budget = int(n_demos), int(max_runs), int(budget)
         self.p_g, self.steer_step, self.seed = float(p_g), steer_step, int(seed)
+        if first_run < 0:
+            raise ValueError(f"first_run must be >= 0, got {first_run}")
+        self.first_run = int(first_run)
         self.local_policy_arg = local_policy
         self.local_policy_kwargs = dict(local_policy_kwargs or {})
         self.replay_buffer = replay_buffer
@@ -222,7 +226,7 @@ class R3LCollector(BaseCollector):
     def _reset_progress(self) -> None:
         self.runs: list[RunSummary] = []
         self.demonstrations: list[TensorDict] = []
-        self._run = -1
+        self._run = getattr(self, "first_run", 0) - 1
         self._emitted_upto = 1  # next node of the current tree to emit (root excluded)
         self._frames = 0
         self._iter = 0
@@ -247,7 +251,8 @@ class R3LCollector(BaseCollector):
                           success=self._success, steer_step=self.steer_step)
 
     def _start_next_run(self) -> bool:
-        if self._run + 1 >= self.max_runs or len(self.demonstrations) >= self.n_demos:
+        if (self._run + 1 >= self.first_run + self.max_runs
+                or len(self.demonstrations) >= self.n_demos):
             return False
         self._run += 1
         self._planner = self._new_planner()
@@ -279,23 +284,22 @@ class R3LCollector(BaseCollector):
         want = self._frames_left()
         chunks: list[TensorDict] = []
         got = 0
-        with threadpool_limits(1):
-            while got < want:
-                if self._planner is None and not self._start_next_run():
-                    break
-                planner = self._planner
-                tree = planner.tree
-                while got + (len(tree) - self._emitted_upto) < want and planner.status.value == "running":
-                    before = planner.timesteps
-                    planner.run(want - got - (len(tree) - self._emitted_upto), budget=self.budget)
-                    self.timesteps += planner.timesteps - before
-                stop = min(len(tree), self._emitted_upto + want - got)
-                if stop > self._emitted_upto:
-                    chunks.append(_edges_tensordict(tree, self._emitted_upto, stop, self._run))
-                    got += stop - self._emitted_upto
-                    self._emitted_upto = stop
-                if planner.status.value != "running" and self._emitted_upto >= len(tree):
-                    self._finish_run()
+        while got < want:
+            if self._planner is None and not self._start_next_run():
+                break
+            planner, tree = self._planner, self._planner.tree
+            # Each timestep adds at most one node: run until the batch can be filled.
+            while got + len(tree) - self._emitted_upto < want and planner.status is PlannerStatus.RUNNING:
+                before = planner.timesteps
+                planner.run(want - got - (len(tree) - self._emitted_upto), budget=self.budget)
+                self.timesteps += planner.timesteps - before
+            stop = min(len(tree), self._emitted_upto + want - got)
+            if stop > self._emitted_upto:
+                chunks.append(_edges_tensordict(tree, self._emitted_upto, stop, self._run))
+                got += stop - self._emitted_upto
+                self._emitted_upto = stop
+            if planner.status is not PlannerStatus.RUNNING and self._emitted_upto >= len(tree):
+                self._finish_run()
         if not chunks:
             return None
         batch = torch.cat(chunks) if len(chunks) > 1 else chunks[0]
@@ -364,6 +368,16 @@ class R3LCollector(BaseCollector):
 
     def _maybe_fallback_update(self, *args: Any, **kwargs: Any) -> None:
         return None
+
+    def __len__(self) -> int:
+        """Batches in ``total_frames``; unbounded collectors (``-1``) have no length.
+
+        Raises ``TypeError`` rather than TorchRL's ``RuntimeError`` in that case, so
+        that ``list(collector)`` (which asks for a length hint) works.
+        """
+        if self.total_frames > 0:
+            return -(self.total_frames // -self.requested_frames_per_batch)
+        raise TypeError("an R3LCollector with total_frames=-1 has no length")
 
     def __repr__(self) -> str:
         return (f"R3LCollector(task={self.task.id}, runs={len(self.runs)}, "

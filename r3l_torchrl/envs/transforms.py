@@ -84,6 +84,9 @@ class SnapshotGymWrapper(GymWrapper):
                 "a snapshot this env produced"
             )
         snapshot = tensordict.get(self.snapshot_key)
+        if not getattr(self._env, "has_reset", True):
+            # gymnasium's OrderEnforcing refuses a step before any reset.
+            self._env.reset()
         obs = self.snapshot_env.restore_snapshot(snapshot.detach().cpu().numpy())
         out = TensorDict(self.read_obs(obs), batch_size=self.batch_size)
         return out.to(self.device) if self.device is not None else out

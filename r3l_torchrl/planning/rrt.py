@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from r3l_torchrl._threads import single_blas_thread
 from r3l_torchrl.envs.snapshot import SnapshotEnv, missing_snapshot_methods
 from r3l_torchrl.envs.tasks import TaskSpec
 from r3l_torchrl.modules.local_policy import LocalPolicy
@@ -188,8 +189,9 @@ class R3LPlanner:
         stop = begin + max_timesteps
         if budget is not None:
             stop = min(stop, budget)
-        while self.status is PlannerStatus.RUNNING and self.timesteps < stop:
-            self._iterate()
+        with single_blas_thread():
+            while self.status is PlannerStatus.RUNNING and self.timesteps < stop:
+                self._iterate()
         if self.status is PlannerStatus.RUNNING and budget is not None and self.timesteps >= budget:
             self.status = PlannerStatus.TIMEOUT
         return self.timesteps - begin

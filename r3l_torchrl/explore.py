@@ -1,0 +1,245 @@
+"""``r3l explore``: R3L exploration runs on a task, written to a folder.
+
+One linear script: build the env and the collector, run the runs one at a time
+(showing progress), persist each finished run atomically, then write the
+demonstrations, the tree figure and ``summary.json``. Runs are independent by seed
+(run ``r`` uses ``seed + r``), so a rerun with the same ``--out`` skips finished runs
+and continues exactly as the uninterrupted command would have.
+
+Writes into ``--out``:
+
+* ``demos/``: every demonstration in one flat TensorDict ``[sum of T]`` (TorchRL's
+  layout; ``("collector", "traj_ids")`` tells the runs apart, each step carries its
+  ``"snapshot"``), saved with ``TensorDict.memmap``;
+* ``trees/run_XXX/``: each run's whole tree (``SearchTree.as_tensordict``, memmap);
+* ``tree.png``: the first run's tree and solution in the task's first two state
+  dimensions, normalised to [-1, 1] (the paper's Figure 2);
+* ``summary.json``: the config, a ``runs`` list (``seed``, ``success``, ``timesteps``,
+  ``trajectory_length``), and ``wall_seconds`` of the command.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+__all__ = ["ExploreConfig", "explore", "plot_tree"]
+
+
+@dataclass
+class ExploreConfig:
+    """Settings of ``r3l explore``."""
+
+    task: str = field(default="r3l/MountainCarSparse-v0", metadata={"help": "task id"})
+    seed: int = field(default=0, metadata={"help": "base seed; run r uses seed + r"})
+    out: str | None = field(default=None, metadata={
+        "help": "output folder (default runs/explore/<task>-seed<seed>)"})
+    budget: int = field(default=50_000, metadata={
+        "help": "timesteps per run (the paper's k), discarded steps included"})
+    p_g: float = field(default=0.05, metadata={"help": "goal sampling probability"})
+    local_policy: str = field(default="blr", metadata={
+        "help": "local policy pi_l", "choices": ["blr", "random"]})
+    steer_step: float | None = field(default=0.1, metadata={
+        "help": "steering step toward s_rand in normalised space ('none': to s_rand)"})
+    n_demos: int = field(default=1, metadata={"help": "demonstrations wanted"})
+    max_runs: int | None = field(default=None, metadata={"help": "most runs (default 2 * n-demos)"})
+    progress: bool = field(default=True, metadata={"help": "show progress bars"})
+
+    def __post_init__(self) -> None:
+        from r3l_torchrl.envs import get_task
+
+        get_task(self.task)
+        if self.budget <= 0:
+            raise ValueError(f"--budget must be a positive number of timesteps, got {self.budget}")
+        if not 0.0 <= self.p_g <= 1.0:
+            raise ValueError(f"--p-g must be in [0, 1], got {self.p_g}")
+        if self.n_demos <= 0:
+            raise ValueError(f"--n-demos must be > 0, got {self.n_demos}")
+        if self.max_runs is None:
+            self.max_runs = 2 * self.n_demos
+        if self.max_runs < self.n_demos:
+            raise ValueError(f"--max-runs ({self.max_runs}) must be >= --n-demos ({self.n_demos})")
+        if self.out is None:
+            name = self.task.split("/")[-1]
+            self.out = f"runs/explore/{name}-seed{self.seed}"
+
+    def identity(self) -> dict[str, Any]:
+        """The settings that make runs what they are (a resumed folder must match them)."""
+        d = dataclasses.asdict(self)
+        for k in ("out", "progress", "n_demos", "max_runs"):
+            d.pop(k)
+        return d
+
+
+def _atomic_dir(final: Path, write: Any) -> None:
+    """Calls ``write(tmp_dir)`` then renames ``tmp_dir`` onto ``final``."""
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}."))
+    try:
+        write(tmp)
+        if final.exists():
+            old = final.with_name(f".{final.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(final, old)
+            os.replace(tmp, final)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _write_json(path: Path, payload: dict[str, Any]) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "w") as f:
+        json.dump(payload, f, indent=2)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+def plot_tree(tree_td: TensorDict, task: Any, path: np.ndarray, out: Path) -> None:
+    """The paper's Figure 2: tree edges (green) and the solution (red), first two dims."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    obs = tree_td["observation"].numpy().astype(np.float64)
+    parent = tree_td["parent"].numpy()
+    norm = task.normalize(obs)[:, :2]
+    child = np.arange(1, len(norm))
+    segs = np.stack([norm[parent[child]], norm[child]], axis=1)
+    fig, ax = plt.subplots(figsize=(5, 5), dpi=120)
+    ax.add_collection(LineCollection(segs, colors="tab:green", linewidths=0.5))
+    if len(path):
+        ax.plot(norm[path, 0], norm[path, 1], color="tab:red", linewidth=1.5, label="solution")
+        ax.legend(loc="lower right")
+    ax.scatter(norm[0, 0], norm[0, 1], color="k", s=12, zorder=3)
+    ax.set_xlim(-1, 1)
+    ax.set_ylim(-1, 1)
+    ax.set_xlabel(f"{task.state_names[0]} (normalised)")
+    ax.set_ylabel(f"{task.state_names[1]} (normalised)")
+    ax.set_title(f"{task.id}: {len(norm)} nodes")
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+
+
+def _load_finished(out: Path) -> dict[int, dict[str, Any]]:
+    done = {}
+    runs_dir = out / "trees"
+    if runs_dir.is_dir():
+        for d in sorted(runs_dir.glob("run_*")):
+            meta = d / "run.json"
+            if meta.exists():
+                info = json.loads(meta.read_text())
+                done[int(info["run"])] = info
+    return done
+
+
+def explore(cfg: ExploreConfig) -> dict[str, Any]:
+    """Runs ``r3l explore``; returns the summary written to ``summary.json``."""
+    from tqdm import tqdm
+
+    from r3l_torchrl.collectors import R3LCollector
+    from r3l_torchrl.envs import get_task
+
+    t0 = time.perf_counter()
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    identity_file = out / "config.json"
+    if identity_file.exists():
+        previous = json.loads(identity_file.read_text())
+        if previous != cfg.identity():
+            raise SystemExit(
+                f"{out} holds runs made with other settings ({previous}); "
+                "use another --out or remove it"
+            )
+    else:
+        _write_json(identity_file, cfg.identity())
+    task = get_task(cfg.task)
+    finished = _load_finished(out)
+    demos: dict[int, TensorDict] = {}
+    for r, info in finished.items():
+        if info["success"]:
+            demos[r] = TensorDict.load_memmap(out / "trees" / f"run_{r:03d}" / "demo").clone()
+    r = 0
+    while len(demos) < cfg.n_demos and r < cfg.max_runs:
+        if r in finished:
+            r += 1
+            continue
+        collector = R3LCollector(
+            cfg.task, frames_per_batch=1000, n_demos=1, max_runs=1, budget=cfg.budget,
+            p_g=cfg.p_g, local_policy=cfg.local_policy, steer_step=cfg.steer_step,
+            seed=cfg.seed, first_run=r,
+        )
+        bar = tqdm(total=cfg.budget, desc=f"run {r} (seed {cfg.seed + r})", unit="step",
+                   disable=not cfg.progress, leave=False, file=sys.stderr)
+        seen = 0
+        run_t0 = time.perf_counter()
+        for _ in collector:
+            bar.update(collector.timesteps - seen)
+            seen = collector.timesteps
+        bar.close()
+        summary = collector.runs[0]
+        info = {
+            "run": r, "seed": summary.seed, "success": summary.success,
+            "timesteps": summary.timesteps, "trajectory_length": summary.trajectory_length,
+            "demo_return": summary.demo_return, "nodes": len(collector.last_tree),
+            "wall_seconds": round(time.perf_counter() - run_t0, 3),
+        }
+        tree_td = collector.last_tree.as_tensordict()
+
+        def write(tmp: Path, tree_td: TensorDict = tree_td, info: dict = info,
+                  collector: R3LCollector = collector) -> None:
+            tree_td.memmap(tmp / "tree")
+            if collector.demonstrations:
+                collector.demonstrations[0].memmap(tmp / "demo")
+            (tmp / "run.json").write_text(json.dumps(info, indent=2) + "\n")
+
+        _atomic_dir(out / "trees" / f"run_{r:03d}", write)
+        finished[r] = info
+        if collector.demonstrations:
+            demos[r] = collector.demonstrations[0]
+        if cfg.progress:
+            state = "solved" if info["success"] else "not solved"
+            print(f"run {r}: {state} in {info['timesteps']} timesteps, "
+                  f"trajectory length {info['trajectory_length']}", file=sys.stderr)
+        collector.shutdown()
+        r += 1
+
+    if demos:
+        flat = torch.cat([demos[k] for k in sorted(demos)])
+        _atomic_dir(out / "demos", lambda tmp: flat.memmap(tmp, copy_existing=True))
+    first = min(finished) if finished else None
+    if first is not None:
+        tree_td = TensorDict.load_memmap(out / "trees" / f"run_{first:03d}" / "tree")
+        path = demos[first] if first in demos else None
+        node_path = (np.concatenate([path["tree", "parent"][:1].numpy(), path["tree", "node"].numpy()])
+                     if path is not None else np.empty(0, dtype=np.int64))
+        plot_tree(tree_td, task, node_path, out / "tree.png")
+    runs = [finished[k] for k in sorted(finished)]
+    summary = {
+        "task": cfg.task,
+        "config": dataclasses.asdict(cfg),
+        "runs": runs,
+        "demos_found": len(demos),
+        "demo_steps": int(sum(d.shape[0] for d in demos.values())),
+        "wall_seconds": round(time.perf_counter() - t0, 3),
+    }
+    _write_json(out / "summary.json", summary)
+    return summary

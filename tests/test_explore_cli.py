@@ -1,0 +1,67 @@
+"""``r3l explore``: what it writes, and resuming an interrupted command."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from r3l_torchrl.cli import main
+
+
+def _explore(out, *extra):
+    return main(["explore", "--task", "r3l/MountainCarSparse-v0", "--seed", "0", "--out", str(out),
+                 "--budget", "5000", "--n-demos", "2", "--no-progress", *extra])
+
+
+def test_explore_writes_demos_tree_figure_and_summary(tmp_path):
+    out = tmp_path / "run"
+    assert _explore(out) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["wall_seconds"] > 0
+    runs = summary["runs"]
+    assert [r["seed"] for r in runs] == [0, 1]
+    for r in runs:
+        assert {"seed", "success", "timesteps", "trajectory_length"} <= set(r)
+        assert r["success"] and 0 < r["trajectory_length"] <= 200 and r["timesteps"] <= 5000
+    demos = TensorDict.load_memmap(out / "demos")
+    assert demos.batch_dims == 1 and demos.shape[0] == sum(r["trajectory_length"] for r in runs)
+    ids = demos["collector", "traj_ids"]
+    assert sorted(set(ids.tolist())) == [0, 1]
+    assert demos["snapshot"].dtype == torch.float64 and demos["snapshot"].shape[1] == 4
+    assert (out / "tree.png").stat().st_size > 1000
+    tree = TensorDict.load_memmap(out / "trees" / "run_000" / "tree")
+    assert tree.shape[0] == json.loads((out / "trees" / "run_000" / "run.json").read_text())["nodes"]
+
+
+def test_an_interrupted_command_resumes_to_the_same_result(tmp_path):
+    out = tmp_path / "run"
+    assert _explore(out) == 0
+    first = json.loads((out / "summary.json").read_text())["runs"]
+    demos_first = TensorDict.load_memmap(out / "demos").clone()
+    shutil.rmtree(out / "trees" / "run_001")  # as if killed during run 1
+    shutil.rmtree(out / "demos")
+    assert _explore(out) == 0
+    again = json.loads((out / "summary.json").read_text())["runs"]
+    strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_seconds"} for r in rs]  # noqa: E731
+    assert strip(again) == strip(first)
+    assert (TensorDict.load_memmap(out / "demos") == demos_first).all()
+
+
+def test_resuming_with_other_settings_is_refused(tmp_path):
+    out = tmp_path / "run"
+    assert _explore(out) == 0
+    with pytest.raises(SystemExit, match="other settings"):
+        _explore(out, "--p-g", "0.2")
+
+
+@pytest.mark.parametrize("args", [["--p-g", "2"], ["--budget", "0"], ["--task", "r3l/Nope-v0"]])
+def test_bad_arguments_are_named(tmp_path, args, capsys):
+    with pytest.raises(SystemExit):
+        main(["explore", "--out", str(tmp_path / "x"), "--no-progress", *args])
+    err = capsys.readouterr().err
+    assert any(word in err for word in ("p-g", "budget", "unknown task"))
+    assert not (tmp_path / "x").exists()

@@ -1,0 +1,107 @@
+"""The local policy: random Fourier features and incremental Bayesian linear regression."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from r3l_torchrl._threads import single_blas_thread
+from r3l_torchrl.modules import BLRLocalPolicy, RandomFourierFeatures, RandomLocalPolicy, blr_posterior
+
+
+def _feed(pi, n, seed=0, dim=3):
+    rng = np.random.default_rng(seed)
+    phis, ys = [], []
+    for _ in range(n):
+        s, d, a = rng.uniform(-1, 1, dim), rng.normal(0, 0.1, dim), rng.uniform(-1, 1, pi.low.shape[0])
+        pi.update(s, d, a)
+        phis.append(pi.features(np.concatenate([s, d])))
+        ys.append(a)
+    return np.array(phis), np.array(ys)
+
+
+def test_rff_approximate_the_squared_exponential_kernel():
+    f = RandomFourierFeatures(4, n_features=4000, lengthscale=0.3, seed=0)
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-0.3, 0.3, (50, 4))
+    y = x + rng.normal(0, 0.2, (50, 4))
+    approx = np.sum(f(x) * f(y), axis=1)
+    exact = np.exp(-np.sum((x - y) ** 2, axis=1) / (2 * 0.3**2))
+    assert np.max(np.abs(approx - exact)) < 0.08
+    np.testing.assert_allclose(np.sum(f(x) * f(x), axis=1), 1.0, atol=1e-12)  # k(x, x) = 1
+
+
+def test_rff_are_seeded_and_take_any_input_size():
+    a = RandomFourierFeatures(156, seed=3)  # HandReach: 78 state dimensions, doubled
+    b = RandomFourierFeatures(156, seed=3)
+    c = RandomFourierFeatures(156, seed=4)
+    x = np.random.default_rng(0).normal(size=156)
+    assert a(x).shape == (300,)
+    np.testing.assert_array_equal(a(x), b(x))
+    assert not np.allclose(a(x), c(x))
+
+
+def test_incremental_posterior_equals_closed_form():
+    pi = BLRLocalPolicy(3, -np.ones(2), np.ones(2), refresh_every=0, seed=1)
+    phi, y = _feed(pi, 700)
+    mean, cov = blr_posterior(phi, y, 0.1, 1.0)
+    np.testing.assert_allclose(pi.mu, mean, atol=1e-10, rtol=0)
+    np.testing.assert_allclose(pi.covariance(), cov, atol=1e-10, rtol=0)
+    pi.refresh()  # the exact recomputation agrees with the rank-1 path
+    np.testing.assert_allclose(pi.mu, mean, atol=1e-10, rtol=0)
+    np.testing.assert_allclose(pi.covariance(), cov, atol=1e-10, rtol=0)
+
+
+def test_incremental_posterior_is_stable_over_100k_updates():
+    pi = BLRLocalPolicy(2, -np.ones(1), np.ones(1), seed=0)  # default refresh schedule
+    rng = np.random.default_rng(0)
+    s = rng.uniform(-1, 1, (100_000, 2))
+    d = rng.normal(0, 0.05, (100_000, 2))
+    a = np.tanh(3 * d[:, 1:2] / 0.05) + rng.normal(0, 0.1, (100_000, 1))
+    with single_blas_thread():
+        for i in range(100_000):
+            pi.update(s[i], d[i], a[i])
+    phi = pi.features(np.concatenate([s, d], axis=1))
+    mean, cov = blr_posterior(phi, a, 0.1, 1.0)
+    assert np.max(np.abs(pi.mu - mean)) < 1e-6 * max(1.0, np.max(np.abs(mean)))
+    assert np.max(np.abs(pi.covariance() - cov)) < 1e-8
+    assert np.linalg.eigvalsh(pi.covariance()).min() > 0
+    # And it learned the map: pushing toward positive velocity gives a positive action.
+    assert pi.mean(np.zeros(2), np.array([0.0, 0.05]))[0] > 0.5
+
+
+def test_actions_are_clipped_and_mixed_with_random_ones():
+    pi = BLRLocalPolicy(1, np.array([-0.5]), np.array([0.5]), action_mode="mean", seed=0)
+    for _ in range(300):
+        pi.update(np.zeros(1), np.array([0.1]), np.array([5.0]))  # a target far outside
+    rng = np.random.default_rng(0)
+    assert pi.act(np.zeros(1), np.array([0.1]), rng)[0] == 0.5
+    mixed = BLRLocalPolicy(1, np.array([-0.5]), np.array([0.5]), random_prob=0.2, seed=0)
+    mixed.load_state_dict(pi.state_dict())
+    acts = np.array([mixed.act(np.zeros(1), np.array([0.1]), rng)[0] for _ in range(2000)])
+    share_random = np.mean(acts != 0.5)
+    assert 0.15 < share_random < 0.25  # 0.2 of the actions are uniform random
+    assert np.all(np.abs(acts) <= 0.5)
+
+
+def test_random_policy_stays_in_bounds():
+    pi = RandomLocalPolicy(np.array([-2.0, 0.0]), np.array([2.0, 1.0]))
+    rng = np.random.default_rng(0)
+    acts = np.array([pi.act(None, None, rng) for _ in range(1000)])
+    assert np.all(acts >= [-2, 0]) and np.all(acts <= [2, 1])
+    assert acts[:, 0].std() > 1.0
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"prior_precision": 0.0}, "precisions"),
+        ({"action_mode": "greedy"}, "action_mode"),
+        ({"random_prob": 1.5}, "random_prob"),
+        ({"n_features": 301}, "even"),
+        ({"lengthscale": -1.0}, "lengthscale"),
+    ],
+)
+def test_bad_local_policy_settings(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        BLRLocalPolicy(2, -np.ones(1), np.ones(1), **kwargs)

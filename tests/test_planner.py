@@ -1,0 +1,174 @@
+"""The planner: nearest neighbours, statistical success, tree invariants, bad input."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from r3l_torchrl.envs import get_task
+from r3l_torchrl.modules import BLRLocalPolicy, RandomLocalPolicy
+from r3l_torchrl.planning import (
+    BruteForceIndex,
+    GoalBiasedSampler,
+    KDTreeIndex,
+    MinReturn,
+    PlannerStatus,
+    R3LPlanner,
+)
+
+
+def test_kdtree_index_agrees_with_brute_force_across_rebuilds():
+    rng = np.random.default_rng(0)
+    kd, bf = KDTreeIndex(4, min_buffer=16, buffer_factor=1.0), BruteForceIndex(4)
+    for i in range(3000):
+        p = rng.uniform(-1, 1, 4)
+        kd.add(p, 10 * i)
+        bf.add(p, 10 * i)
+        if i % 7 == 0:
+            q = rng.uniform(-1.2, 1.2, 4)
+            assert kd.nearest(q) == bf.nearest(q)
+    state = kd.state_dict()
+    again = KDTreeIndex(4, min_buffer=16, buffer_factor=1.0)
+    again.load_state_dict(state)
+    for q in rng.uniform(-1, 1, (50, 4)):
+        assert again.nearest(q) == kd.nearest(q)
+    with pytest.raises(LookupError):
+        KDTreeIndex(2).nearest(np.zeros(2))
+
+
+def _planner(task_id, policy="blr", seed=0, p_g=0.05, **kw):
+    task = get_task(task_id)
+    env = gym.make(task_id).unwrapped
+    space = env.action_space
+    pi = (BLRLocalPolicy(task.state_dim, space.low, space.high, seed=seed) if policy == "blr"
+          else RandomLocalPolicy(space.low, space.high))
+    return R3LPlanner(env, task, pi, GoalBiasedSampler(task, p_g), **kw)
+
+
+@pytest.mark.parametrize("task_id", ["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0"])
+def test_goal_found_in_19_of_20_seeded_runs_within_5k_timesteps(task_id):
+    solved = 0
+    for seed in range(20):
+        p = _planner(task_id, seed=seed)
+        p.start(seed=seed)
+        solved += p.solve(5000).solved
+    assert solved >= 19
+
+
+def test_tree_invariants_and_solution_path():
+    p = _planner("r3l/MountainCarSparse-v0", seed=3)
+    p.start(seed=3)
+    res = p.solve(5000)
+    assert res.solved and res.status is PlannerStatus.EXACT_SOLUTION
+    tree, n = res.tree, len(res.tree)
+    assert n <= res.timesteps + 1  # one node per kept timestep, plus the root
+    par = tree.parent[1:n]
+    assert np.all(par < np.arange(1, n))
+    np.testing.assert_array_equal(tree.depth[1:n], tree.depth[par] + 1)
+    np.testing.assert_allclose(tree.ret[1:n], tree.ret[par] + tree.reward[1:n])
+    # No node was expanded from an episode end (terminated or at the horizon).
+    ended = tree.terminated[:n] | tree.truncated[:n]
+    assert not ended[par].any()
+    assert tree.depth[:n].max() <= get_task("r3l/MountainCarSparse-v0").horizon
+    path = res.path
+    assert path[0] == 0 and path[-1] == res.leaf and tree.is_goal[res.leaf]
+    assert res.trajectory_length == tree.depth[res.leaf]
+    assert not tree.is_goal[path[:-1]].any()
+
+
+def test_horizon_nodes_are_not_expanded():
+    # Unbiased random search on Pendulum reaches the 100-step horizon on many branches.
+    p = _planner("r3l/PendulumSparse-v0", policy="random", p_g=0.0, seed=1)
+    p.start(seed=1)
+    p.run(3000, budget=3000)
+    tree, n = p.tree, len(p.tree)
+    assert tree.truncated[:n].any()
+    assert not tree.truncated[tree.parent[1:n]].any()
+    assert tree.depth[:n].max() <= 100
+
+
+def test_budget_is_respected_and_reported():
+    p = _planner("r3l/AcrobotSparse-v0", seed=0)
+    p.start(seed=0)
+    res = p.solve(300)
+    assert not res.solved and res.status is PlannerStatus.TIMEOUT and res.timesteps == 300
+    assert res.leaf == -1 and len(res.path) == 0
+
+
+def test_min_return_criterion_without_a_goal_set():
+    # Theorem 2: success is a whole episode with return >= R_hat; MountainCar episodes
+    # end at the goal, so a return of at least -150 means reaching it within 150 steps.
+    p = _planner("r3l/MountainCarSparse-v0", seed=0, p_g=0.0, success=MinReturn(-150.0))
+    p.start(seed=0)
+    res = p.solve(10_000)
+    assert res.solved
+    leaf = res.leaf
+    assert res.tree.ret[leaf] >= -150 and (res.tree.terminated[leaf] or res.tree.truncated[leaf])
+
+
+def test_state_dict_resume_continues_exactly():
+    a = _planner("r3l/PendulumSparse-v0", seed=5)
+    a.start(seed=5)
+    a.run(400)
+    state = a.state_dict()
+    b = _planner("r3l/PendulumSparse-v0", seed=5)
+    b.load_state_dict(state)
+    a.run(300)
+    b.run(300)
+    n = len(a.tree)
+    assert len(b.tree) == n
+    np.testing.assert_array_equal(a.tree.observation[:n], b.tree.observation[:n])
+    np.testing.assert_array_equal(a.tree.parent[:n], b.tree.parent[:n])
+
+
+# ----------------------------------------------------------- bad input, before any step
+class _CountingEnv(gym.Wrapper):
+    def __init__(self, env):
+        super().__init__(env)
+        self.steps = 0
+
+    def step(self, action):
+        self.steps += 1
+        return self.env.step(action)
+
+
+def test_p_g_outside_unit_interval():
+    with pytest.raises(ValueError, match=r"p_g .* \[0, 1\], got 1.5"):
+        GoalBiasedSampler(get_task("r3l/PendulumSparse-v0"), 1.5)
+
+
+def test_non_positive_budget():
+    p = _planner("r3l/PendulumSparse-v0")
+    p.start(seed=0)
+    with pytest.raises(ValueError, match="budget must be a positive"):
+        p.solve(0)
+
+
+def test_env_without_snapshots():
+    task = get_task("r3l/PendulumSparse-v0")
+    with pytest.raises(TypeError, match="missing snapshot_size, save_snapshot, restore_snapshot"):
+        R3LPlanner(gym.make("Pendulum-v1"), task, RandomLocalPolicy([-2.0], [2.0]),
+                   GoalBiasedSampler(task))
+
+
+def test_goal_sampler_that_does_not_match_the_state():
+    import dataclasses
+
+    task = get_task("r3l/PendulumSparse-v0")
+    bad = dataclasses.replace(task, goal_values=lambda state, rng: np.array([0.0, 1.0]))
+    env = gym.make("r3l/PendulumSparse-v0").unwrapped
+    sampler = GoalBiasedSampler(bad)
+    with pytest.raises(ValueError, match=r"goal sampler returned values of shape \(2,\) for 1 goal"):
+        sampler.set_root(np.zeros(2))
+    p = R3LPlanner(env, bad, RandomLocalPolicy([-2.0], [2.0]), sampler)
+    steps_before = env.elapsed_steps
+    with pytest.raises(ValueError, match="goal sampler"):
+        p.start(seed=0)
+    assert env.elapsed_steps == steps_before == 0
+
+
+def test_task_that_does_not_match_the_env():
+    with pytest.raises(ValueError, match="task's state has 2 dimensions"):
+        R3LPlanner(gym.make("r3l/AcrobotSparse-v0").unwrapped, get_task("r3l/PendulumSparse-v0"),
+                   RandomLocalPolicy([-1.0], [1.0]), GoalBiasedSampler(get_task("r3l/PendulumSparse-v0")))

@@ -35,6 +35,8 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP
+
 __all__ = ["ExploreConfig", "explore", "plot_tree"]
 
 
@@ -51,7 +53,7 @@ class ExploreConfig:
     p_g: float = field(default=0.05, metadata={"help": "goal sampling probability"})
     local_policy: str = field(default="blr", metadata={
         "help": "local policy pi_l", "choices": ["blr", "random"]})
-    steer_step: float | None = field(default=0.1, metadata={
+    steer_step: float | None = field(default=DEFAULT_STEER_STEP, metadata={
         "help": "steering step toward s_rand in normalised space ('none': to s_rand)"})
     n_demos: int = field(default=1, metadata={"help": "demonstrations wanted"})
     max_runs: int | None = field(default=None, metadata={"help": "most runs (default 2 * n-demos)"})

@@ -14,9 +14,9 @@ TorchRL's per-step machinery; TensorDicts are built per batch, from the tree's a
 from __future__ import annotations
 
 from collections import OrderedDict
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
@@ -25,14 +25,12 @@ from torchrl.collectors import BaseCollector
 
 from r3l_torchrl.envs.snapshot import missing_snapshot_methods
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
-from r3l_torchrl.modules.local_policy import BLRLocalPolicy, LocalPolicy, RandomLocalPolicy
-from r3l_torchrl.planning.rrt import PlannerStatus, R3LPlanner
+from r3l_torchrl.planning.factory import LocalPolicyArg, make_local_policy
+from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP, PlannerStatus, R3LPlanner
 from r3l_torchrl.planning.samplers import GoalBiasedSampler, SuccessCriterion
 from r3l_torchrl.planning.tree import SearchTree
 
 __all__ = ["R3LCollector", "RunSummary"]
-
-LocalPolicyArg = Literal["blr", "random"] | LocalPolicy | Callable[..., LocalPolicy]
 
 
 @dataclass
@@ -166,7 +164,7 @@ class R3LCollector(BaseCollector):
         p_g: float = 0.05,
         local_policy: LocalPolicyArg = "blr",
         local_policy_kwargs: dict[str, Any] | None = None,
-        steer_step: float | None = 0.1,
+        steer_step: float | None = DEFAULT_STEER_STEP,
         success: SuccessCriterion | None = None,
         task: TaskSpec | str | None = None,
         seed: int = 0,
@@ -233,22 +231,12 @@ class R3LCollector(BaseCollector):
         self.timesteps = 0  # environment steps over all runs
         self._planner = None
 
-    def _make_local_policy(self, run_seed: int) -> LocalPolicy:
-        space = self.env.action_space
-        arg = self.local_policy_arg
-        if arg == "blr":
-            return BLRLocalPolicy(self.task.state_dim, space.low, space.high, seed=run_seed,
-                                  **self.local_policy_kwargs)
-        if arg == "random":
-            return RandomLocalPolicy(space.low, space.high)
-        if isinstance(arg, LocalPolicy):
-            return arg
-        return arg(self.task.state_dim, space.low, space.high, run_seed)
-
     def _new_planner(self) -> R3LPlanner:
         run_seed = self.seed + self._run
-        return R3LPlanner(self.env, self.task, self._make_local_policy(run_seed), self._sampler,
-                          success=self._success, steer_step=self.steer_step)
+        pi = make_local_policy(self.local_policy_arg, self.task, self.env.action_space, run_seed,
+                               **self.local_policy_kwargs)
+        return R3LPlanner(self.env, self.task, pi, self._sampler, success=self._success,
+                          steer_step=self.steer_step)
 
     def _start_next_run(self) -> bool:
         if (self._run + 1 >= self.first_run + self.max_runs

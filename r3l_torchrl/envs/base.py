@@ -71,13 +71,13 @@ class SparseTaskEnv(gym.Env):
         self, action: np.ndarray
     ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         space = self.action_space
-        action = np.clip(np.asarray(action, dtype=np.float64).reshape(space.shape),
-                         space.low, space.high)
+        action = np.asarray(action, dtype=np.float64).reshape(space.shape).clip(space.low, space.high)
         self._physics_step(action)
         self._elapsed_steps += 1
         obs = self._observe()
-        in_goal = bool(self.task.is_goal(obs.astype(np.float64)))
-        reward = float(self.task.reward(obs.astype(np.float64), np.asarray(in_goal)))
+        state = obs.astype(np.float64)
+        in_goal = bool(self.task.is_goal(state))
+        reward = float(self.task.reward(state, in_goal))
         terminated = in_goal and self.task.terminate_at_goal
         truncated = (not terminated) and self._elapsed_steps >= self.task.horizon
         return obs, reward, terminated, truncated, {"is_goal": in_goal}

@@ -126,8 +126,11 @@ def reacher_inverse_kinematics(target: np.ndarray, elbow: float = 1.0) -> np.nda
 
 
 def _reacher_goal(states: np.ndarray) -> np.ndarray:
-    tip = reacher_fingertip(states[..., 0], states[..., 1])
-    return np.linalg.norm(tip - states[..., 2:4], axis=-1) < 0.01
+    l1, l2 = REACHER_LINKS
+    th0, th01 = states[..., 0], states[..., 0] + states[..., 1]
+    dx = l1 * np.cos(th0) + l2 * np.cos(th01) - states[..., 2]
+    dy = l1 * np.sin(th0) + l2 * np.sin(th01) - states[..., 3]
+    return dx * dx + dy * dy < 0.01**2
 
 
 def _reacher_goal_values(state: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -144,6 +147,7 @@ register_task(
         state_low=np.array([-PI, -PI, -0.2, -0.2, -40.0, -40.0]),
         state_high=np.array([PI, PI, 0.2, 0.2, 40.0, 40.0]),
         goal_dims=(0, 1),
+        static_dims=(2, 3),
         goal_values=_reacher_goal_values,
         is_goal=_reacher_goal,
         terminate_at_goal=True,
@@ -217,6 +221,7 @@ register_task(
              _FETCH_CENTRE + 0.15]
         ),
         goal_dims=(0, 1, 2),
+        static_dims=(3, 4, 8, 9, 10, 11, 12),  # blocked fingers, and the goal
         goal_values=_fetch_goal_values,
         is_goal=_fetch_goal,
         terminate_at_goal=True,
@@ -308,6 +313,7 @@ register_task(
             [_HAND_QPOS_HIGH, [_HAND_VEL] * 24, np.tile(_HAND_TIP_HIGH, 10)]
         ),
         goal_dims=tuple(range(48, 63)),
+        static_dims=tuple(range(63, 78)),
         goal_values=_hand_goal_values,
         is_goal=_hand_goal,
         terminate_at_goal=True,

@@ -42,6 +42,9 @@ class TaskSpec:
         is_goal: ``states [..., d] -> bool [...]``, the goal set.
         terminate_at_goal: whether reaching the goal ends the episode.
         reward: ``(states [..., d], in_goal [...]) -> reward [...]``.
+        static_dims: dimensions that stay constant within an episode (a target or goal
+            that is part of the state); samplers copy them from the tree's root
+            instead of drawing them, since no action can move them.
         goal_text: the goal set in words, for the task table.
         reward_text: the reward in words, for the task table.
     """
@@ -56,6 +59,7 @@ class TaskSpec:
     is_goal: GoalPredicate
     terminate_at_goal: bool
     reward: RewardFn
+    static_dims: tuple[int, ...] = ()
     goal_text: str = ""
     reward_text: str = ""
     extra: dict = field(default_factory=dict)
@@ -73,8 +77,14 @@ class TaskSpec:
             raise ValueError(f"{self.id}: state_high must exceed state_low; not so for {bad}")
         if any(not 0 <= i < d for i in self.goal_dims):
             raise ValueError(f"{self.id}: goal_dims {self.goal_dims} outside 0..{d - 1}")
+        if any(not 0 <= i < d for i in self.static_dims):
+            raise ValueError(f"{self.id}: static_dims {self.static_dims} outside 0..{d - 1}")
+        if set(self.static_dims) & set(self.goal_dims):
+            raise ValueError(f"{self.id}: a dimension cannot be both a goal and a static dimension")
         object.__setattr__(self, "state_low", low)
         object.__setattr__(self, "state_high", high)
+        object.__setattr__(self, "_scale", 2.0 / (high - low))
+        object.__setattr__(self, "_offset", -1.0 - 2.0 * low / (high - low))
 
     @property
     def state_dim(self) -> int:
@@ -82,7 +92,7 @@ class TaskSpec:
 
     def normalize(self, states: np.ndarray) -> np.ndarray:
         """Maps states to the planner's ``[-1, 1]`` space (linear in the bounds)."""
-        return 2.0 * (states - self.state_low) / (self.state_high - self.state_low) - 1.0
+        return states * self._scale + self._offset
 
     def denormalize(self, states: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`normalize`."""

@@ -185,7 +185,7 @@ class BLRLocalPolicy(LocalPolicy):
         """Forgets every transition (back to the prior)."""
         d, k = self.n_features, self.low.shape[0]
         self.cov = np.asfortranarray(np.eye(d) / self.alpha)  # only the upper triangle is kept current
-        self.mu = np.zeros((d, k))
+        self.mu = np.zeros((d, k), order="F")
         self._precision = self.alpha * np.eye(d)
         self._b = np.zeros((d, k))
         self._pending_phi = np.empty((_BLOCK, d))
@@ -216,7 +216,7 @@ class BLRLocalPolicy(LocalPolicy):
         y = np.asarray(action, dtype=np.float64).reshape(-1)
         g = blas.dsymv(1.0, self.cov, phi, lower=0)  # S phi
         denom = 1.0 / self.beta + phi @ g
-        self.mu += np.outer(g, (y - phi @ self.mu) / denom)
+        self.mu = blas.dger(1.0, g, (y - phi @ self.mu) / denom, a=self.mu, overwrite_a=1)
         self.cov = blas.dsyr(-1.0 / denom, g, a=self.cov, lower=0, overwrite_a=1)
         self._pending_phi[self._n_pending] = phi
         self._pending_y[self._n_pending] = y
@@ -239,7 +239,7 @@ class BLRLocalPolicy(LocalPolicy):
         """Recomputes the posterior exactly from the accumulated sufficient statistics."""
         self._fold_pending()
         factor = cho_factor(self._precision, lower=False)
-        self.mu = cho_solve(factor, self._b)
+        self.mu = np.asfortranarray(cho_solve(factor, self._b))
         self.cov = np.asfortranarray(cho_solve(factor, np.eye(self.n_features)))
 
     def covariance(self) -> np.ndarray:
@@ -266,7 +266,7 @@ class BLRLocalPolicy(LocalPolicy):
             )
         self.features.W = np.array(state["W"])
         self.cov = np.asfortranarray(state["cov"])
-        self.mu = np.array(state["mu"])
+        self.mu = np.asfortranarray(state["mu"])
         self._precision = np.array(state["precision"])
         self._b = np.array(state["b"])
         n = len(state["pending_phi"])

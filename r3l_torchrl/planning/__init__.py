@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from r3l_torchrl.planning.factory import make_local_policy, make_planner
 from r3l_torchrl.planning.nearest import BruteForceIndex, KDTreeIndex, NearestNeighbors
 from r3l_torchrl.planning.rrt import PlannerResult, PlannerStatus, R3LPlanner
 from r3l_torchrl.planning.samplers import (
@@ -28,4 +29,6 @@ __all__ = [
     "StateSampler",
     "SuccessCriterion",
     "UniformSampler",
+    "make_local_policy",
+    "make_planner",
 ]

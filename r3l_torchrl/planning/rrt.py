@@ -11,8 +11,15 @@ One iteration:
 1. ``s_rand`` from the state sampler (normalised space; goal-biased with ``p_g``);
 2. ``s_near``: the nearest expandable node;
 3. the local policy's action to move ``s_near`` by ``steer_step`` toward ``s_rand``
-   (the authors' fixed step of 0.1 in normalised space; ``steer_step=None`` steers to
-   ``s_rand`` itself);
+   in normalised space (``steer_step=None`` steers to ``s_rand`` itself). The authors
+   used a fixed step of 0.1; we default to 0.3. Screened with the learned pi_l and
+   goal bias 0.05 (mean timesteps; MountainCar and Pendulum 10 seeds, Acrobot and
+   Cartpole 5, Reacher 20): a step of 0.1 gives 820, 990, 19755, 3158, 1309 on
+   MountainCar, Pendulum, Acrobot, Cartpole, Reacher; 0.3 gives 789, 789, 7483, 3154,
+   1353; steering to ``s_rand`` gives 1150, 869, 7322, 5299, 912; 0.5 gives 1047, 916,
+   5961, 3823 (and 889 on Reacher, 10 seeds). Only 0.3 is at or below the paper's
+   learned-pi_l means (896, 1109, 15422, 17503, 1446) on all five;
+   ``benchmarks/table1.py`` reruns the 20-seed table;
 4. restore ``s_near``'s snapshot (skipped when the simulator already stands there)
    and take one real env step: one timestep, whatever comes of it;
 5. a transition that does not move the state (``|ds| < min_move``) is discarded; any
@@ -40,7 +47,10 @@ from r3l_torchrl.planning.nearest import KDTreeIndex, NearestNeighbors
 from r3l_torchrl.planning.samplers import GoalReached, StateSampler, SuccessCriterion
 from r3l_torchrl.planning.tree import SearchTree
 
-__all__ = ["PlannerResult", "PlannerStatus", "R3LPlanner"]
+__all__ = ["DEFAULT_STEER_STEP", "PlannerResult", "PlannerStatus", "R3LPlanner"]
+
+#: Length of the steering step toward ``s_rand`` in normalised space (see above).
+DEFAULT_STEER_STEP = 0.3
 
 
 class PlannerStatus(enum.Enum):
@@ -110,7 +120,7 @@ class R3LPlanner:
         *,
         success: SuccessCriterion | None = None,
         nn_factory: Callable[[int], NearestNeighbors] = KDTreeIndex,
-        steer_step: float | None = 0.1,
+        steer_step: float | None = DEFAULT_STEER_STEP,
         min_move: float = 1e-10,
     ) -> None:
         inner = getattr(env, "unwrapped", env)
@@ -225,9 +235,12 @@ class R3LPlanner:
             dist = float(np.sqrt(diff @ diff))
             if dist > 0:
                 diff = diff * (self.steer_step / dist)
-        action = self.local_policy.act(s_near, diff, rng)
-        action = np.clip(np.asarray(action, dtype=np.float32).reshape(self._action_shape),
-                         self._action_low, self._action_high)
+        action = np.asarray(self.local_policy.act(s_near, diff, rng), dtype=np.float32)
+        if not np.isfinite(action).all():
+            raise FloatingPointError(
+                f"{type(self.local_policy).__name__}.act returned a non-finite action {action}"
+            )
+        action = action.reshape(self._action_shape).clip(self._action_low, self._action_high)
         env = self.env
         if self._env_at != near:
             env.restore_snapshot(tree.snapshot[near])
@@ -238,9 +251,9 @@ class R3LPlanner:
         if float(moved @ moved) < self.min_move**2:
             self._env_at = -1  # the step counter moved on: the env is at no node
             return
-        self.local_policy.update(s_near, moved, action.astype(np.float64).reshape(-1))
-        is_goal = bool(info["is_goal"]) if "is_goal" in info else bool(
-            task.is_goal(obs.astype(np.float64)))
+        self.local_policy.update(s_near, moved, action.reshape(-1).astype(np.float64))
+        is_goal = info.get("is_goal")
+        is_goal = bool(task.is_goal(obs.astype(np.float64)) if is_goal is None else is_goal)
         node = tree.add(near, obs, env.save_snapshot(), action.reshape(-1), reward,
                         is_goal, terminated, truncated)
         if node >= self._norm.shape[0]:

@@ -45,7 +45,9 @@ class GoalBiasedSampler(StateSampler):
 
     The task's ``goal_values(root_state, rng)`` gives values for ``goal_dims``, which
     are normalised and written over those dimensions of a uniform sample (the
-    authors' scheme: the other dimensions stay random).
+    authors' scheme: the other dimensions stay random). The task's ``static_dims``
+    (constant within an episode, like Reacher's target) are always the root's: no
+    action moves them, so sampling them would only bend the steering direction.
 
     Raises:
         ValueError: ``p_g`` outside ``[0, 1]``; and at :meth:`set_root`, a goal sampler
@@ -57,7 +59,9 @@ class GoalBiasedSampler(StateSampler):
             raise ValueError(f"p_g (goal sampling probability) must be in [0, 1], got {p_g}")
         self.task, self.p_g, self.dim = task, float(p_g), task.state_dim
         self._dims = np.asarray(task.goal_dims, dtype=np.int64)
+        self._static = np.asarray(task.static_dims, dtype=np.int64)
         self._root: np.ndarray | None = None
+        self._root_norm: np.ndarray | None = None
 
     def set_root(self, root_state: np.ndarray) -> None:
         root = np.asarray(root_state, dtype=np.float64)
@@ -72,6 +76,7 @@ class GoalBiasedSampler(StateSampler):
                 f"for {len(self._dims)} goal dimensions {tuple(self._dims)}"
             )
         self._root = root
+        self._root_norm = self.task.normalize(root)
 
     def sample(self, rng: np.random.Generator) -> np.ndarray:
         s = rng.uniform(-1.0, 1.0, self.dim)
@@ -81,6 +86,8 @@ class GoalBiasedSampler(StateSampler):
             full = self.task.state_low.copy()
             full[self._dims] = self.task.goal_values(self._root, rng)
             s[self._dims] = self.task.normalize(full)[self._dims]
+        if self._static.size:
+            s[self._static] = self._root_norm[self._static]
         return s
 
 

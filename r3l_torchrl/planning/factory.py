@@ -1,0 +1,54 @@
+"""``make_planner``: a planner for a snapshot env with the paper's default parts."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Literal
+
+from r3l_torchrl.envs.tasks import TaskSpec
+from r3l_torchrl.modules.local_policy import BLRLocalPolicy, LocalPolicy, RandomLocalPolicy
+from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP, R3LPlanner
+from r3l_torchrl.planning.samplers import GoalBiasedSampler, SuccessCriterion
+
+__all__ = ["LocalPolicyArg", "make_local_policy", "make_planner"]
+
+LocalPolicyArg = Literal["blr", "random"] | LocalPolicy | Callable[..., LocalPolicy]
+
+
+def make_local_policy(arg: LocalPolicyArg, task: TaskSpec, action_space: Any, seed: int,
+                      **kwargs: Any) -> LocalPolicy:
+    """``"blr"`` (the paper's, seeded features), ``"random"``, an instance, or a factory
+    ``(state_dim, action_low, action_high, seed) -> LocalPolicy``."""
+    if arg == "blr":
+        return BLRLocalPolicy(task.state_dim, action_space.low, action_space.high, seed=seed, **kwargs)
+    if arg == "random":
+        return RandomLocalPolicy(action_space.low, action_space.high)
+    if isinstance(arg, LocalPolicy):
+        return arg
+    if callable(arg):
+        return arg(task.state_dim, action_space.low, action_space.high, seed)
+    raise ValueError(
+        f"local_policy must be 'blr', 'random', a LocalPolicy or a factory, got {arg!r}"
+    )
+
+
+def make_planner(env: Any, task: TaskSpec, *, p_g: float = 0.05,
+                 local_policy: LocalPolicyArg = "blr", seed: int = 0,
+                 steer_step: float | None = DEFAULT_STEER_STEP, success: SuccessCriterion | None = None,
+                 local_policy_kwargs: dict[str, Any] | None = None) -> R3LPlanner:
+    """An :class:`R3LPlanner` with a goal-biased sampler and a local policy for ``seed``.
+
+    Examples:
+        >>> import gymnasium as gym
+        >>> import r3l_torchrl
+        >>> from r3l_torchrl.envs import get_task
+        >>> env = gym.make("r3l/MountainCarSparse-v0").unwrapped
+        >>> planner = make_planner(env, get_task("r3l/MountainCarSparse-v0"), seed=0)
+        >>> _ = planner.start(seed=0)
+        >>> planner.solve(5000).solved
+        True
+    """
+    inner = getattr(env, "unwrapped", env)
+    pi = make_local_policy(local_policy, task, inner.action_space, seed, **(local_policy_kwargs or {}))
+    return R3LPlanner(inner, task, pi, GoalBiasedSampler(task, p_g), success=success,
+                      steer_step=steer_step)

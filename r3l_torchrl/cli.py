@@ -1,5 +1,6 @@
 """The ``r3l`` command line.
 
+    r3l train [--task T --algo trpo ...]       explore -> pretrain -> refine (R3L-TRPO)
     r3l explore --task T --seed S --out DIR   R3L exploration runs, demonstrations
     r3l tasks                                  the task table (Markdown)
     r3l demo [--task T]                        a task and its exact snapshots
@@ -89,6 +90,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                              description=__import__("r3l_torchrl.explore").explore.__doc__,
                              formatter_class=argparse.RawDescriptionHelpFormatter)
     add_dataclass_arguments(explore, ExploreConfig)
+    from r3l_torchrl.train import TrainConfig
+
+    train_p = sub.add_parser("train", help="the R3L pipeline: explore, pretrain, refine",
+                             description=__import__("r3l_torchrl.train").train.__doc__,
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_dataclass_arguments(train_p, TrainConfig)
+    train_p.add_argument("--resume", default=None, metavar="DIR",
+                         help="continue the run in DIR (its config.json and checkpoint)")
     sub.add_parser("tasks", help="print the task table (Markdown)")
     demo = sub.add_parser("demo", help="show a task and its exact snapshots")
     demo.add_argument("--task", default="r3l/MountainCarSparse-v0", help="task id")
@@ -107,6 +116,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{solved}/{len(summary['runs'])} runs solved; {summary['demos_found']} "
               f"demonstrations in {cfg.out}/demos; {summary['wall_seconds']} s")
         return 0 if summary["demos_found"] else 1
+    if args.command == "train":
+        import json as _json
+        from pathlib import Path
+
+        from r3l_torchrl.train import train as run_train
+
+        try:
+            if args.resume:
+                saved = _json.loads((Path(args.resume) / "config.json").read_text())
+                cfg = TrainConfig(**saved)
+            else:
+                cfg = config_from_args(TrainConfig, args)
+        except (ValueError, FileNotFoundError) as err:
+            parser.error(str(err))
+        summary = run_train(cfg, resume=bool(args.resume))
+        print(f"{summary['algo']} on {summary['task']}: success {summary['final_eval_success_rate']:.0%}, "
+              f"return {summary['final_eval_return']:.1f}, {summary['total_timesteps']} timesteps")
+        return 0
     if args.command == "tasks":
         print(task_table())
         return 0

@@ -311,7 +311,8 @@ class _ClassicControlEnv(SparseTaskEnv):
     def dynamics(state: Any, action: Any) -> Any:
         raise NotImplementedError
 
-    def start_state(self, rng: np.random.Generator) -> np.ndarray:
+    @staticmethod
+    def start_state(rng: np.random.Generator) -> np.ndarray:
         raise NotImplementedError
 
     def _physics_reset(self, rng: np.random.Generator) -> None:
@@ -352,7 +353,8 @@ class MountainCarSparseEnv(_ClassicControlEnv):
             np.array([0.6, 0.07], dtype=np.float32), dtype=np.float32,
         )
 
-    def start_state(self, rng: np.random.Generator) -> np.ndarray:
+    @staticmethod
+    def start_state(rng: np.random.Generator) -> np.ndarray:
         return np.array([rng.uniform(-0.6, -0.4), 0.0])
 
 
@@ -369,7 +371,8 @@ class PendulumSparseEnv(_ClassicControlEnv):
     obs_bound = np.array([PI, 8.0])
     dynamics = staticmethod(pendulum_step)
 
-    def start_state(self, rng: np.random.Generator) -> np.ndarray:
+    @staticmethod
+    def start_state(rng: np.random.Generator) -> np.ndarray:
         return np.array([wrap_angle(rng.uniform(PI - 1.0, PI + 1.0)), rng.uniform(-1.0, 1.0)])
 
 
@@ -380,7 +383,8 @@ class AcrobotSparseEnv(_ClassicControlEnv):
     obs_bound = np.array([PI, PI, _ACRO_MAX_VEL_1, _ACRO_MAX_VEL_2])
     dynamics = staticmethod(acrobot_step)
 
-    def start_state(self, rng: np.random.Generator) -> np.ndarray:
+    @staticmethod
+    def start_state(rng: np.random.Generator) -> np.ndarray:
         return rng.uniform(-0.1, 0.1, size=4)
 
 
@@ -395,7 +399,8 @@ class CartpoleSwingupSparseEnv(_ClassicControlEnv):
     obs_bound = np.array([CARTPOLE_RAIL, PI, np.inf, np.inf])
     dynamics = staticmethod(cartpole_swingup_step)
 
-    def start_state(self, rng: np.random.Generator) -> np.ndarray:
+    @staticmethod
+    def start_state(rng: np.random.Generator) -> np.ndarray:
         return np.array(
             [
                 rng.uniform(-1.0, 1.0),

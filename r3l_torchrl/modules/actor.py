@@ -1,0 +1,100 @@
+"""The RL policy: a Gaussian MLP actor whose observation normalisation is part of it.
+
+The first layer maps observations from the task's bounds to ``[-1, 1]``
+(:class:`ObservationNormalizer`), so pretraining on demonstrations (stored in the env's
+own observation space) and RL see the same inputs (the authors fed demonstrations in
+one scale and RL in another). The standard deviation is a state-independent learned
+parameter, initialised to 0.3 (garage's and the paper's Gaussian action noise).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import InteractionType, TensorDictModule
+from torch import nn
+from torchrl.modules import IndependentNormal, ProbabilisticActor
+
+from r3l_torchrl.envs.tasks import TaskSpec
+
+__all__ = ["GaussianPolicyNet", "ObservationNormalizer", "make_actor", "network_for_task"]
+
+
+class ObservationNormalizer(nn.Module):
+    """``(x - loc) / scale`` with fixed buffers (from the task's bounds)."""
+
+    def __init__(self, low: torch.Tensor, high: torch.Tensor) -> None:
+        super().__init__()
+        low, high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
+        self.register_buffer("loc", (high + low) / 2)
+        self.register_buffer("scale", (high - low) / 2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.loc) / self.scale
+
+
+class GaussianPolicyNet(nn.Module):
+    """``obs -> (loc, scale)``: an MLP mean and a state-independent standard deviation."""
+
+    def __init__(self, obs_low: torch.Tensor, obs_high: torch.Tensor, action_dim: int, *,
+                 hidden: Sequence[int] = (32, 32), activation: type[nn.Module] = nn.Tanh,
+                 init_std: float = 0.3) -> None:
+        super().__init__()
+        if init_std <= 0:
+            raise ValueError(f"init_std must be > 0, got {init_std}")
+        layers: list[nn.Module] = [ObservationNormalizer(obs_low, obs_high)]
+        width = len(obs_low)
+        for h in hidden:
+            layers += [nn.Linear(width, h), activation()]
+            width = h
+        out = nn.Linear(width, action_dim)
+        nn.init.uniform_(out.weight, -1e-3, 1e-3)  # start near a zero mean action
+        nn.init.zeros_(out.bias)
+        layers.append(out)
+        self.mean = nn.Sequential(*layers)
+        self.log_std = nn.Parameter(torch.full((action_dim,), math.log(init_std)))
+
+    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc = self.mean(observation)
+        return loc, self.log_std.exp().expand_as(loc)
+
+
+def network_for_task(task_id: str) -> tuple[tuple[int, ...], type[nn.Module]]:
+    """The paper's policy size: (32, 32) tanh; Reacher (128,) x 4 relu; Fetch/Hand (128,) x 4."""
+    if "Reacher" in task_id:
+        return (128, 128, 128, 128), nn.ReLU
+    if "Fetch" in task_id or "Hand" in task_id:
+        return (128, 128, 128, 128), nn.Tanh
+    return (32, 32), nn.Tanh
+
+
+def make_actor(task: TaskSpec, action_dim: int, *, hidden: Sequence[int] | None = None,
+               activation: type[nn.Module] | None = None, init_std: float = 0.3,
+               observation_key: str = "observation") -> ProbabilisticActor:
+    """A ``ProbabilisticActor`` (independent Normal) for a task, normalising inside.
+
+    Writes ``"loc"``, ``"scale"``, ``"action"`` and ``"action_log_prob"``. It samples
+    by default; under ``set_exploration_type(ExplorationType.DETERMINISTIC)`` the
+    action is the mean (evaluation, behaviour cloning).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from r3l_torchrl.envs import get_task
+        >>> actor = make_actor(get_task("r3l/MountainCarSparse-v0"), 1)
+        >>> actor(TensorDict({"observation": torch.zeros(4, 2)}, [4]))["action"].shape
+        torch.Size([4, 1])
+    """
+    default_hidden, default_act = network_for_task(task.id)
+    net = GaussianPolicyNet(
+        torch.as_tensor(task.state_low), torch.as_tensor(task.state_high), action_dim,
+        hidden=default_hidden if hidden is None else hidden,
+        activation=default_act if activation is None else activation, init_std=init_std,
+    )
+    module = TensorDictModule(net, in_keys=[observation_key], out_keys=["loc", "scale"])
+    return ProbabilisticActor(module, in_keys=["loc", "scale"], out_keys=["action"],
+                              distribution_class=IndependentNormal, return_log_prob=True,
+                              log_prob_key="action_log_prob",
+                              default_interaction_type=InteractionType.RANDOM)

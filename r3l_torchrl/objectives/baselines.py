@@ -1,0 +1,54 @@
+"""Baselines for policy-gradient advantages: the paper's linear feature baseline."""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = ["LinearFeatureBaseline"]
+
+
+class LinearFeatureBaseline:
+    """garage's linear feature baseline: ridge regression of returns on state-time features.
+
+    Features: ``[o, o^2, t, t^2, t^3, 1]`` with ``o`` the observation clipped to
+    +-10 and ``t`` the step in the episode divided by 100. :meth:`fit` solves the ridge
+    problem, raising the regulariser tenfold until the solution is finite.
+
+    Args:
+        reg_coeff: initial ridge coefficient (default 1e-5, garage's).
+    """
+
+    def __init__(self, reg_coeff: float = 1e-5) -> None:
+        self.reg_coeff = reg_coeff
+        self.coeffs: torch.Tensor | None = None
+
+    @staticmethod
+    def features(obs: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+        o = obs.to(torch.float64).clamp(-10, 10)
+        t = step.to(torch.float64).reshape(*obs.shape[:-1], 1) / 100.0
+        return torch.cat([o, o**2, t, t**2, t**3, torch.ones_like(t)], dim=-1)
+
+    def fit(self, obs: torch.Tensor, step: torch.Tensor, returns: torch.Tensor) -> None:
+        x = self.features(obs, step).reshape(-1, obs.shape[-1] * 2 + 4)
+        y = returns.to(torch.float64).reshape(-1, 1)
+        reg = self.reg_coeff
+        eye = torch.eye(x.shape[1], dtype=torch.float64)
+        for _ in range(5):
+            coeffs = torch.linalg.solve(x.T @ x + reg * eye, x.T @ y)
+            if torch.isfinite(coeffs).all():
+                self.coeffs = coeffs
+                return
+            reg *= 10
+        raise FloatingPointError("linear baseline: no finite solution")
+
+    def predict(self, obs: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+        """Predicted returns ``[..., 1]`` (zeros before the first fit)."""
+        if self.coeffs is None:
+            return torch.zeros(*obs.shape[:-1], 1, dtype=torch.float32)
+        return (self.features(obs, step) @ self.coeffs).to(torch.float32)
+
+    def state_dict(self) -> dict:
+        return {"coeffs": self.coeffs, "reg_coeff": self.reg_coeff}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.coeffs, self.reg_coeff = state["coeffs"], state["reg_coeff"]

@@ -1,0 +1,149 @@
+"""TRPO in TorchRL's shape: a thin :class:`TRPOLoss` and the constrained step :func:`trpo_step`.
+
+TorchRL 0.14 has no TRPO loss. :class:`TRPOLoss` follows TorchRL's conventions: keys are
+the contract (``_AcceptedKeys``, ``set_keys``) and ``forward(td)`` returns a TensorDict
+of ``loss_*`` entries and detached diagnostics. TRPO's update is not a gradient step,
+so :func:`trpo_step` performs it from the loss: natural gradient by conjugate gradient
+on Fisher-vector products, scaled to the KL trust region, then a backtracking line
+search that accepts only a step that improves the surrogate and keeps the KL within
+``max_kl`` (the pure functions are in :mod:`r3l_torchrl.objectives.functional`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch.distributions import kl_divergence
+from torchrl.modules import ProbabilisticActor
+from torchrl.objectives import LossModule
+
+from r3l_torchrl.objectives.functional import (
+    backtracking_line_search,
+    conjugate_gradient,
+    fisher_vector_product,
+    flat_grad,
+    get_flat_params,
+    set_flat_params,
+)
+
+__all__ = ["TRPOLoss", "trpo_step"]
+
+
+class TRPOLoss(LossModule):
+    """The TRPO surrogate and the KL to the data-collecting policy.
+
+    Args:
+        actor_network: a ``ProbabilisticActor`` writing the distribution's parameters
+            (``loc``, ``scale`` for :func:`r3l_torchrl.modules.make_actor`).
+
+    Keyword Args:
+        max_kl: the trust region (default 0.01, the paper's).
+        damping: Fisher damping for conjugate gradient (default 0.1).
+        cg_iters: conjugate-gradient iterations (default 10).
+        backtrack_ratio: line-search shrink factor (default 0.8).
+        max_backtracks: line-search retries (default 15).
+
+    Reads ``observation`` (the actor's in_keys), ``action``, ``advantage``,
+    ``action_log_prob`` and the old distribution's parameters (``loc``, ``scale``),
+    all renamable with ``set_keys``. Writes ``loss_objective`` (minus the surrogate),
+    and diagnostics ``kl`` and ``entropy``.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        advantage: str = "advantage"
+        action: str = "action"
+        sample_log_prob: str = "action_log_prob"
+        loc: str = "loc"
+        scale: str = "scale"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    out_keys = ["loss_objective", "kl", "entropy"]
+
+    def __init__(self, actor_network: ProbabilisticActor, *, max_kl: float = 0.01,
+                 damping: float = 0.1, cg_iters: int = 10, backtrack_ratio: float = 0.8,
+                 max_backtracks: int = 15) -> None:
+        if max_kl <= 0:
+            raise ValueError(f"max_kl must be > 0, got {max_kl}")
+        if damping < 0 or cg_iters < 1 or max_backtracks < 0:
+            raise ValueError("damping must be >= 0, cg_iters >= 1, max_backtracks >= 0")
+        if not 0 < backtrack_ratio < 1:
+            raise ValueError(f"backtrack_ratio must be in (0, 1), got {backtrack_ratio}")
+        super().__init__()
+        self.actor_network = actor_network
+        self.max_kl, self.damping, self.cg_iters = float(max_kl), float(damping), int(cg_iters)
+        self.backtrack_ratio, self.max_backtracks = float(backtrack_ratio), int(max_backtracks)
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def policy_params(self) -> list[torch.nn.Parameter]:
+        return [p for p in self.actor_network.parameters() if p.requires_grad]
+
+    def old_distribution(self, tensordict: TensorDictBase) -> torch.distributions.Distribution:
+        keys = self.tensor_keys
+        old = tensordict.select(keys.loc, keys.scale).detach()
+        return self.actor_network.build_dist_from_params(old)
+
+    def surrogate_and_kl(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(surrogate, mean KL(old || new), entropy)`` under the current parameters."""
+        keys = self.tensor_keys
+        dist = self.actor_network.get_dist(tensordict.exclude(keys.loc, keys.scale))
+        log_prob = dist.log_prob(tensordict.get(keys.action))
+        ratio = torch.exp(log_prob - tensordict.get(keys.sample_log_prob).detach())
+        adv = tensordict.get(keys.advantage).detach().reshape(ratio.shape)
+        surrogate = (ratio * adv).mean()
+        kl = kl_divergence(self.old_distribution(tensordict), dist).mean()
+        return surrogate, kl, dist.entropy().mean()
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        surrogate, kl, entropy = self.surrogate_and_kl(tensordict)
+        return TensorDict({"loss_objective": -surrogate, "kl": kl.detach(),
+                           "entropy": entropy.detach()}, batch_size=[])
+
+
+def trpo_step(loss: TRPOLoss, tensordict: TensorDictBase) -> TensorDict:
+    """One TRPO update of ``loss.actor_network`` on a batch; returns diagnostics.
+
+    Diagnostics: ``surrogate_before``, ``improvement`` (of the surrogate), ``kl`` (of the
+    accepted step), ``accepted``, ``backtracks``, ``step_fraction``, ``grad_norm``.
+    """
+    params = loss.policy_params
+    surrogate, kl, _ = loss.surrogate_and_kl(tensordict)
+    g = flat_grad(surrogate, params, retain_graph=True)
+    grad_kl = flat_grad(kl, params, create_graph=True)
+
+    def fvp(v: torch.Tensor) -> torch.Tensor:
+        return fisher_vector_product(kl, params, v, damping=loss.damping, grad_kl=grad_kl)
+
+    direction = conjugate_gradient(fvp, g, iters=loss.cg_iters)
+    shs = 0.5 * direction @ fvp(direction)
+    x0 = get_flat_params(params)
+    base = float(surrogate.detach())
+    if not torch.isfinite(shs) or shs <= 0:
+        accepted, improvement, step_kl, backtracks, fraction = False, 0.0, 0.0, 0, 0.0
+    else:
+        full_step = direction * torch.sqrt(2 * loss.max_kl / (2 * shs))
+
+        def evaluate(candidate: torch.Tensor) -> tuple[float, float]:
+            set_flat_params(params, candidate)
+            with torch.no_grad():
+                s, k, _ = loss.surrogate_and_kl(tensordict)
+            return float(s) - base, float(k)
+
+        result = backtracking_line_search(evaluate, x0, full_step, max_kl=loss.max_kl,
+                                          backtrack_ratio=loss.backtrack_ratio,
+                                          max_backtracks=loss.max_backtracks)
+        set_flat_params(params, result.params)
+        accepted, improvement, step_kl = result.accepted, result.improvement, result.kl
+        backtracks, fraction = result.backtracks, result.step_fraction
+    return TensorDict({
+        "surrogate_before": torch.tensor(base), "improvement": torch.tensor(improvement),
+        "kl": torch.tensor(step_kl), "accepted": torch.tensor(accepted),
+        "backtracks": torch.tensor(backtracks), "step_fraction": torch.tensor(fraction),
+        "grad_norm": g.norm().detach(),
+    }, batch_size=[])

@@ -1,0 +1,68 @@
+"""Behaviour cloning: the policy's mean regressed onto the demonstrations' actions.
+
+TorchRL's ``BCLoss`` with an MSE loss, evaluated with the actor's mean
+(``ExplorationType.DETERMINISTIC``): the authors' scheme (MSE between the policy mean
+and the demonstrated action; the log-std keeps its initial 0.3). Observations are the
+env's own; the actor normalises them itself, exactly as it will during RL.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import BCLoss
+
+__all__ = ["pretrain_bc"]
+
+
+def pretrain_bc(actor: torch.nn.Module, replay_buffer, *, steps: int = 2000, lr: float = 1e-3,
+                log_every: int = 100, callback=None) -> list[tuple[int, float]]:
+    """Behaviour-clones ``actor`` on samples from ``replay_buffer`` (``observation``, ``action``).
+
+    Args:
+        actor: a ``ProbabilisticActor`` (see :func:`r3l_torchrl.modules.make_actor`).
+        replay_buffer: a TorchRL replay buffer holding the demonstrations (its
+            ``batch_size`` is the minibatch).
+
+    Keyword Args:
+        steps: gradient steps.
+        lr: Adam learning rate.
+        log_every: steps between recorded losses.
+        callback: ``(step, loss) -> None``, called at each recorded step.
+
+    Returns:
+        ``(step, loss)`` pairs.
+
+    Raises:
+        ValueError: an empty buffer or a non-positive number of steps.
+    """
+    if len(replay_buffer) == 0:
+        raise ValueError("behaviour cloning needs demonstrations: the replay buffer is empty")
+    if steps <= 0:
+        raise ValueError(f"steps must be > 0, got {steps}")
+    loss_fn = BCLoss(actor, loss_function="mse")
+    params = [p for name, p in actor.named_parameters() if not name.endswith("log_std")]
+    optim = torch.optim.Adam(params, lr=lr)
+    history: list[tuple[int, float]] = []
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # a small MLP: intra-op threads cost more than they bring
+    try:
+        _fit(loss_fn, optim, replay_buffer, steps, log_every, callback, history)
+    finally:
+        torch.set_num_threads(threads)
+    return history
+
+
+def _fit(loss_fn, optim, replay_buffer, steps, log_every, callback, history) -> None:
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for step in range(1, steps + 1):
+            batch: TensorDictBase = replay_buffer.sample()
+            loss = loss_fn(batch.select("observation", "action"))["loss_bc"]
+            optim.zero_grad()
+            loss.backward()
+            optim.step()
+            if step % log_every == 0 or step == steps:
+                history.append((step, float(loss.detach())))
+                if callback is not None:
+                    callback(step, float(loss.detach()))

@@ -1,0 +1,324 @@
+"""``r3l train``: explore -> pretrain -> refine, the whole R3L pipeline, in one linear script.
+
+1. Explore: :class:`~r3l_torchrl.collectors.R3LCollector` grows ``n_demos`` trees and puts
+   their demonstrations into a TorchRL replay buffer. Its timesteps start the run's
+   timestep axis (the paper's dashed offset). ``--no-explore`` skips steps 1 and 2: the
+   vanilla baseline (same algorithm, Gaussian exploration noise, random init).
+2. Pretrain: behaviour cloning of the Gaussian MLP actor on the demonstrations.
+3. Refine: TRPO (:class:`~r3l_torchrl.objectives.TRPOLoss`, :func:`~r3l_torchrl.objectives.trpo_step`)
+   with the linear feature baseline and GAE, on batched environments.
+
+Tracking: wandb (``--wandb auto``: online when an account is configured, offline
+otherwise; ``wandb sync`` uploads later) and CSV beside it; the whole config is logged;
+metrics are grouped ``explore/``, ``pretrain/``, ``train/``, ``eval/``. Evaluation is
+deterministic (the policy's mean): undiscounted return and goal success rate.
+A checkpoint is written (atomically) after every evaluation; ``--resume DIR``
+continues from it. ``DIR/summary.json`` holds the results and the evaluation curve.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import random
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+__all__ = ["TrainConfig", "evaluate", "train"]
+
+ALGOS = ("trpo",)
+
+
+@dataclass
+class TrainConfig:
+    """Settings of ``r3l train`` (defaults: R3L-TRPO on sparse MountainCar, minutes on a CPU)."""
+
+    task: str = field(default="r3l/MountainCarSparse-v0", metadata={"help": "task id"})
+    algo: str = field(default="trpo", metadata={"help": "RL algorithm", "choices": list(ALGOS)})
+    seed: int = field(default=0, metadata={"help": "seeds torch, numpy, exploration and the envs"})
+    out: str | None = field(default=None, metadata={
+        "help": "output folder (default runs/train/<task>-<algo>-seed<seed>)"})
+    explore: bool = field(default=True, metadata={
+        "help": "R3L exploration and pretraining first (--no-explore: the vanilla baseline)"})
+    total_timesteps: int = field(default=200_000, metadata={
+        "help": "timestep budget, exploration included (one axis, as the paper plots it)"})
+    n_demos: int = field(default=10, metadata={"help": "demonstrations from R3L exploration"})
+    explore_budget: int = field(default=50_000, metadata={"help": "timesteps per exploration run"})
+    p_g: float = field(default=0.05, metadata={"help": "goal sampling probability"})
+    bc_steps: int = field(default=1000, metadata={"help": "behaviour-cloning gradient steps"})
+    bc_lr: float = field(default=1e-3, metadata={"help": "behaviour-cloning Adam learning rate"})
+    bc_batch_size: int = field(default=256, metadata={"help": "behaviour-cloning minibatch"})
+    num_envs: int = field(default=20, metadata={
+        "help": "parallel envs; a TRPO batch is num_envs x horizon steps"})
+    gamma: float | None = field(default=None, metadata={
+        "help": "discount (default 0.99; 0.999 for Acrobot and Cartpole Swingup)"})
+    gae_lambda: float = field(default=1.0, metadata={"help": "GAE lambda (1: Monte Carlo returns)"})
+    max_kl: float = field(default=0.01, metadata={"help": "TRPO trust region"})
+    cg_iters: int = field(default=10, metadata={"help": "conjugate-gradient iterations"})
+    cg_damping: float = field(default=0.1, metadata={"help": "Fisher damping"})
+    init_std: float = field(default=0.3, metadata={"help": "initial policy standard deviation"})
+    eval_every: int = field(default=5, metadata={"help": "TRPO iterations between evaluations"})
+    eval_episodes: int = field(default=20, metadata={"help": "episodes per evaluation"})
+    wandb: str = field(default="auto", metadata={
+        "help": "wandb mode", "choices": ["auto", "online", "offline", "disabled"]})
+    progress: bool = field(default=True, metadata={"help": "show progress bars"})
+
+    def __post_init__(self) -> None:
+        from r3l_torchrl.envs import get_task
+        from r3l_torchrl.envs.batched import BATCHED_TASKS
+
+        get_task(self.task)
+        if self.task not in BATCHED_TASKS:
+            raise ValueError(
+                f"r3l train runs on the batched classic-control tasks for now "
+                f"({', '.join(BATCHED_TASKS)}); got {self.task}"
+            )
+        if self.algo not in ALGOS:
+            raise ValueError(f"--algo must be one of {ALGOS}, got {self.algo!r}")
+        for name in ("total_timesteps", "n_demos", "explore_budget", "bc_steps", "num_envs",
+                     "eval_every", "eval_episodes", "cg_iters"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.p_g <= 1.0:
+            raise ValueError(f"--p-g must be in [0, 1], got {self.p_g}")
+        if self.gamma is None:
+            self.gamma = 0.999 if ("Acrobot" in self.task or "Cartpole" in self.task) else 0.99
+        if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
+            raise ValueError("--gamma must be in (0, 1] and --gae-lambda in [0, 1]")
+        if self.max_kl <= 0 or self.init_std <= 0:
+            raise ValueError("--max-kl and --init-std must be > 0")
+        if self.out is None:
+            name = self.task.split("/")[-1]
+            prefix = "r3l-" if self.explore else ""
+            self.out = f"runs/train/{name}-{prefix}{self.algo}-seed{self.seed}"
+
+
+# --------------------------------------------------------------------------- small factories
+def _seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def _atomic_write_bytes(path: Path, write) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _write_json(path: Path, payload: dict) -> None:
+    _atomic_write_bytes(path, lambda tmp: Path(tmp).write_text(json.dumps(payload, indent=2) + "\n"))
+
+
+class Tracker:
+    """wandb (online, offline or off) and CSV, with one ``log(metrics, step)``."""
+
+    def __init__(self, cfg: TrainConfig, out: Path) -> None:
+        from torchrl.record.loggers import CSVLogger
+
+        exp = Path(cfg.out).name
+        self.csv = CSVLogger(exp, log_dir=str(out / "csv"))
+        self.wandb = None
+        self.wandb_mode = _wandb_mode(cfg.wandb)
+        if self.wandb_mode != "disabled":
+            from torchrl.record.loggers import WandbLogger
+
+            self.wandb = WandbLogger(exp, offline=self.wandb_mode == "offline", save_dir=str(out),
+                                     project="r3l_torchrl", config=dataclasses.asdict(cfg))
+        self.csv.log_hparams(dataclasses.asdict(cfg))
+
+    def log(self, metrics: dict[str, float], step: int) -> None:
+        for name, value in metrics.items():
+            self.csv.log_scalar(name, float(value), step=step)
+            if self.wandb is not None:
+                self.wandb.log_scalar(name, float(value), step=step)
+
+    def close(self) -> None:
+        if self.wandb is not None:
+            import wandb
+
+            wandb.finish()
+
+
+def _wandb_mode(mode: str) -> str:
+    if mode != "auto":
+        return mode
+    if os.environ.get("WANDB_MODE") in ("offline", "disabled", "online"):
+        return os.environ["WANDB_MODE"]
+    try:
+        import wandb
+
+        return "online" if wandb.api.api_key else "offline"
+    except Exception:  # no account, no netrc: stay offline
+        return "offline"
+
+
+@torch.no_grad()
+def evaluate(actor: torch.nn.Module, task_id: str, episodes: int, seed: int) -> dict[str, float]:
+    """Deterministic evaluation (the policy's mean): undiscounted return, goal success rate."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from r3l_torchrl.envs.batched import BatchedClassicEnv
+    from r3l_torchrl.envs.tasks import get_task
+
+    env = BatchedClassicEnv(task_id, episodes, seed=seed)
+    horizon = get_task(task_id).horizon
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        rollout = env.rollout(horizon, actor, break_when_any_done=False)
+    done = rollout["next", "done"].squeeze(-1)
+    alive = torch.cat([torch.ones_like(done[:, :1]), ~done[:, :-1]], dim=1).cumprod(dim=1).bool()
+    returns = (rollout["next", "reward"].squeeze(-1) * alive).sum(1)
+    success = (rollout["next", "is_goal"].squeeze(-1) & alive).any(1)
+    return {"return": float(returns.mean()), "success_rate": float(success.float().mean()),
+            "episode_length": float(alive.sum(1).float().mean())}
+
+
+def _advantages(batch: TensorDict, baseline, gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    from torchrl.objectives.value.functional import generalized_advantage_estimate
+
+    value = baseline.predict(batch["observation"], batch["step_count"])
+    next_value = baseline.predict(batch["next", "observation"], batch["next", "step_count"])
+    adv, target = generalized_advantage_estimate(
+        gamma, lam, value, next_value, batch["next", "reward"], batch["next", "done"],
+        batch["next", "terminated"], time_dim=-2)
+    return adv, target
+
+
+# --------------------------------------------------------------------------- the pipeline
+def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
+    """Runs the pipeline; returns the summary written to ``summary.json``."""
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+    from tqdm import tqdm
+
+    from r3l_torchrl.collectors import R3LCollector
+    from r3l_torchrl.envs.batched import BatchedClassicEnv
+    from r3l_torchrl.envs.tasks import get_task
+    from r3l_torchrl.modules.actor import make_actor
+    from r3l_torchrl.objectives import LinearFeatureBaseline, TRPOLoss, trpo_step
+    from r3l_torchrl.pretrain import pretrain_bc
+
+    t0 = time.perf_counter()
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out / "checkpoint.pt"
+    if not resume and ckpt_path.exists():
+        raise SystemExit(f"{out} already holds a run; pass --resume {out} or another --out")
+    _write_json(out / "config.json", dataclasses.asdict(cfg))
+    _seed_everything(cfg.seed)
+    torch.set_num_threads(1)  # a 32-unit MLP: threads cost more than they bring
+    task = get_task(cfg.task)
+    env = BatchedClassicEnv(cfg.task, cfg.num_envs, seed=cfg.seed)
+    action_dim = env.action_spec.shape[-1]
+    actor = make_actor(task, action_dim, init_std=cfg.init_std)
+    baseline = LinearFeatureBaseline()
+    loss = TRPOLoss(actor, max_kl=cfg.max_kl, damping=cfg.cg_damping, cg_iters=cfg.cg_iters)
+    tracker = Tracker(cfg, out)
+    state: dict[str, Any] = {"timestep": 0, "iteration": 0, "explore_timesteps": 0, "curve": [],
+                             "explore": None, "pretrain": None}
+    if resume and ckpt_path.exists():
+        ckpt = torch.load(ckpt_path, weights_only=False)
+        actor.load_state_dict(ckpt["actor"])
+        baseline.load_state_dict(ckpt["baseline"])
+        state = ckpt["state"]
+        torch.set_rng_state(ckpt["torch_rng"])
+        env._rng.bit_generator.state = ckpt["env_rng"]
+    say = (lambda msg: print(msg, file=sys.stderr)) if cfg.progress else (lambda msg: None)
+
+    # 1-2. explore and pretrain (skipped by --no-explore, and when resuming past them)
+    if cfg.explore and state["explore"] is None:
+        demos = TensorDictReplayBuffer(storage=LazyTensorStorage(1_000_000), batch_size=cfg.bc_batch_size)
+        collector = R3LCollector(cfg.task, frames_per_batch=2000, n_demos=cfg.n_demos,
+                                 budget=cfg.explore_budget, p_g=cfg.p_g, seed=cfg.seed,
+                                 replay_buffer=demos)
+        collector.collect()
+        solved = [r for r in collector.runs if r.success]
+        state["explore_timesteps"] = state["timestep"] = collector.timesteps
+        state["explore"] = {
+            "runs": len(collector.runs), "demos": len(solved), "timesteps": collector.timesteps,
+            "demo_return": float(np.mean([r.demo_return for r in solved])) if solved else None,
+        }
+        tracker.log({"explore/timesteps": collector.timesteps, "explore/demos": len(solved),
+                     "explore/runs": len(collector.runs),
+                     **({"explore/demo_return": state["explore"]["demo_return"]} if solved else {})}, 0)
+        say(f"explore: {len(solved)}/{len(collector.runs)} runs solved in {collector.timesteps} timesteps")
+        if solved:
+            history = pretrain_bc(actor, demos, steps=cfg.bc_steps, lr=cfg.bc_lr)
+            ev = evaluate(actor, cfg.task, cfg.eval_episodes, seed=cfg.seed + 10_000)
+            state["pretrain"] = {"bc_loss": history[-1][1], "eval_return": ev["return"],
+                                 "eval_success_rate": ev["success_rate"]}
+            tracker.log({"pretrain/bc_loss": history[-1][1], "pretrain/eval_return": ev["return"],
+                         "pretrain/eval_success_rate": ev["success_rate"]}, state["timestep"])
+            state["curve"].append((state["timestep"], ev["return"], ev["success_rate"]))
+            say(f"pretrain: BC loss {history[-1][1]:.4f}, success {ev['success_rate']:.0%}, "
+                f"return {ev['return']:.1f}")
+
+    # 3. refine with TRPO
+    batch_steps = cfg.num_envs * task.horizon
+    bar = tqdm(total=cfg.total_timesteps, initial=min(state["timestep"], cfg.total_timesteps),
+               unit="step", desc="trpo", disable=not cfg.progress, file=sys.stderr)
+    last_eval = None
+    while state["timestep"] + batch_steps <= cfg.total_timesteps:
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            batch = env.rollout(task.horizon, actor, break_when_any_done=False)
+        state["timestep"] += batch_steps
+        state["iteration"] += 1
+        adv, target = _advantages(batch, baseline, cfg.gamma, cfg.gae_lambda)
+        baseline.fit(batch["observation"], batch["step_count"], target)
+        flat = batch.reshape(-1)
+        adv = adv.reshape(-1)
+        flat["advantage"] = (adv - adv.mean()) / (adv.std() + 1e-8)
+        info = trpo_step(loss, flat)
+        done = batch["next", "done"].squeeze(-1)
+        episodes = max(int(done.sum()), 1)
+        tracker.log({"train/kl": info["kl"], "train/improvement": info["improvement"],
+                     "train/accepted": info["accepted"], "train/backtracks": info["backtracks"],
+                     "train/policy_std": float(actor.module[0].module.log_std.detach().exp().mean()),
+                     "train/batch_return": float(batch["next", "reward"].sum()) / episodes,
+                     "train/episodes": episodes}, state["timestep"])
+        bar.update(batch_steps)
+        if state["iteration"] % cfg.eval_every == 0:
+            last_eval = evaluate(actor, cfg.task, cfg.eval_episodes, seed=cfg.seed + 10_000)
+            state["curve"].append((state["timestep"], last_eval["return"], last_eval["success_rate"]))
+            tracker.log({"eval/return": last_eval["return"], "eval/success_rate": last_eval["success_rate"],
+                         "eval/episode_length": last_eval["episode_length"]}, state["timestep"])
+            bar.set_postfix(ret=f"{last_eval['return']:.1f}", success=f"{last_eval['success_rate']:.0%}")
+            ckpt = {"actor": actor.state_dict(), "baseline": baseline.state_dict(), "state": state,
+                    "torch_rng": torch.get_rng_state(), "env_rng": env._rng.bit_generator.state}
+            _atomic_write_bytes(ckpt_path, lambda tmp, c=ckpt: torch.save(c, tmp))
+    bar.close()
+    final = evaluate(actor, cfg.task, cfg.eval_episodes, seed=cfg.seed + 10_000)
+    if not state["curve"] or state["curve"][-1][0] != state["timestep"]:
+        state["curve"].append((state["timestep"], final["return"], final["success_rate"]))
+        tracker.log({"eval/return": final["return"], "eval/success_rate": final["success_rate"]},
+                    state["timestep"])
+    torch.save(actor.state_dict(), out / "policy.pt")
+    summary = {
+        "algo": cfg.algo, "task": cfg.task, "seed": cfg.seed, "explore": cfg.explore,
+        "total_timesteps": state["timestep"], "explore_timesteps": state["explore_timesteps"],
+        "iterations": state["iteration"],
+        "final_eval_return": final["return"], "final_eval_success_rate": final["success_rate"],
+        "eval_curve": [[t, r] for t, r, _ in state["curve"]],
+        "eval_success_curve": [[t, s] for t, _, s in state["curve"]],
+        "exploration": state["explore"], "pretrain": state["pretrain"],
+        "wandb_mode": tracker.wandb_mode, "wall_seconds": round(time.perf_counter() - t0, 2),
+    }
+    _write_json(out / "summary.json", summary)
+    tracker.close()
+    say(f"final: success {final['success_rate']:.0%}, return {final['return']:.1f} "
+        f"after {state['timestep']} timesteps ({summary['wall_seconds']} s); {out}/summary.json")
+    return summary

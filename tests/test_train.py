@@ -1,0 +1,137 @@
+"""Pretraining and the R3L pipeline: BC, the pretrained policy, an end-to-end run, resume."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from r3l_torchrl.collectors import R3LCollector
+from r3l_torchrl.envs import get_task
+from r3l_torchrl.envs.batched import BatchedClassicEnv
+from r3l_torchrl.modules.actor import make_actor
+from r3l_torchrl.pretrain import pretrain_bc
+from r3l_torchrl.train import TrainConfig, evaluate, train
+
+MC = "r3l/MountainCarSparse-v0"
+
+
+def test_bc_drives_the_demo_action_error_down_on_a_toy():
+    torch.manual_seed(0)
+    task = get_task(MC)
+    obs = torch.rand(2000, 2) * torch.tensor([1.8, 0.14]) - torch.tensor([1.2, 0.07])
+    action = torch.tanh(8 * obs[:, 1:2] / 0.07)  # push along the velocity
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(2000), batch_size=256)
+    rb.extend(TensorDict({"observation": obs, "action": action}, [2000]))
+    actor = make_actor(task, 1)
+    std_before = float(actor.module[0].module.log_std.exp())
+    history = pretrain_bc(actor, rb, steps=600, lr=3e-3, log_every=50)
+    assert history[-1][1] < 0.2 * history[0][1]
+    assert float(actor.module[0].module.log_std.exp()) == pytest.approx(std_before)  # untouched
+    with pytest.raises(ValueError, match="empty"):
+        pretrain_bc(actor, TensorDictReplayBuffer(storage=LazyTensorStorage(10)), steps=1)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_pretrained_mountain_car_policy_reaches_the_goal_in_80_percent(seed):
+    torch.manual_seed(seed)
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100_000), batch_size=256)
+    R3LCollector(MC, n_demos=10, budget=20_000, seed=seed, replay_buffer=rb, frames_per_batch=2000).collect()
+    actor = make_actor(get_task(MC), 1)
+    before = evaluate(actor, MC, 50, seed=1000 + seed)
+    pretrain_bc(actor, rb, steps=800)
+    after = evaluate(actor, MC, 50, seed=1000 + seed)
+    assert before["success_rate"] == 0.0  # an untrained policy never gets there
+    assert after["success_rate"] >= 0.8
+
+
+def test_batched_env_agrees_with_the_single_env_definition():
+    import gymnasium as gym
+    from torchrl.envs.utils import check_env_specs, step_mdp
+
+    from r3l_torchrl.envs.batched import BATCHED_TASKS
+
+    for task_id in BATCHED_TASKS:
+        env = BatchedClassicEnv(task_id, 3, seed=0)
+        check_env_specs(env, seed=0)
+        single = gym.make(task_id).unwrapped
+        single.reset(seed=0)
+        td = env.reset()
+        snap = single.save_snapshot()
+        snap[2:] = env._state[0].numpy()
+        single.restore_snapshot(snap)
+        g = torch.Generator().manual_seed(1)
+        for _ in range(60):
+            td["action"] = torch.rand(3, 1, generator=g) * 2 - 1
+            td = env.step(td)
+            obs, reward, term, trunc, _ = single.step(td["action"][0].numpy())
+            torch.testing.assert_close(td["next", "observation"][0], torch.from_numpy(obs), rtol=0, atol=1e-6)
+            assert float(td["next", "reward"][0]) == pytest.approx(reward, abs=1e-5)
+            td = step_mdp(td)
+            if term or trunc:
+                break
+    with pytest.raises(ValueError, match="no batched implementation"):
+        BatchedClassicEnv("r3l/ReacherSparse-v0", 2)
+
+
+def _tiny(tmp_path, **kw):
+    settings = dict(out=str(tmp_path / "run"), total_timesteps=20_000, n_demos=2, bc_steps=50,
+                    num_envs=10, eval_every=2, eval_episodes=5, wandb="offline", progress=False)
+    return TrainConfig(**{**settings, **kw})
+
+
+def test_end_to_end_tiny_run_writes_summary_metrics_and_an_offline_wandb_run(tmp_path):
+    summary = train(_tiny(tmp_path))
+    out = tmp_path / "run"
+    saved = json.loads((out / "summary.json").read_text())
+    assert saved == json.loads(json.dumps(summary))
+    for key in ("algo", "task", "seed", "total_timesteps", "explore_timesteps",
+                "final_eval_return", "final_eval_success_rate", "eval_curve"):
+        assert key in saved
+    assert saved["algo"] == "trpo" and saved["task"] == MC and saved["explore_timesteps"] > 0
+    assert saved["explore_timesteps"] <= saved["eval_curve"][0][0] <= saved["total_timesteps"] <= 20_000
+    assert all(math.isfinite(r) for _, r in saved["eval_curve"])
+    assert 0.0 <= saved["final_eval_success_rate"] <= 1.0
+    scalars = out / "csv" / "run" / "scalars"
+    for group in ("explore", "pretrain", "train", "eval"):
+        files = list((scalars / group).glob("*.csv"))
+        assert files, group
+        for f in files:
+            values = [float(line.split(",")[-1]) for line in f.read_text().splitlines() if line]
+            assert values and all(math.isfinite(v) for v in values), f
+    assert list((out / "wandb").glob("offline-run-*")), "no offline wandb run"
+    assert json.loads((out / "config.json").read_text())["task"] == MC
+
+
+def test_resume_continues_from_the_checkpoint(tmp_path):
+    cfg = _tiny(tmp_path, wandb="disabled")
+    first = train(cfg)
+    with pytest.raises(SystemExit, match="already holds a run"):
+        train(cfg)
+    longer = dataclasses.replace(cfg, total_timesteps=32_000)
+    second = train(longer, resume=True)
+    assert second["explore_timesteps"] == first["explore_timesteps"]  # no second exploration
+    assert second["iterations"] > first["iterations"]
+    assert second["eval_curve"][: len(first["eval_curve"]) - 1] == first["eval_curve"][:-1]
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"task": "r3l/ReacherSparse-v0"}, "batched classic-control"),
+    ({"total_timesteps": 0}, "total-timesteps"),
+    ({"p_g": 3.0}, "p-g"),
+    ({"algo": "ppo"}, "algo"),
+])
+def test_bad_train_settings(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        TrainConfig(**kwargs)
+
+
+def test_discount_defaults_follow_the_paper():
+    assert TrainConfig().gamma == 0.99
+    assert TrainConfig(task="r3l/AcrobotSparse-v0").gamma == 0.999
+    assert TrainConfig(task="r3l/CartpoleSwingupSparse-v0").gamma == 0.999

@@ -1,0 +1,115 @@
+"""TRPO: pure functions against closed forms, and an update on a fixed batch."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from r3l_torchrl.envs import get_task
+from r3l_torchrl.modules.actor import make_actor
+from r3l_torchrl.objectives import (
+    LinearFeatureBaseline,
+    TRPOLoss,
+    backtracking_line_search,
+    conjugate_gradient,
+    fisher_vector_product,
+    trpo_step,
+)
+
+
+def test_conjugate_gradient_solves_a_random_spd_system():
+    g = torch.Generator().manual_seed(0)
+    m = torch.randn(30, 30, generator=g, dtype=torch.float64)
+    a = m @ m.T / 30 + torch.eye(30, dtype=torch.float64)
+    b = torch.randn(30, generator=g, dtype=torch.float64)
+    x = conjugate_gradient(lambda v: a @ v, b, iters=30, residual_tol=1e-20)
+    torch.testing.assert_close(x, torch.linalg.solve(a, b), rtol=1e-8, atol=1e-8)
+    # Fewer iterations than dimensions: an approximation, still a descent on the residual.
+    x5 = conjugate_gradient(lambda v: a @ v, b, iters=5)
+    assert (a @ x5 - b).norm() < b.norm()
+
+
+def test_fisher_vector_product_matches_the_closed_form_for_a_linear_gaussian():
+    # Policy N(W x, sigma^2 I): the KL Hessian in W is (1/sigma^2) E[x x^T] (per output row).
+    torch.manual_seed(0)
+    n, d, k, sigma = 256, 3, 2, 0.3
+    x = torch.randn(n, d, dtype=torch.float64)
+    w = torch.randn(k, d, dtype=torch.float64, requires_grad=True)
+    w_old = w.detach().clone()
+    mean_new = x @ w.T
+    mean_old = x @ w_old.T
+    kl = (((mean_new - mean_old) ** 2).sum(-1) / (2 * sigma**2)).mean()
+    v = torch.randn(k * d, dtype=torch.float64)
+    fv = fisher_vector_product(kl, [w], v, damping=0.1)
+    cov = x.T @ x / n
+    closed = ((v.view(k, d) @ cov) / sigma**2).reshape(-1) + 0.1 * v
+    torch.testing.assert_close(fv, closed, rtol=1e-10, atol=1e-10)
+
+
+def test_line_search_accepts_only_improving_steps_within_the_trust_region():
+    # Objective -(x - 1)^2 from x0 = 0, KL = x^2 / 2 (max 0.02 -> |x| <= 0.2).
+    evaluate = lambda x: (float(-(x - 1) ** 2 + 1), float(x**2 / 2))  # noqa: E731
+    res = backtracking_line_search(evaluate, torch.tensor(0.0), torch.tensor(1.0), max_kl=0.02,
+                                   backtrack_ratio=0.5, max_backtracks=10)
+    assert res.accepted and res.step_fraction == 0.125 and res.kl <= 0.02 and res.improvement > 0
+    # A step that never improves is refused: the parameters stay.
+    worse = lambda x: (-float(x**2) - 1e-3, 0.0)  # noqa: E731
+    res = backtracking_line_search(worse, torch.tensor(0.0), torch.tensor(1.0), max_kl=1.0)
+    assert not res.accepted and float(res.params) == 0.0
+    with pytest.raises(ValueError, match="backtrack_ratio"):
+        backtracking_line_search(evaluate, torch.tensor(0.0), torch.tensor(1.0), max_kl=1, backtrack_ratio=1.5)
+
+
+def _batch(actor, n=512, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.rand(n, 2, generator=g) * torch.tensor([1.8, 0.14]) - torch.tensor([1.2, 0.07])
+    td = TensorDict({"observation": obs}, [n])
+    with torch.no_grad():
+        td = actor(td)
+    # Advantage: pushing right (positive action) is good.
+    td["advantage"] = (td["action"][:, 0] - td["loc"][:, 0]).sign()
+    return td
+
+
+def test_trpo_update_improves_the_surrogate_within_the_kl_bound():
+    torch.manual_seed(0)
+    actor = make_actor(get_task("r3l/MountainCarSparse-v0"), 1)
+    loss = TRPOLoss(actor, max_kl=0.01)
+    td = _batch(actor)
+    before = loss(td)
+    assert before["kl"].abs() < 1e-6
+    info = trpo_step(loss, td)
+    after = loss(td)
+    assert bool(info["accepted"])
+    assert -after["loss_objective"] > -before["loss_objective"]
+    assert 0 < float(after["kl"]) <= 0.01 * 1.0001
+    assert float(info["kl"]) == pytest.approx(float(after["kl"]), rel=1e-5)
+    with torch.no_grad():
+        mean = actor.module[0](TensorDict({"observation": td["observation"]}, [512]))["loc"]
+    assert mean.mean() > 0  # the policy moved toward the rewarded actions
+
+
+def test_trpo_loss_keys_can_be_renamed():
+    actor = make_actor(get_task("r3l/MountainCarSparse-v0"), 1)
+    loss = TRPOLoss(actor)
+    loss.set_keys(advantage="adv")
+    td = _batch(actor)
+    td["adv"] = td.pop("advantage")
+    assert set(loss(td).keys()) == {"loss_objective", "kl", "entropy"}
+    with pytest.raises(ValueError, match="max_kl"):
+        TRPOLoss(actor, max_kl=0)
+
+
+def test_linear_baseline_fits_a_function_of_state_and_time():
+    torch.manual_seed(0)
+    obs = torch.rand(2000, 2)
+    t = torch.randint(0, 200, (2000, 1))
+    target = (3 * obs[:, :1] - obs[:, 1:] ** 2 + (t / 100.0) ** 2 - 1).double()
+    b = LinearFeatureBaseline()
+    assert b.predict(obs, t).abs().max() == 0
+    b.fit(obs, t, target)
+    torch.testing.assert_close(b.predict(obs, t).double(), target, atol=1e-4, rtol=0)
+    assert math.isfinite(float(b.coeffs.sum()))

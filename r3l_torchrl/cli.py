@@ -80,6 +80,23 @@ def _demo(task_id: str, seed: int) -> int:
     return 0 if same and exact else 1
 
 
+def _apply_config_file(parser: argparse.ArgumentParser, subparser: argparse.ArgumentParser,
+                       path: str) -> None:
+    """Makes a TOML file's settings the subcommand's defaults (flags still override them)."""
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            settings = tomllib.load(f)
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        parser.error(f"--config {path}: {err}")
+    known = {a.dest for a in subparser._actions}
+    unknown = sorted(set(settings) - known)
+    if unknown:
+        parser.error(f"--config {path}: unknown settings {', '.join(unknown)}")
+    subparser.set_defaults(**settings)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="r3l", description="R3L for TorchRL")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -96,6 +113,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                              description=__import__("r3l_torchrl.train").train.__doc__,
                              formatter_class=argparse.RawDescriptionHelpFormatter)
     add_dataclass_arguments(train_p, TrainConfig)
+    train_p.add_argument("--config", default=None, metavar="FILE",
+                         help="a TOML file of settings (configs/); flags given here override it")
     train_p.add_argument("--resume", default=None, metavar="DIR",
                          help="continue the run in DIR (its config.json and checkpoint)")
     sub.add_parser("tasks", help="print the task table (Markdown)")
@@ -103,6 +122,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     demo.add_argument("--task", default="r3l/MountainCarSparse-v0", help="task id")
     demo.add_argument("--seed", type=int, default=0, help="seed of the episode and actions")
     args = parser.parse_args(argv)
+    if getattr(args, "config", None):
+        _apply_config_file(parser, sub.choices[args.command], args.config)
+        args = parser.parse_args(argv)
 
     if args.command == "explore":
         from r3l_torchrl.explore import explore as run_explore

@@ -6,7 +6,10 @@
    vanilla baseline (same algorithm, Gaussian exploration noise, random init).
 2. Pretrain: behaviour cloning of the Gaussian MLP actor on the demonstrations.
 3. Refine: TRPO (:class:`~r3l_torchrl.objectives.TRPOLoss`, :func:`~r3l_torchrl.objectives.trpo_step`)
-   with the linear feature baseline and GAE, on batched environments.
+   with the linear feature baseline and GAE, or DDPG (TorchRL's ``DDPGLoss`` and
+   ``SoftUpdate``, the demonstrations mixed into the replay buffer, Gaussian action
+   noise decaying from 0.3 to 0.05, the actor's mean network BC-pretrained), on
+   batched environments.
 
 Tracking: wandb (``--wandb auto``: online when an account is configured, offline
 otherwise; ``wandb sync`` uploads later) and CSV beside it; the whole config is logged;
@@ -33,9 +36,9 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-__all__ = ["TrainConfig", "evaluate", "train"]
+__all__ = ["TrainConfig", "ddpg_update", "evaluate", "refine_ddpg", "refine_trpo", "train"]
 
-ALGOS = ("trpo",)
+ALGOS = ("trpo", "ddpg")
 
 
 @dataclass
@@ -66,6 +69,17 @@ class TrainConfig:
     cg_iters: int = field(default=10, metadata={"help": "conjugate-gradient iterations"})
     cg_damping: float = field(default=0.1, metadata={"help": "Fisher damping"})
     init_std: float = field(default=0.3, metadata={"help": "initial policy standard deviation"})
+    ddpg_actor_lr: float = field(default=1e-5, metadata={"help": "DDPG actor learning rate"})
+    ddpg_critic_lr: float = field(default=1e-3, metadata={"help": "DDPG critic learning rate"})
+    ddpg_tau: float = field(default=1e-3, metadata={"help": "DDPG soft target update rate"})
+    ddpg_batch_size: int = field(default=256, metadata={"help": "DDPG minibatch"})
+    ddpg_buffer_size: int = field(default=1_000_000, metadata={"help": "DDPG replay buffer size"})
+    ddpg_warmup: int = field(default=10_000, metadata={"help": "transitions before DDPG updates start"})
+    ddpg_updates_per_step: int = field(default=4, metadata={
+        "help": "DDPG updates per vectorised step (of num_envs transitions)"})
+    noise_start: float = field(default=0.3, metadata={
+        "help": "DDPG Gaussian action noise at the start (times half the action range)"})
+    noise_end: float = field(default=0.05, metadata={"help": "DDPG action noise at the end"})
     eval_every: int = field(default=5, metadata={"help": "TRPO iterations between evaluations"})
     eval_episodes: int = field(default=20, metadata={"help": "episodes per evaluation"})
     wandb: str = field(default="auto", metadata={
@@ -85,7 +99,8 @@ class TrainConfig:
         if self.algo not in ALGOS:
             raise ValueError(f"--algo must be one of {ALGOS}, got {self.algo!r}")
         for name in ("total_timesteps", "n_demos", "explore_budget", "bc_steps", "num_envs",
-                     "eval_every", "eval_episodes", "cg_iters"):
+                     "eval_every", "eval_episodes", "cg_iters", "ddpg_batch_size",
+                     "ddpg_buffer_size", "ddpg_updates_per_step"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)}")
         if not 0.0 <= self.p_g <= 1.0:
@@ -96,6 +111,8 @@ class TrainConfig:
             raise ValueError("--gamma must be in (0, 1] and --gae-lambda in [0, 1]")
         if self.max_kl <= 0 or self.init_std <= 0:
             raise ValueError("--max-kl and --init-std must be > 0")
+        if not 0 < self.ddpg_tau <= 1 or self.noise_start < 0 or self.noise_end < 0:
+            raise ValueError("--ddpg-tau must be in (0, 1] and the noise levels >= 0")
         if self.out is None:
             name = self.task.split("/")[-1]
             prefix = "r3l-" if self.explore else ""
@@ -155,15 +172,24 @@ class Tracker:
 
 
 def _wandb_mode(mode: str) -> str:
+    """``auto``: ``WANDB_MODE`` if set, else online with an account, offline without.
+
+    An account is what ``wandb login`` leaves: ``WANDB_API_KEY`` or a netrc entry for
+    the wandb host (checked without importing wandb, and without any network).
+    """
     if mode != "auto":
         return mode
     if os.environ.get("WANDB_MODE") in ("offline", "disabled", "online"):
         return os.environ["WANDB_MODE"]
-    try:
-        import wandb
+    if os.environ.get("WANDB_API_KEY"):
+        return "online"
+    import netrc
+    from urllib.parse import urlparse
 
-        return "online" if wandb.api.api_key else "offline"
-    except Exception:  # no account, no netrc: stay offline
+    host = urlparse(os.environ.get("WANDB_BASE_URL", "https://api.wandb.ai")).hostname
+    try:
+        return "online" if netrc.netrc().authenticators(host) else "offline"
+    except (OSError, netrc.NetrcParseError):
         return "offline"
 
 
@@ -198,50 +224,179 @@ def _advantages(batch: TensorDict, baseline, gamma: float, lam: float) -> tuple[
     return adv, target
 
 
+# --------------------------------------------------------------------------- checkpoints
+class Checkpoint:
+    """Saves and restores named ``state_dict`` holders and the run's progress, atomically."""
+
+    def __init__(self, path: Path, env: Any) -> None:
+        self.path, self.env = path, env
+
+    def save(self, objects: dict[str, Any], state: dict[str, Any]) -> None:
+        payload = {"objects": {k: v.state_dict() for k, v in objects.items()}, "state": state,
+                   "torch_rng": torch.get_rng_state(), "env_rng": self.env._rng.bit_generator.state}
+        _atomic_write_bytes(self.path, lambda tmp: torch.save(payload, tmp))
+
+    def load(self, objects: dict[str, Any], state: dict[str, Any]) -> None:
+        if not self.path.exists():
+            return
+        payload = torch.load(self.path, weights_only=False)
+        for name, obj in objects.items():
+            if name in payload["objects"]:
+                obj.load_state_dict(payload["objects"][name])
+        state.update(payload["state"])
+        torch.set_rng_state(payload["torch_rng"])
+        self.env._rng.bit_generator.state = payload["env_rng"]
+
+
+def _maybe_evaluate(cfg: TrainConfig, actor, state: dict, tracker: Tracker, save) -> None:
+    """Evaluates every ``eval_every`` iterations, logs ``eval/``, then checkpoints."""
+    if state["iteration"] % cfg.eval_every:
+        return
+    ev = evaluate(actor, cfg.task, cfg.eval_episodes, seed=cfg.seed + 10_000)
+    state["curve"].append((state["timestep"], ev["return"], ev["success_rate"]))
+    tracker.log({"eval/return": ev["return"], "eval/success_rate": ev["success_rate"],
+                 "eval/episode_length": ev["episode_length"]}, state["timestep"])
+    save()
+
+
+# --------------------------------------------------------------------------- refinement
+def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, tracker: Tracker,
+                checkpoint: Checkpoint, demos: Any, bar: Any) -> None:
+    """TRPO iterations of ``num_envs x horizon`` steps until the budget is spent."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from r3l_torchrl.objectives import LinearFeatureBaseline, TRPOLoss, trpo_step
+
+    baseline = LinearFeatureBaseline()
+    loss = TRPOLoss(actor, max_kl=cfg.max_kl, damping=cfg.cg_damping, cg_iters=cfg.cg_iters)
+    objects = {"actor": actor, "baseline": baseline}
+    checkpoint.load(objects, state)
+    batch_steps = cfg.num_envs * task.horizon
+    while state["timestep"] + batch_steps <= cfg.total_timesteps:
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            batch = env.rollout(task.horizon, actor, break_when_any_done=False)
+        state["timestep"] += batch_steps
+        state["iteration"] += 1
+        adv, target = _advantages(batch, baseline, cfg.gamma, cfg.gae_lambda)
+        baseline.fit(batch["observation"], batch["step_count"], target)
+        flat = batch.reshape(-1)
+        adv = adv.reshape(-1)
+        flat["advantage"] = (adv - adv.mean()) / (adv.std() + 1e-8)
+        info = trpo_step(loss, flat)
+        episodes = max(int(batch["next", "done"].sum()), 1)
+        tracker.log({"train/kl": info["kl"], "train/improvement": info["improvement"],
+                     "train/accepted": info["accepted"], "train/backtracks": info["backtracks"],
+                     "train/policy_std": float(actor.module[0].module.log_std.detach().exp().mean()),
+                     "train/batch_return": float(batch["next", "reward"].sum()) / episodes,
+                     "train/episodes": episodes}, state["timestep"])
+        bar.update(batch_steps)
+        _maybe_evaluate(cfg, actor, state, tracker, lambda: checkpoint.save(objects, state))
+
+
+def ddpg_update(loss: Any, batch: TensorDict, opt_actor: torch.optim.Optimizer,
+                opt_critic: torch.optim.Optimizer, target_update: Any) -> dict[str, float]:
+    """One DDPG step: critic and actor gradients from ``DDPGLoss``, then the soft target update."""
+    out = loss(batch)
+    opt_critic.zero_grad()
+    opt_actor.zero_grad()
+    (out["loss_value"] + out["loss_actor"]).backward()
+    opt_critic.step()
+    opt_actor.step()
+    target_update.step()
+    return {"loss_actor": float(out["loss_actor"].detach()), "loss_value": float(out["loss_value"].detach())}
+
+
+_TRANSITION_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"),
+                    ("next", "done"), ("next", "terminated"))
+
+
+def refine_ddpg(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, tracker: Tracker,
+                checkpoint: Checkpoint, demos: Any, bar: Any) -> None:
+    """DDPG with the demonstrations in its replay buffer; noise decays 0.3 -> 0.05."""
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+    from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
+
+    from r3l_torchrl.modules.actor import deterministic_actor, make_critic
+
+    policy = deterministic_actor(actor)
+    critic = make_critic(task, env.action_spec.shape[-1])
+    loss = DDPGLoss(policy, critic, delay_actor=True, delay_value=True)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
+    target_update = SoftUpdate(loss, tau=cfg.ddpg_tau)
+    opt_actor = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=cfg.ddpg_actor_lr)
+    opt_critic = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=cfg.ddpg_critic_lr)
+    objects = {"actor": actor, "loss": loss, "opt_actor": opt_actor, "opt_critic": opt_critic}
+    checkpoint.load(objects, state)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.ddpg_buffer_size),
+                                    batch_size=cfg.ddpg_batch_size)
+    if demos is not None and len(demos):
+        buffer.extend(demos[:].select(*_TRANSITION_KEYS))  # demonstrations mixed in
+    low, high = env.action_spec.space.low, env.action_spec.space.high
+    half_range = (high - low) / 2
+    start, n = state["timestep"], cfg.num_envs
+    per_iteration = n * task.horizon
+    td = env.reset()
+    losses = {"loss_actor": 0.0, "loss_value": 0.0}
+    while state["timestep"] + n <= cfg.total_timesteps:
+        frac = (state["timestep"] - start) / max(1, cfg.total_timesteps - start)
+        sigma = cfg.noise_start + (cfg.noise_end - cfg.noise_start) * frac
+        with torch.no_grad():
+            td = policy(td)
+            noisy = td["action"] + sigma * half_range * torch.randn_like(td["action"])
+            td["action"] = torch.maximum(torch.minimum(noisy, high), low)
+        td, next_root = env.step_and_maybe_reset(td)
+        buffer.extend(td.select(*_TRANSITION_KEYS).clone())
+        td = next_root
+        state["timestep"] += n
+        bar.update(n)
+        if len(buffer) >= cfg.ddpg_warmup:
+            for _ in range(cfg.ddpg_updates_per_step):
+                losses = ddpg_update(loss, buffer.sample(), opt_actor, opt_critic, target_update)
+        if state["timestep"] // per_iteration > state["iteration"]:
+            state["iteration"] += 1
+            tracker.log({"train/loss_actor": losses["loss_actor"], "train/loss_value": losses["loss_value"],
+                         "train/noise_std": sigma, "train/buffer": len(buffer)}, state["timestep"])
+            _maybe_evaluate(cfg, actor, state, tracker, lambda: checkpoint.save(objects, state))
+
+
+REFINE = {"trpo": refine_trpo, "ddpg": refine_ddpg}
+
+
 # --------------------------------------------------------------------------- the pipeline
 def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     """Runs the pipeline; returns the summary written to ``summary.json``."""
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
     from tqdm import tqdm
 
     from r3l_torchrl.collectors import R3LCollector
     from r3l_torchrl.envs.batched import BatchedClassicEnv
     from r3l_torchrl.envs.tasks import get_task
     from r3l_torchrl.modules.actor import make_actor
-    from r3l_torchrl.objectives import LinearFeatureBaseline, TRPOLoss, trpo_step
     from r3l_torchrl.pretrain import pretrain_bc
 
     t0 = time.perf_counter()
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    ckpt_path = out / "checkpoint.pt"
-    if not resume and ckpt_path.exists():
+    if not resume and (out / "checkpoint.pt").exists():
         raise SystemExit(f"{out} already holds a run; pass --resume {out} or another --out")
     _write_json(out / "config.json", dataclasses.asdict(cfg))
     _seed_everything(cfg.seed)
-    torch.set_num_threads(1)  # a 32-unit MLP: threads cost more than they bring
+    torch.set_num_threads(1)  # small MLPs: intra-op threads cost more than they bring
     task = get_task(cfg.task)
     env = BatchedClassicEnv(cfg.task, cfg.num_envs, seed=cfg.seed)
-    action_dim = env.action_spec.shape[-1]
-    actor = make_actor(task, action_dim, init_std=cfg.init_std)
-    baseline = LinearFeatureBaseline()
-    loss = TRPOLoss(actor, max_kl=cfg.max_kl, damping=cfg.cg_damping, cg_iters=cfg.cg_iters)
+    actor = make_actor(task, env.action_spec.shape[-1], init_std=cfg.init_std)
+    checkpoint = Checkpoint(out / "checkpoint.pt", env)
     tracker = Tracker(cfg, out)
     state: dict[str, Any] = {"timestep": 0, "iteration": 0, "explore_timesteps": 0, "curve": [],
                              "explore": None, "pretrain": None}
-    if resume and ckpt_path.exists():
-        ckpt = torch.load(ckpt_path, weights_only=False)
-        actor.load_state_dict(ckpt["actor"])
-        baseline.load_state_dict(ckpt["baseline"])
-        state = ckpt["state"]
-        torch.set_rng_state(ckpt["torch_rng"])
-        env._rng.bit_generator.state = ckpt["env_rng"]
+    if resume:
+        checkpoint.load({}, state)
     say = (lambda msg: print(msg, file=sys.stderr)) if cfg.progress else (lambda msg: None)
 
-    # 1-2. explore and pretrain (skipped by --no-explore, and when resuming past them)
+    # 1-2. explore and pretrain (skipped by --no-explore; resumed runs keep their demos)
+    demos = TensorDictReplayBuffer(storage=LazyTensorStorage(1_000_000), batch_size=cfg.bc_batch_size)
+    demo_path = out / "demos"
     if cfg.explore and state["explore"] is None:
-        demos = TensorDictReplayBuffer(storage=LazyTensorStorage(1_000_000), batch_size=cfg.bc_batch_size)
         collector = R3LCollector(cfg.task, frames_per_batch=2000, n_demos=cfg.n_demos,
                                  budget=cfg.explore_budget, p_g=cfg.p_g, seed=cfg.seed,
                                  replay_buffer=demos)
@@ -252,6 +407,8 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
             "runs": len(collector.runs), "demos": len(solved), "timesteps": collector.timesteps,
             "demo_return": float(np.mean([r.demo_return for r in solved])) if solved else None,
         }
+        if solved:
+            torch.cat(collector.demonstrations).memmap(demo_path)
         tracker.log({"explore/timesteps": collector.timesteps, "explore/demos": len(solved),
                      "explore/runs": len(collector.runs),
                      **({"explore/demo_return": state["explore"]["demo_return"]} if solved else {})}, 0)
@@ -266,40 +423,14 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
             state["curve"].append((state["timestep"], ev["return"], ev["success_rate"]))
             say(f"pretrain: BC loss {history[-1][1]:.4f}, success {ev['success_rate']:.0%}, "
                 f"return {ev['return']:.1f}")
+            checkpoint.save({"actor": actor}, state)
+    elif demo_path.exists():
+        demos.extend(TensorDict.load_memmap(demo_path).clone())
 
-    # 3. refine with TRPO
-    batch_steps = cfg.num_envs * task.horizon
+    # 3. refine
     bar = tqdm(total=cfg.total_timesteps, initial=min(state["timestep"], cfg.total_timesteps),
-               unit="step", desc="trpo", disable=not cfg.progress, file=sys.stderr)
-    last_eval = None
-    while state["timestep"] + batch_steps <= cfg.total_timesteps:
-        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-            batch = env.rollout(task.horizon, actor, break_when_any_done=False)
-        state["timestep"] += batch_steps
-        state["iteration"] += 1
-        adv, target = _advantages(batch, baseline, cfg.gamma, cfg.gae_lambda)
-        baseline.fit(batch["observation"], batch["step_count"], target)
-        flat = batch.reshape(-1)
-        adv = adv.reshape(-1)
-        flat["advantage"] = (adv - adv.mean()) / (adv.std() + 1e-8)
-        info = trpo_step(loss, flat)
-        done = batch["next", "done"].squeeze(-1)
-        episodes = max(int(done.sum()), 1)
-        tracker.log({"train/kl": info["kl"], "train/improvement": info["improvement"],
-                     "train/accepted": info["accepted"], "train/backtracks": info["backtracks"],
-                     "train/policy_std": float(actor.module[0].module.log_std.detach().exp().mean()),
-                     "train/batch_return": float(batch["next", "reward"].sum()) / episodes,
-                     "train/episodes": episodes}, state["timestep"])
-        bar.update(batch_steps)
-        if state["iteration"] % cfg.eval_every == 0:
-            last_eval = evaluate(actor, cfg.task, cfg.eval_episodes, seed=cfg.seed + 10_000)
-            state["curve"].append((state["timestep"], last_eval["return"], last_eval["success_rate"]))
-            tracker.log({"eval/return": last_eval["return"], "eval/success_rate": last_eval["success_rate"],
-                         "eval/episode_length": last_eval["episode_length"]}, state["timestep"])
-            bar.set_postfix(ret=f"{last_eval['return']:.1f}", success=f"{last_eval['success_rate']:.0%}")
-            ckpt = {"actor": actor.state_dict(), "baseline": baseline.state_dict(), "state": state,
-                    "torch_rng": torch.get_rng_state(), "env_rng": env._rng.bit_generator.state}
-            _atomic_write_bytes(ckpt_path, lambda tmp, c=ckpt: torch.save(c, tmp))
+               unit="step", desc=cfg.algo, disable=not cfg.progress, file=sys.stderr)
+    REFINE[cfg.algo](cfg, task, env, actor, state, tracker, checkpoint, demos, bar)
     bar.close()
     final = evaluate(actor, cfg.task, cfg.eval_episodes, seed=cfg.seed + 10_000)
     if not state["curve"] or state["curve"][-1][0] != state["timestep"]:

@@ -135,3 +135,93 @@ def test_discount_defaults_follow_the_paper():
     assert TrainConfig().gamma == 0.99
     assert TrainConfig(task="r3l/AcrobotSparse-v0").gamma == 0.999
     assert TrainConfig(task="r3l/CartpoleSwingupSparse-v0").gamma == 0.999
+
+
+def test_ddpg_update_changes_the_weights_and_soft_updates_the_targets():
+    from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
+
+    from r3l_torchrl.modules.actor import deterministic_actor, make_critic
+    from r3l_torchrl.train import ddpg_update
+
+    torch.manual_seed(0)
+    task = get_task(MC)
+    actor = make_actor(task, 1)
+    policy = deterministic_actor(actor)
+    loss = DDPGLoss(policy, make_critic(task, 1), delay_actor=True, delay_value=True)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=0.99)
+    tau = 0.1
+    update = SoftUpdate(loss, tau=tau)
+    opt_a = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=1e-2)
+    opt_c = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=1e-2)
+    n = 256
+    obs = torch.rand(n, 2) * torch.tensor([1.8, 0.14]) - torch.tensor([1.2, 0.07])
+    batch = TensorDict({"observation": obs, "action": torch.rand(n, 1) * 2 - 1,
+                        "next": {"observation": obs, "reward": -torch.ones(n, 1),
+                                 "done": torch.zeros(n, 1, dtype=torch.bool),
+                                 "terminated": torch.zeros(n, 1, dtype=torch.bool)}}, [n])
+    online_before = loss.value_network_params.clone()
+    target_before = loss.target_value_network_params.clone()
+    actor_before = [p.detach().clone() for p in actor.parameters()]
+    out = ddpg_update(loss, batch, opt_a, opt_c, update)
+    assert all(map(math.isfinite, out.values()))
+    online_after = loss.value_network_params
+    changed = [(a - b).abs().max() > 0 for a, b in zip(online_after.values(True, True), online_before.values(True, True))
+               if a.requires_grad]  # the observation normaliser's buffers are fixed
+    assert changed and all(changed)
+    # The policy is the BC-pretrained mean network: its weights moved too (log-std is not DDPG's).
+    moved = [(p.detach() - q).abs().max() > 0 for p, q in zip(actor.parameters(), actor_before)]
+    assert sum(moved) >= len(moved) - 1
+    # Soft update: target <- (1 - tau) target + tau online, leaf by leaf.
+    for key, tgt in loss.target_value_network_params.items(True, True):
+        expected = (1 - tau) * target_before[key] + tau * online_after[key].detach()
+        torch.testing.assert_close(tgt, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_ddpg_pipeline_runs_end_to_end(tmp_path):
+    summary = train(_tiny(tmp_path, algo="ddpg", wandb="disabled", total_timesteps=12_000,
+                          ddpg_warmup=1000, ddpg_updates_per_step=1))
+    assert summary["algo"] == "ddpg" and summary["total_timesteps"] <= 12_000
+    assert all(math.isfinite(r) for _, r in summary["eval_curve"])
+
+
+def test_every_config_file_is_a_valid_train_config():
+    import tomllib
+    from pathlib import Path
+
+    files = sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.toml"))
+    assert len(files) >= 8
+    for f in files:
+        settings = tomllib.loads(f.read_text())
+        cfg = TrainConfig(**settings)
+        assert cfg.algo in f.name and cfg.max_kl == 0.01 and cfg.p_g == 0.05
+
+
+def test_cli_config_file_with_overrides(tmp_path, monkeypatch):
+    from r3l_torchrl import cli
+
+    seen = {}
+    monkeypatch.setattr("r3l_torchrl.train.train", lambda cfg, resume=False: seen.setdefault("cfg", cfg) and {
+        "algo": cfg.algo, "task": cfg.task, "final_eval_success_rate": 0.0, "final_eval_return": 0.0,
+        "total_timesteps": 0})
+    cli.main(["train", "--config", "configs/acrobot-trpo.toml", "--total-timesteps", "1234",
+              "--out", str(tmp_path / "x")])
+    cfg = seen["cfg"]
+    assert cfg.task == "r3l/AcrobotSparse-v0" and cfg.gamma == 0.999 and cfg.total_timesteps == 1234
+    bad = tmp_path / "bad.toml"
+    bad.write_text("nonsense = 1\n")
+    with pytest.raises(SystemExit):
+        cli.main(["train", "--config", str(bad)])
+
+
+def test_wandb_mode_auto_is_offline_without_an_account(monkeypatch, tmp_path):
+    from r3l_torchrl.train import _wandb_mode
+
+    monkeypatch.delenv("WANDB_MODE", raising=False)
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))  # no ~/.netrc
+    monkeypatch.setenv("NETRC", str(tmp_path / "none"))
+    assert _wandb_mode("auto") == "offline"
+    monkeypatch.setenv("WANDB_API_KEY", "x" * 40)
+    assert _wandb_mode("auto") == "online"
+    monkeypatch.setenv("WANDB_MODE", "disabled")
+    assert _wandb_mode("auto") == "disabled" and _wandb_mode("offline") == "offline"

@@ -19,7 +19,15 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor
 
 from r3l_torchrl.envs.tasks import TaskSpec
 
-__all__ = ["GaussianPolicyNet", "ObservationNormalizer", "make_actor", "network_for_task"]
+__all__ = [
+    "GaussianPolicyNet",
+    "ObservationNormalizer",
+    "QNetwork",
+    "deterministic_actor",
+    "make_actor",
+    "make_critic",
+    "network_for_task",
+]
 
 
 class ObservationNormalizer(nn.Module):
@@ -98,3 +106,42 @@ def make_actor(task: TaskSpec, action_dim: int, *, hidden: Sequence[int] | None 
                               distribution_class=IndependentNormal, return_log_prob=True,
                               log_prob_key="action_log_prob",
                               default_interaction_type=InteractionType.RANDOM)
+
+
+def deterministic_actor(actor: ProbabilisticActor, observation_key: str = "observation") -> TensorDictModule:
+    """The mean of a :func:`make_actor` policy as a deterministic actor (for DDPG).
+
+    It shares the mean network's parameters with ``actor``, so behaviour cloning of
+    ``actor`` pretrains it.
+    """
+    net: GaussianPolicyNet = actor.module[0].module
+    return TensorDictModule(net.mean, in_keys=[observation_key], out_keys=["action"])
+
+
+class QNetwork(nn.Module):
+    """``(obs, action) -> Q``: an MLP on the normalised observation and the action."""
+
+    def __init__(self, obs_low: torch.Tensor, obs_high: torch.Tensor, action_dim: int, *,
+                 hidden: Sequence[int] = (32, 32), activation: type[nn.Module] = nn.ReLU) -> None:
+        super().__init__()
+        self.normalize = ObservationNormalizer(obs_low, obs_high)
+        layers: list[nn.Module] = []
+        width = len(obs_low) + action_dim
+        for h in hidden:
+            layers += [nn.Linear(width, h), activation()]
+            width = h
+        layers.append(nn.Linear(width, 1))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([self.normalize(observation), action], dim=-1))
+
+
+def make_critic(task: TaskSpec, action_dim: int) -> TensorDictModule:
+    """The DDPG critic of the paper's size: (32, 32) relu, (128,) x 4 for the larger tasks."""
+    from torchrl.modules import ValueOperator
+
+    hidden = (128, 128, 128, 128) if network_for_task(task.id)[0] != (32, 32) else (32, 32)
+    net = QNetwork(torch.as_tensor(task.state_low), torch.as_tensor(task.state_high), action_dim,
+                   hidden=hidden)
+    return ValueOperator(net, in_keys=["observation", "action"], out_keys=["state_action_value"])

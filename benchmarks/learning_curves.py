@@ -1,0 +1,157 @@
+"""The paper's Figure 3: R3L-TRPO vs TRPO (and R3L-DDPG vs DDPG) learning curves.
+
+For each task and algorithm, runs ``r3l train`` with and without R3L exploration over
+``--seeds`` seeds, then plots the median and inter-quartile range of the deterministic
+evaluation return against timesteps (exploration timesteps included, the dashed
+offset), with the mean return of the R3L demonstrations (orange). Every run is its own
+folder under ``benchmarks/results/learning_curves/`` and is skipped when already done,
+so an interrupted benchmark resumes; the figures and ``learning_curves.json`` are
+rewritten from all finished runs.
+
+    python benchmarks/learning_curves.py --tasks r3l/MountainCarSparse-v0 --seeds 10 --budget 2000000
+    python benchmarks/learning_curves.py --algos trpo ddpg --budget 300000 --seeds 5 --workers 2
+
+The paper's medians (read off its plots) are stored beside ours for comparison.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from _common import RESULTS, write_result
+
+OUT = RESULTS / "learning_curves"
+PAPER = {  # (timestep, median return) points read off the authors' Figure 3
+    "r3l/MountainCarSparse-v0": {"budget": 2_000_000, "r3l-trpo": [[300_000, -70], [2_000_000, -65]],
+                                 "trpo": [[1_650_000, -200], [2_000_000, -105]]},
+    "r3l/PendulumSparse-v0": {"budget": 4_000_000, "r3l-trpo": [[1_000_000, 0], [4_000_000, 15]],
+                              "trpo": [[4_000_000, -88]]},
+    "r3l/AcrobotSparse-v0": {"budget": 5_000_000, "r3l-trpo": [[1_000_000, -185], [5_000_000, -155]],
+                             "trpo": [[5_000_000, -205]]},
+    "r3l/CartpoleSwingupSparse-v0": {"budget": 10_000_000, "r3l-trpo": [[10_000_000, -330]],
+                                     "trpo": [[10_000_000, -355]]},
+}
+
+
+def _run_dir(task: str, algo: str, r3l: bool, seed: int) -> Path:
+    return OUT / task.split("/")[1] / f"{'r3l-' if r3l else ''}{algo}-seed{seed}"
+
+
+def one_run(task: str, algo: str, r3l: bool, seed: int, budget: int, config: str | None) -> dict:
+    import tomllib
+
+    from r3l_torchrl.train import TrainConfig, train
+
+    out = _run_dir(task, algo, r3l, seed)
+    if (out / "summary.json").exists():
+        return json.loads((out / "summary.json").read_text())
+    settings = {}
+    if config:
+        settings = tomllib.loads(Path(config).read_text())
+    settings.update(task=task, algo=algo, seed=seed, explore=r3l, total_timesteps=budget,
+                    out=str(out), wandb="disabled", progress=False)
+    resume = (out / "checkpoint.pt").exists()
+    return train(TrainConfig(**settings), resume=resume)
+
+
+def _curve_stats(summaries: list[dict], grid: np.ndarray) -> dict:
+    curves = []
+    for s in summaries:
+        t, r = np.array(s["eval_curve"], dtype=float).T
+        # Before the first evaluation (during exploration) the return is the minimum.
+        curves.append(np.interp(grid, t, r, left=np.nan))
+    arr = np.array(curves)
+    with np.errstate(all="ignore"):
+        q = np.nanpercentile(arr, [25, 50, 75], axis=0)
+    return {"timesteps": grid.tolist(), "q25": q[0].tolist(), "median": q[1].tolist(), "q75": q[2].tolist()}
+
+
+def plot(task: str, algo: str, stats: dict, offsets: list[int], demo_return: float | None, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    for name, colour in ((f"r3l-{algo}", "tab:blue"), (algo, "tab:green")):
+        if name not in stats:
+            continue
+        s = stats[name]
+        t = np.array(s["timesteps"])
+        ax.plot(t, s["median"], color=colour, label=name.upper().replace("R3L-", "R3L-"))
+        ax.fill_between(t, s["q25"], s["q75"], color=colour, alpha=0.25)
+    if offsets:
+        ax.axvline(float(np.median(offsets)), color="k", linestyle="--", linewidth=1)
+    if demo_return is not None and "Cartpole" not in task:
+        ax.axhline(demo_return, color="tab:orange", linewidth=1, label="R3L demonstrations")
+    ax.set_xlabel("timesteps")
+    ax.set_ylabel("undiscounted return")
+    ax.set_title(task)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", nargs="*", default=["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0"])
+    parser.add_argument("--algos", nargs="*", default=["trpo"], choices=["trpo", "ddpg"])
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--budget", type=int, default=None, help="timesteps (default: the paper's)")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--points", type=int, default=50, help="timestep grid of the curves")
+    args = parser.parse_args()
+    config_dir = Path(__file__).resolve().parents[1] / "configs"
+    jobs = []
+    for task in args.tasks:
+        budget = args.budget or PAPER[task]["budget"]
+        for algo in args.algos:
+            config = config_dir / f"{task.split('/')[1].replace('Sparse-v0', '').lower()}-{algo}.toml"
+            for r3l in (True, False):
+                for seed in range(args.seeds):
+                    jobs.append((task, algo, r3l, seed, budget, str(config) if config.exists() else None))
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        results = list(pool.map(one_run, *zip(*jobs)))
+    figures: dict = {}
+    for task in args.tasks:
+        budget = args.budget or PAPER[task]["budget"]
+        grid = np.linspace(0, budget, args.points)
+        for algo in args.algos:
+            stats, offsets, demo_returns = {}, [], []
+            for r3l in (True, False):
+                name = f"{'r3l-' if r3l else ''}{algo}"
+                runs = [s for (t, a, r, *_), s in zip(jobs, results) if t == task and a == algo and r == r3l]
+                stats[name] = {**_curve_stats(runs, grid),
+                               "final_returns": [s["final_eval_return"] for s in runs],
+                               "final_success_rates": [s["final_eval_success_rate"] for s in runs]}
+                if r3l:
+                    offsets = [s["explore_timesteps"] for s in runs]
+                    demo_returns = [s["exploration"]["demo_return"] for s in runs if s["exploration"]]
+            demo = float(np.mean(demo_returns)) if demo_returns else None
+            png = OUT / f"{task.split('/')[1]}-{algo}.png"
+            plot(task, algo, stats, offsets, demo, png)
+            r3l_s, base_s = stats[f"r3l-{algo}"], stats[algo]
+            valid = ~np.isnan(np.array(r3l_s["median"])) & ~np.isnan(np.array(base_s["median"]))
+            figures[f"{task}|{algo}"] = {
+                "budget": budget, "seeds": args.seeds, "exploration_offsets": offsets,
+                "demo_return": demo, "curves": stats, "figure": str(png.relative_to(RESULTS)),
+                "paper_medians": PAPER.get(task, {}),
+                "r3l_median_above_at_every_point": bool(np.all(
+                    np.array(r3l_s["median"])[valid] >= np.array(base_s["median"])[valid])),
+                "r3l_q25_above_at_every_point": bool(np.all(
+                    np.array(r3l_s["q25"])[valid] >= np.array(base_s["q25"])[valid])),
+            }
+            print(f"{task} {algo}: final median R3L {np.median(r3l_s['final_returns']):.1f} "
+                  f"vs {np.median(base_s['final_returns']):.1f}; offset {np.median(offsets):.0f}")
+    path = write_result("learning_curves", {"runs": figures})
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -5,8 +5,9 @@
   Target on the MuJoCo tasks: at most 2.
 * ``speedup_over_authors``: the authors' implementation took 2-9 ms per iteration on
   these tasks on this kind of machine; target at least 10x, against 2 ms.
-* ``tree_scaling``: per-iteration cost once the tree holds 100k nodes over that at 1k
-  nodes (a search that never succeeds, so the tree keeps growing). Target at most 1.5.
+* ``tree_scaling``: per-iteration cost on a 100k-node tree over that on a ~1k-node tree
+  (searches that never succeed, so the trees keep growing; timed windows alternate
+  between the two trees so that both see the same load). Target at most 1.5.
 
     python benchmarks/explore_speed.py
     python benchmarks/explore_speed.py --quick
@@ -51,24 +52,30 @@ def per_iteration_us(task_id: str, iterations: int) -> float:
     return (time.perf_counter() - t) / done * 1e6
 
 
-def tree_scaling(task_id: str, big: int, window: int) -> dict:
-    planner = _planner(task_id, success=NEVER)
-    planner.run(1000 - window // 2)
-    t = time.perf_counter()
-    planner.run(window)
-    small_us = (time.perf_counter() - t) / window * 1e6
-    small_nodes = len(planner.tree)
-    planner.run(big - planner.timesteps - window // 2)
-    t = time.perf_counter()
-    planner.run(window)
-    big_us = (time.perf_counter() - t) / window * 1e6
+def tree_scaling(task_id: str, big: int, window: int, rounds: int = 7) -> dict:
+    """Per-iteration cost on a ``big``-node tree over that on a ~1k-node tree.
+
+    Both trees are grown first; then timed windows alternate between them, so that
+    both see the same machine load, and the medians are compared.
+    """
+    small_p, big_p = _planner(task_id, success=NEVER), _planner(task_id, success=NEVER, seed=1)
+    small_p.run(1000)
+    big_p.run(big)
+    times: dict[str, list[float]] = {"small": [], "big": []}
+    for _ in range(rounds):
+        for name, planner in (("small", small_p), ("big", big_p)):
+            t = time.perf_counter()
+            planner.run(window)
+            times[name].append((time.perf_counter() - t) / window * 1e6)
+    small_us, big_us = float(np.median(times["small"])), float(np.median(times["big"]))
     return {
         "task": task_id,
-        "nodes_small": small_nodes,
-        "nodes_big": len(planner.tree),
+        "nodes_small": len(small_p.tree),
+        "nodes_big": len(big_p.tree),
         "us_per_iteration_small": round(small_us, 2),
         "us_per_iteration_big": round(big_us, 2),
         "ratio": round(big_us / small_us, 3),
+        "windows": {k: [round(x, 1) for x in v] for k, v in times.items()},
     }
 
 
@@ -93,7 +100,7 @@ def main() -> None:
         print(f"{task_id:32s} {it_us:8.1f} us/iter  step+restore {sr_us:7.1f} us  "
               f"ratio {it_us / sr_us:5.2f}  vs authors x{rows[task_id]['speedup_over_authors']}")
     big = 20_000 if args.quick else 100_000
-    scaling = [tree_scaling(t, big, 2000) for t in ("r3l/PendulumSparse-v0", "r3l/ReacherSparse-v0")]
+    scaling = [tree_scaling(t, big, 300) for t in ("r3l/PendulumSparse-v0", "r3l/ReacherSparse-v0")]
     for s in scaling:
         print(f"{s['task']:32s} {s['nodes_small']} nodes {s['us_per_iteration_small']} us, "
               f"{s['nodes_big']} nodes {s['us_per_iteration_big']} us, ratio {s['ratio']}")

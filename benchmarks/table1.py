@@ -55,10 +55,10 @@ PARTIAL = RESULTS / "table1.partial.json"
 
 
 def one_run(task_id: str, p_g: float, policy: str, seed: int, budget: int,
-            steer_step: float | None) -> dict:
+            steer_step: float | None, goal_subspace: bool = False) -> dict:
     env = gym.make(task_id).unwrapped
     planner = make_planner(env, get_task(task_id), p_g=p_g, local_policy=policy, seed=seed,
-                           steer_step=steer_step)
+                           steer_step=steer_step, goal_subspace=goal_subspace)
     planner.start(seed=seed)
     t = time.perf_counter()
     res = planner.solve(budget)
@@ -136,11 +136,14 @@ def main() -> None:
                         help="how many of the four configs to run on Fetch and Hand (biased first)")
     parser.add_argument("--budget", type=int, default=50_000)
     parser.add_argument("--steer-step", type=lambda s: None if s == "none" else float(s), default=DEFAULT_STEER_STEP)
+    parser.add_argument("--goal-subspace", action="store_true",
+                        help="goal-biased samples: nearest node and steering in the goal dims only")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--fresh", action="store_true", help="ignore cached cells")
     args = parser.parse_args()
 
-    settings = {"budget": args.budget, "steer_step": args.steer_step}
+    settings = {"budget": args.budget, "steer_step": args.steer_step,
+                "goal_subspace": args.goal_subspace}
     cache = {}
     if PARTIAL.exists() and not args.fresh:
         saved = json.loads(PARTIAL.read_text())
@@ -159,7 +162,8 @@ def main() -> None:
                     continue
                 t = time.perf_counter()
                 runs = list(pool.map(one_run, *zip(*[
-                    (task_id, p_g, policy, seed, args.budget, args.steer_step) for seed in range(n_runs)])))
+                    (task_id, p_g, policy, seed, args.budget, args.steer_step, args.goal_subspace)
+                    for seed in range(n_runs)])))
                 cells[key] = {**summarise(runs), "per_run": runs}
                 cache[key] = cells[key]
                 write_json(PARTIAL, {"settings": settings, "cells": cache})

@@ -55,6 +55,8 @@ class ExploreConfig:
         "help": "local policy pi_l", "choices": ["blr", "random"]})
     steer_step: float | None = field(default=DEFAULT_STEER_STEP, metadata={
         "help": "steering step toward s_rand in normalised space ('none': to s_rand)"})
+    goal_subspace: bool = field(default=False, metadata={
+        "help": "goal-biased samples: nearest node and steering in the goal dimensions only"})
     n_demos: int = field(default=1, metadata={"help": "demonstrations wanted"})
     max_runs: int | None = field(default=None, metadata={"help": "most runs (default 2 * n-demos)"})
     progress: bool = field(default=True, metadata={"help": "show progress bars"})
@@ -187,7 +189,7 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
         collector = R3LCollector(
             cfg.task, frames_per_batch=1000, n_demos=1, max_runs=1, budget=cfg.budget,
             p_g=cfg.p_g, local_policy=cfg.local_policy, steer_step=cfg.steer_step,
-            seed=cfg.seed, first_run=r,
+            goal_subspace=cfg.goal_subspace, seed=cfg.seed, first_run=r,
         )
         bar = tqdm(total=cfg.budget, desc=f"run {r} (seed {cfg.seed + r})", unit="step",
                    disable=not cfg.progress, leave=False, file=sys.stderr)

@@ -35,6 +35,15 @@ def test_kdtree_index_agrees_with_brute_force_across_rebuilds():
         assert again.nearest(q) == kd.nearest(q)
     with pytest.raises(LookupError):
         KDTreeIndex(2).nearest(np.zeros(2))
+    # High dimensions scan (a k-d tree there is slower than a scan), with the same answers.
+    hi, hb = KDTreeIndex(40, min_buffer=16), BruteForceIndex(40)
+    for i in range(500):
+        p = rng.uniform(-1, 1, 40)
+        hi.add(p, i)
+        hb.add(p, i)
+    assert not hi.use_kd
+    for q in rng.uniform(-1, 1, (20, 40)):
+        assert hi.nearest(q) == hb.nearest(q)
 
 
 def _planner(task_id, policy="blr", seed=0, p_g=0.05, **kw):

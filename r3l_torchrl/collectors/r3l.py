@@ -122,6 +122,8 @@ class R3LCollector(BaseCollector):
             LocalPolicy`` called per run.
         local_policy_kwargs: passed to :class:`BLRLocalPolicy` for ``"blr"``.
         steer_step: the planner's steering step (``None``: steer to ``s_rand``).
+        goal_subspace: for goal-biased samples, nearest node and steering in the goal
+            dimensions only (see :class:`~r3l_torchrl.planning.R3LPlanner`).
         success: a success criterion (default: the goal set is reached).
         task: the :class:`TaskSpec`, for an env that does not carry ``env.task``.
         seed: the base seed; run ``r`` uses ``seed + r``.
@@ -165,6 +167,7 @@ class R3LCollector(BaseCollector):
         local_policy: LocalPolicyArg = "blr",
         local_policy_kwargs: dict[str, Any] | None = None,
         steer_step: float | None = DEFAULT_STEER_STEP,
+        goal_subspace: bool = False,
         success: SuccessCriterion | None = None,
         task: TaskSpec | str | None = None,
         seed: int = 0,
@@ -209,6 +212,7 @@ class R3LCollector(BaseCollector):
         self.total_frames = int(total_frames)
         self.n_demos, self.max_runs, self.budget = int(n_demos), int(max_runs), int(budget)
         self.p_g, self.steer_step, self.seed = float(p_g), steer_step, int(seed)
+        self.goal_subspace = bool(goal_subspace)
         if first_run < 0:
             raise ValueError(f"first_run must be >= 0, got {first_run}")
         self.first_run = int(first_run)
@@ -236,7 +240,7 @@ class R3LCollector(BaseCollector):
         pi = make_local_policy(self.local_policy_arg, self.task, self.env.action_space, run_seed,
                                **self.local_policy_kwargs)
         return R3LPlanner(self.env, self.task, pi, self._sampler, success=self._success,
-                          steer_step=self.steer_step)
+                          steer_step=self.steer_step, goal_subspace=self.goal_subspace)
 
     def _start_next_run(self) -> bool:
         if (self._run + 1 >= self.first_run + self.max_runs

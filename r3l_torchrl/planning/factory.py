@@ -35,7 +35,8 @@ def make_local_policy(arg: LocalPolicyArg, task: TaskSpec, action_space: Any, se
 def make_planner(env: Any, task: TaskSpec, *, p_g: float = 0.05,
                  local_policy: LocalPolicyArg = "blr", seed: int = 0,
                  steer_step: float | None = DEFAULT_STEER_STEP, success: SuccessCriterion | None = None,
-                 local_policy_kwargs: dict[str, Any] | None = None) -> R3LPlanner:
+                 local_policy_kwargs: dict[str, Any] | None = None,
+                 goal_subspace: bool = False) -> R3LPlanner:
     """An :class:`R3LPlanner` with a goal-biased sampler and a local policy for ``seed``.
 
     Examples:
@@ -51,4 +52,4 @@ def make_planner(env: Any, task: TaskSpec, *, p_g: float = 0.05,
     inner = getattr(env, "unwrapped", env)
     pi = make_local_policy(local_policy, task, inner.action_space, seed, **(local_policy_kwargs or {}))
     return R3LPlanner(inner, task, pi, GoalBiasedSampler(task, p_g), success=success,
-                      steer_step=steer_step)
+                      steer_step=steer_step, goal_subspace=goal_subspace)

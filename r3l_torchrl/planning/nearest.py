@@ -95,16 +95,23 @@ class KDTreeIndex(NearestNeighbors):
         capacity: initial storage (grows by doubling).
         min_buffer: the buffer may always hold this many points.
         buffer_factor: the buffer may hold ``buffer_factor * sqrt(n)`` points.
+        max_kd_dim: above this dimension no k-d tree is built, every query scans. k-d
+            trees lose to a scan in high dimensions (measured on 50k uniform points, one
+            thread: 13-d 32 us against 893 us; 20-d 2238 us against 556 us; 78-d,
+            HandReach's state, 14.4 ms against 2.5 ms).
     """
 
     def __init__(self, dim: int, capacity: int = 1024, *, min_buffer: int = 2048,
-                 buffer_factor: float = 8.0) -> None:
+                 buffer_factor: float = 16.0, max_kd_dim: int = 16) -> None:
         super().__init__(dim, capacity)
         self.min_buffer, self.buffer_factor = int(min_buffer), float(buffer_factor)
+        self.use_kd = dim <= max_kd_dim
         self._kd: cKDTree | None = None
         self._kd_n = 0
 
     def _maybe_rebuild(self) -> None:
+        if not self.use_kd:
+            return
         limit = max(self.min_buffer, int(self.buffer_factor * math.sqrt(self._n)))
         if self._n - self._kd_n > limit:
             self._kd = cKDTree(self._points[: self._n].copy())
@@ -128,7 +135,7 @@ class KDTreeIndex(NearestNeighbors):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         super().load_state_dict(state)
         self._kd, self._kd_n = None, 0
-        kd_n = int(state.get("kd_n", 0))
+        kd_n = int(state.get("kd_n", 0)) if self.use_kd else 0
         if kd_n:
             self._kd = cKDTree(self._points[:kd_n].copy())
             self._kd_n = kd_n

@@ -104,6 +104,9 @@ class R3LPlanner:
         steer_step: length of the step toward ``s_rand`` in normalised space, or
             ``None`` to steer to ``s_rand`` itself.
         min_move: transitions moving less than this (normalised) are discarded.
+        goal_subspace: for a goal-biased sample, find the nearest node and steer in the
+            goal dimensions only (the other dimensions of such a sample are random, and
+            would otherwise decide which node is nearest).
 
     Raises:
         TypeError: the env lacks the snapshot protocol.
@@ -122,6 +125,7 @@ class R3LPlanner:
         nn_factory: Callable[[int], NearestNeighbors] = KDTreeIndex,
         steer_step: float | None = DEFAULT_STEER_STEP,
         min_move: float = 1e-10,
+        goal_subspace: bool = False,
     ) -> None:
         inner = getattr(env, "unwrapped", env)
         missing = missing_snapshot_methods(inner)
@@ -146,6 +150,8 @@ class R3LPlanner:
         self.task, self.local_policy, self.sampler = task, local_policy, sampler
         self.success = success if success is not None else GoalReached()
         self.nn_factory, self.steer_step, self.min_move = nn_factory, steer_step, min_move
+        self.goal_subspace = bool(goal_subspace)
+        self._goal_dims = np.asarray(task.goal_dims, dtype=np.int64)
         space = inner.action_space
         self._action_low = np.asarray(space.low, dtype=np.float32)
         self._action_high = np.asarray(space.high, dtype=np.float32)
@@ -176,11 +182,21 @@ class R3LPlanner:
         self._norm[0] = self.task.normalize(obs.astype(np.float64))
         self.index = self.nn_factory(self.task.state_dim)
         self.index.add(self._norm[0], 0)
+        self._goal_index = self._new_goal_index()
         self._env_at = 0
         self.timesteps = 0
         self.success_nodes: list[int] = []
         self.status = PlannerStatus.RUNNING
         return obs
+
+    def _new_goal_index(self) -> NearestNeighbors | None:
+        if not (self.goal_subspace and self._goal_dims.size):
+            return None
+        index = self.nn_factory(int(self._goal_dims.size))
+        for node in range(len(self.tree)):
+            if not (self.tree.terminated[node] or self.tree.truncated[node]):
+                index.add(self._norm[node, self._goal_dims], node)
+        return index
 
     @property
     def solved(self) -> bool:
@@ -228,9 +244,16 @@ class R3LPlanner:
     def _iterate(self) -> None:
         rng, task, tree = self.rng, self.task, self.tree
         s_rand = self.sampler.sample(rng)
-        near = self.index.nearest(s_rand)
-        s_near = self._norm[near]
-        diff = s_rand - s_near
+        goal_dims = self.sampler.last_goal_dims if self._goal_index is not None else None
+        if goal_dims is None:
+            near = self.index.nearest(s_rand)
+            s_near = self._norm[near]
+            diff = s_rand - s_near
+        else:
+            near = self._goal_index.nearest(s_rand[goal_dims])
+            s_near = self._norm[near]
+            diff = np.zeros_like(s_near)
+            diff[goal_dims] = s_rand[goal_dims] - s_near[goal_dims]
         if self.steer_step is not None:
             dist = float(np.sqrt(diff @ diff))
             if dist > 0:
@@ -263,6 +286,8 @@ class R3LPlanner:
         episode_end = terminated or truncated
         if not episode_end:
             self.index.add(s_new, node)
+            if self._goal_index is not None:
+                self._goal_index.add(s_new[self._goal_dims], node)
         if self.success(is_goal=is_goal, ret=float(tree.ret[node]), episode_end=episode_end):
             self.success_nodes.append(node)
             self.status = PlannerStatus.EXACT_SOLUTION
@@ -297,6 +322,7 @@ class R3LPlanner:
         self._norm[: len(self.tree)] = state["norm"]
         self.index = self.nn_factory(self.task.state_dim)
         self.index.load_state_dict(state["index"])
+        self._goal_index = self._new_goal_index()
         self.env.restore_snapshot(state["env_snapshot"])
         self._env_at = int(state["env_at"])
         self.timesteps = int(state["timesteps"])

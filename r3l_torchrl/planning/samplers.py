@@ -19,9 +19,14 @@ __all__ = [
 
 
 class StateSampler:
-    """Draws ``s_rand`` in the planner's normalised space ``[-1, 1]^d``."""
+    """Draws ``s_rand`` in the planner's normalised space ``[-1, 1]^d``.
+
+    After each :meth:`sample`, ``last_goal_dims`` holds the dimensions that were drawn
+    from the goal set (an index array), or ``None`` for a uniform draw.
+    """
 
     dim: int
+    last_goal_dims: np.ndarray | None = None
 
     def set_root(self, root_state: np.ndarray) -> None:
         """Called when a tree is started, with the root's (env-space) state."""
@@ -80,12 +85,14 @@ class GoalBiasedSampler(StateSampler):
 
     def sample(self, rng: np.random.Generator) -> np.ndarray:
         s = rng.uniform(-1.0, 1.0, self.dim)
+        self.last_goal_dims = None
         if self.p_g and rng.random() < self.p_g:
             if self._root is None:
                 raise RuntimeError("GoalBiasedSampler.set_root was not called")
             full = self.task.state_low.copy()
             full[self._dims] = self.task.goal_values(self._root, rng)
             s[self._dims] = self.task.normalize(full)[self._dims]
+            self.last_goal_dims = self._dims
         if self._static.size:
             s[self._static] = self._root_norm[self._static]
         return s

@@ -131,5 +131,5 @@ def test_bad_settings_fail_before_any_step(kwargs, error, match):
 
 
 def test_env_without_snapshots_is_refused():
-    with pytest.raises(TypeError, match="snapshot-capable"):
+    with pytest.raises(TypeError, match="does not implement the snapshot protocol"):
         R3LCollector(gym.make("Pendulum-v1"), task="r3l/PendulumSparse-v0")

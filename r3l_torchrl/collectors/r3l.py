@@ -23,7 +23,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import BaseCollector
 
-from r3l_torchrl.envs.snapshot import missing_snapshot_methods
+from r3l_torchrl.envs.snapshot import check_snapshot_env
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
 from r3l_torchrl.planning.factory import LocalPolicyArg, make_local_policy
 from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP, PlannerStatus, R3LPlanner
@@ -55,14 +55,8 @@ def _protocol_env(env: Any) -> Any:
     base = getattr(env, "base_env", env)
     inner = getattr(base, "snapshot_env", None)
     if inner is None:
-        inner = getattr(getattr(base, "_env", base), "unwrapped", base)
-    missing = missing_snapshot_methods(inner)
-    if missing:
-        raise TypeError(
-            f"R3LCollector needs a snapshot-capable env; {type(inner).__name__} is "
-            f"missing {', '.join(missing)} (build it with r3l_torchrl.envs.make_env)"
-        )
-    return inner
+        inner = getattr(base, "_env", base)
+    return check_snapshot_env(inner)
 
 
 def _edges_tensordict(tree: SearchTree, start: int, stop: int, run: int) -> TensorDict:

@@ -3,9 +3,14 @@
 from __future__ import annotations
 
 from r3l_torchrl.envs.factory import make_env
-from r3l_torchrl.envs.snapshot import SnapshotEnv, SnapshotLayout, missing_snapshot_methods
+from r3l_torchrl.envs.snapshot import (
+    SnapshotEnv,
+    SnapshotLayout,
+    check_snapshot_env,
+    missing_snapshot_methods,
+)
 from r3l_torchrl.envs.tasks import TASKS, TaskSpec, get_task
-from r3l_torchrl.envs.transforms import SnapshotGymWrapper, SnapshotTransform, check_snapshot_env
+from r3l_torchrl.envs.transforms import SnapshotGymWrapper, SnapshotTransform
 
 # Importing the task modules registers their TaskSpecs.
 from r3l_torchrl.envs import classic as _classic  # noqa: E402,F401  isort: skip

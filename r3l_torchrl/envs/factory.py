@@ -8,12 +8,8 @@ import gymnasium as gym
 import torch
 from torchrl.envs import TransformedEnv
 
-from r3l_torchrl.envs.transforms import (
-    DEFAULT_SNAPSHOT_KEY,
-    SnapshotGymWrapper,
-    SnapshotTransform,
-    check_snapshot_env,
-)
+from r3l_torchrl.envs.snapshot import check_snapshot_env
+from r3l_torchrl.envs.transforms import DEFAULT_SNAPSHOT_KEY, SnapshotGymWrapper, SnapshotTransform
 
 __all__ = ["make_env"]
 

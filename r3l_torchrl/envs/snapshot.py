@@ -22,6 +22,7 @@ import numpy as np
 
 __all__ = [
     "SNAPSHOT_METHODS",
+    "check_snapshot_env",
     "SnapshotEnv",
     "SnapshotLayout",
     "missing_snapshot_methods",
@@ -75,6 +76,22 @@ class SnapshotEnv(Protocol):
 def missing_snapshot_methods(env: object) -> list[str]:
     """Names the members of :class:`SnapshotEnv` that ``env`` lacks (empty if none)."""
     return [name for name in SNAPSHOT_METHODS if not hasattr(env, name)]
+
+
+def check_snapshot_env(env: object) -> SnapshotEnv:
+    """Returns ``env.unwrapped`` (or ``env``) if it implements the snapshot protocol.
+
+    Raises:
+        TypeError: naming the members of the protocol the env lacks.
+    """
+    inner = getattr(env, "unwrapped", env)
+    missing = missing_snapshot_methods(inner)
+    if missing:
+        raise TypeError(
+            f"{type(inner).__name__} does not implement the snapshot protocol "
+            f"(r3l_torchrl.envs.SnapshotEnv): missing {', '.join(missing)}"
+        )
+    return inner  # type: ignore[return-value]
 
 
 def task_tag(task_id: str) -> float:

@@ -25,27 +25,11 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import GymWrapper, Transform
 
-from r3l_torchrl.envs.snapshot import SnapshotEnv, missing_snapshot_methods
+from r3l_torchrl.envs.snapshot import SnapshotEnv, check_snapshot_env
 
-__all__ = ["SnapshotGymWrapper", "SnapshotTransform", "check_snapshot_env"]
+__all__ = ["SnapshotGymWrapper", "SnapshotTransform"]
 
 DEFAULT_SNAPSHOT_KEY = "snapshot"
-
-
-def check_snapshot_env(env: Any) -> SnapshotEnv:
-    """Returns ``env.unwrapped`` if it implements the snapshot protocol.
-
-    Raises:
-        TypeError: naming the members of the protocol the env lacks.
-    """
-    inner = getattr(env, "unwrapped", env)
-    missing = missing_snapshot_methods(inner)
-    if missing:
-        raise TypeError(
-            f"{type(inner).__name__} does not implement the snapshot protocol "
-            f"(r3l_torchrl.envs.SnapshotEnv): missing {', '.join(missing)}"
-        )
-    return inner
 
 
 class SnapshotGymWrapper(GymWrapper):

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from r3l_torchrl._threads import single_blas_thread
-from r3l_torchrl.envs.snapshot import SnapshotEnv, missing_snapshot_methods
+from r3l_torchrl.envs.snapshot import SnapshotEnv, check_snapshot_env
 from r3l_torchrl.envs.tasks import TaskSpec
 from r3l_torchrl.modules.local_policy import LocalPolicy
 from r3l_torchrl.planning.nearest import KDTreeIndex, NearestNeighbors
@@ -127,13 +127,7 @@ class R3LPlanner:
         min_move: float = 1e-10,
         goal_subspace: bool = False,
     ) -> None:
-        inner = getattr(env, "unwrapped", env)
-        missing = missing_snapshot_methods(inner)
-        if missing:
-            raise TypeError(
-                f"{type(inner).__name__} does not implement the snapshot protocol: "
-                f"missing {', '.join(missing)}"
-            )
+        inner = check_snapshot_env(env)
         obs_shape = getattr(getattr(inner, "observation_space", None), "shape", None)
         if obs_shape is not None and obs_shape != (task.state_dim,):
             raise ValueError(

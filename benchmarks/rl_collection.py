@@ -1,8 +1,9 @@
-"""RL collection speed: the batched classic-control env against TorchRL's single ``GymEnv``.
+"""RL collection speed: what ``r3l train`` collects with, against two references.
 
-Both collect with the same actor (the Gaussian MLP of ``make_actor``), as training does:
-``BatchedClassicEnv(num_envs).rollout(horizon, actor)`` against
-``GymEnv(task).rollout(horizon, actor)``, in one run. Target: at least 10x.
+Collection is ``make_rl_env(task, num_envs).rollout(horizon, actor)`` with the Gaussian
+MLP actor, as training does. Classic-control tasks: against TorchRL's single
+``GymEnv`` with the same actor (target at least 10x). MuJoCo tasks: against the raw
+single-env simulator rate (``env.unwrapped.step``, no policy; target at least 0.5).
 
     python benchmarks/rl_collection.py
 """
@@ -18,10 +19,14 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 import r3l_torchrl  # noqa: F401
 from r3l_torchrl.envs import get_task
-from r3l_torchrl.envs.batched import BATCHED_TASKS, BatchedClassicEnv
+from r3l_torchrl.envs.batched import BATCHED_TASKS
 from r3l_torchrl.modules.actor import make_actor
+from r3l_torchrl.train import make_rl_env
 
 from _common import write_result
+from env_throughput import raw_rate
+
+MUJOCO_TASKS = ("r3l/ReacherSparse-v0", "r3l/FetchReachSparse-v0", "r3l/HandReachSparse-v0")
 
 
 def rate(env, actor, steps: int, repeats: int) -> float:
@@ -38,19 +43,24 @@ def rate(env, actor, steps: int, repeats: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--num-envs", type=int, default=20)
-    parser.add_argument("--tasks", nargs="*", default=list(BATCHED_TASKS))
+    parser.add_argument("--tasks", nargs="*", default=[*BATCHED_TASKS, *MUJOCO_TASKS])
     args = parser.parse_args()
     torch.set_num_threads(1)
     rows = {}
     for task_id in args.tasks:
         task = get_task(task_id)
-        actor = make_actor(task, 1)
-        single = rate(GymEnv(task_id), actor, task.horizon, 3)
-        batched = rate(BatchedClassicEnv(task_id, args.num_envs, seed=0), actor, task.horizon, 3)
-        rows[task_id] = {"gymenv_steps_per_s": round(single, 1), "batched_steps_per_s": round(batched, 1),
-                         "num_envs": args.num_envs, "ratio": round(batched / single, 2)}
-        print(f"{task_id:32s} GymEnv {single:8.0f}/s  batched({args.num_envs}) {batched:9.0f}/s  "
-              f"x{batched / single:.1f}")
+        env = make_rl_env(task_id, args.num_envs, seed=0)
+        actor = make_actor(task, env.action_spec.shape[-1])
+        collected = rate(env, actor, task.horizon, 2)
+        if task_id in BATCHED_TASKS:
+            reference, name = rate(GymEnv(task_id), actor, task.horizon, 2), "torchrl_gymenv"
+        else:
+            reference, name = raw_rate(task_id, 2000), "raw_single_env"
+        rows[task_id] = {f"{name}_steps_per_s": round(reference, 1),
+                         "collection_steps_per_s": round(collected, 1),
+                         "num_envs": args.num_envs, f"ratio_over_{name}": round(collected / reference, 3)}
+        print(f"{task_id:32s} {name} {reference:8.0f}/s  collection({args.num_envs}) {collected:9.0f}/s  "
+              f"x{collected / reference:.2f}")
     print(f"wrote {write_result('rl_collection', {'tasks': rows})}")
 
 

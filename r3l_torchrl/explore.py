@@ -232,7 +232,7 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
     first = min(finished) if finished else None
     if first is not None:
         tree_td = TensorDict.load_memmap(out / "trees" / f"run_{first:03d}" / "tree")
-        path = demos[first] if first in demos else None
+        path = demos.get(first)
         node_path = (np.concatenate([path["tree", "parent"][:1].numpy(), path["tree", "node"].numpy()])
                      if path is not None else np.empty(0, dtype=np.int64))
         plot_tree(tree_td, task, node_path, out / "tree.png")

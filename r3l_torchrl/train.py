@@ -36,7 +36,8 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-__all__ = ["TrainConfig", "ddpg_update", "evaluate", "refine_ddpg", "refine_trpo", "train"]
+__all__ = ["TrainConfig", "ddpg_update", "evaluate", "make_rl_env", "refine_ddpg", "refine_trpo",
+           "train"]
 
 ALGOS = ("trpo", "ddpg")
 
@@ -65,6 +66,9 @@ class TrainConfig:
     gamma: float | None = field(default=None, metadata={
         "help": "discount (default 0.99; 0.999 for Acrobot and Cartpole Swingup)"})
     gae_lambda: float = field(default=1.0, metadata={"help": "GAE lambda (1: Monte Carlo returns)"})
+    baseline: str = field(default="linear", metadata={
+        "help": "TRPO baseline: the paper's linear features, or a value network (use with "
+                "--gae-lambda 0.95)", "choices": ["linear", "value"]})
     max_kl: float = field(default=0.01, metadata={"help": "TRPO trust region"})
     cg_iters: int = field(default=10, metadata={"help": "conjugate-gradient iterations"})
     cg_damping: float = field(default=0.1, metadata={"help": "Fisher damping"})
@@ -88,14 +92,10 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         from r3l_torchrl.envs import get_task
-        from r3l_torchrl.envs.batched import BATCHED_TASKS
 
         get_task(self.task)
-        if self.task not in BATCHED_TASKS:
-            raise ValueError(
-                f"r3l train runs on the batched classic-control tasks for now "
-                f"({', '.join(BATCHED_TASKS)}); got {self.task}"
-            )
+        if self.baseline not in ("linear", "value"):
+            raise ValueError(f"--baseline must be 'linear' or 'value', got {self.baseline!r}")
         if self.algo not in ALGOS:
             raise ValueError(f"--algo must be one of {ALGOS}, got {self.algo!r}")
         for name in ("total_timesteps", "n_demos", "explore_budget", "bc_steps", "num_envs",
@@ -193,22 +193,61 @@ def _wandb_mode(mode: str) -> str:
         return "offline"
 
 
+def make_rl_env(task_id: str, num_envs: int, seed: int) -> Any:
+    """``num_envs`` copies of a task for RL, as one batched TorchRL env with ``step_count``.
+
+    Classic-control tasks: :class:`~r3l_torchrl.envs.batched.BatchedClassicEnv` (one
+    tensor operation per step). The MuJoCo tasks: a gymnasium ``SyncVectorEnv`` (in
+    process: TorchRL's ``GymEnv(num_envs=...)`` starts a process per env, a poor fit
+    for a 2-core machine) with autoreset disabled, so that TorchRL's partial resets
+    drive it, in a ``GymWrapper`` with a ``StepCounter``.
+    """
+    import functools
+
+    import gymnasium as gym
+
+    from r3l_torchrl.envs.batched import BATCHED_TASKS, BatchedClassicEnv
+
+    if task_id in BATCHED_TASKS:
+        return BatchedClassicEnv(task_id, num_envs, seed=seed)
+    from torchrl.envs import GymWrapper, StepCounter, TransformedEnv
+
+    vector = gym.vector.SyncVectorEnv([functools.partial(gym.make, task_id)] * num_envs,
+                                      autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+    env = TransformedEnv(GymWrapper(vector), StepCounter())
+    env.set_seed(seed)
+    return env
+
+
 @torch.no_grad()
-def evaluate(actor: torch.nn.Module, task_id: str, episodes: int, seed: int) -> dict[str, float]:
-    """Deterministic evaluation (the policy's mean): undiscounted return, goal success rate."""
+def evaluate(actor: torch.nn.Module, task_id: str, episodes: int, seed: int,
+             env: Any = None) -> dict[str, float]:
+    """Deterministic evaluation (the policy's mean): undiscounted return, goal success rate.
+
+    Each of ``episodes`` parallel envs plays one episode from start states drawn with
+    ``seed`` (the same ones at every call); success means a state of the task's goal set
+    was reached (the task's own predicate on the observations). Pass ``env`` (from
+    ``make_rl_env(task_id, episodes, ...)``) to reuse one across evaluations.
+    """
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from r3l_torchrl.envs.batched import BatchedClassicEnv
     from r3l_torchrl.envs.tasks import get_task
 
-    env = BatchedClassicEnv(task_id, episodes, seed=seed)
-    horizon = get_task(task_id).horizon
+    task = get_task(task_id)
+    own = env is None
+    env = make_rl_env(task_id, episodes, seed) if own else env
+    if env.batch_size != (episodes,):
+        raise ValueError(f"evaluation env has batch size {tuple(env.batch_size)}, expected ({episodes},)")
+    env.set_seed(seed)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        rollout = env.rollout(horizon, actor, break_when_any_done=False)
+        rollout = env.rollout(task.horizon, actor, break_when_any_done=False)
+    if own:
+        env.close()
     done = rollout["next", "done"].squeeze(-1)
     alive = torch.cat([torch.ones_like(done[:, :1]), ~done[:, :-1]], dim=1).cumprod(dim=1).bool()
     returns = (rollout["next", "reward"].squeeze(-1) * alive).sum(1)
-    success = (rollout["next", "is_goal"].squeeze(-1) & alive).any(1)
+    in_goal = torch.as_tensor(task.is_goal(rollout["next", "observation"].double().numpy()))
+    success = (in_goal & alive).any(1)
     return {"return": float(returns.mean()), "success_rate": float(success.float().mean()),
             "episode_length": float(alive.sum(1).float().mean())}
 
@@ -232,8 +271,10 @@ class Checkpoint:
         self.path, self.env = path, env
 
     def save(self, objects: dict[str, Any], state: dict[str, Any]) -> None:
+        rng = getattr(self.env, "_rng", None)  # BatchedClassicEnv's start-state generator
         payload = {"objects": {k: v.state_dict() for k, v in objects.items()}, "state": state,
-                   "torch_rng": torch.get_rng_state(), "env_rng": self.env._rng.bit_generator.state}
+                   "torch_rng": torch.get_rng_state(),
+                   "env_rng": None if rng is None else rng.bit_generator.state}
         _atomic_write_bytes(self.path, lambda tmp: torch.save(payload, tmp))
 
     def load(self, objects: dict[str, Any], state: dict[str, Any]) -> None:
@@ -245,14 +286,15 @@ class Checkpoint:
                 obj.load_state_dict(payload["objects"][name])
         state.update(payload["state"])
         torch.set_rng_state(payload["torch_rng"])
-        self.env._rng.bit_generator.state = payload["env_rng"]
+        if payload["env_rng"] is not None:
+            self.env._rng.bit_generator.state = payload["env_rng"]
 
 
-def _maybe_evaluate(cfg: TrainConfig, actor, state: dict, tracker: Tracker, save) -> None:
+def _maybe_evaluate(cfg: TrainConfig, run_eval, state: dict, tracker: Tracker, save) -> None:
     """Evaluates every ``eval_every`` iterations, logs ``eval/``, then checkpoints."""
     if state["iteration"] % cfg.eval_every:
         return
-    ev = evaluate(actor, cfg.task, cfg.eval_episodes, seed=cfg.seed + 10_000)
+    ev = run_eval()
     state["curve"].append((state["timestep"], ev["return"], ev["success_rate"]))
     tracker.log({"eval/return": ev["return"], "eval/success_rate": ev["success_rate"],
                  "eval/episode_length": ev["episode_length"]}, state["timestep"])
@@ -261,13 +303,14 @@ def _maybe_evaluate(cfg: TrainConfig, actor, state: dict, tracker: Tracker, save
 
 # --------------------------------------------------------------------------- refinement
 def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, tracker: Tracker,
-                checkpoint: Checkpoint, demos: Any, bar: Any) -> None:
+                checkpoint: Checkpoint, demos: Any, bar: Any, run_eval: Any) -> None:
     """TRPO iterations of ``num_envs x horizon`` steps until the budget is spent."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from r3l_torchrl.objectives import LinearFeatureBaseline, TRPOLoss, trpo_step
+    from r3l_torchrl.objectives import LinearFeatureBaseline, TRPOLoss, ValueNetworkBaseline, trpo_step
 
-    baseline = LinearFeatureBaseline()
+    baseline = (LinearFeatureBaseline() if cfg.baseline == "linear"
+                else ValueNetworkBaseline(task.state_low, task.state_high))
     loss = TRPOLoss(actor, max_kl=cfg.max_kl, damping=cfg.cg_damping, cg_iters=cfg.cg_iters)
     objects = {"actor": actor, "baseline": baseline}
     checkpoint.load(objects, state)
@@ -290,7 +333,7 @@ def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
                      "train/batch_return": float(batch["next", "reward"].sum()) / episodes,
                      "train/episodes": episodes}, state["timestep"])
         bar.update(batch_steps)
-        _maybe_evaluate(cfg, actor, state, tracker, lambda: checkpoint.save(objects, state))
+        _maybe_evaluate(cfg, run_eval, state, tracker, lambda: checkpoint.save(objects, state))
 
 
 def ddpg_update(loss: Any, batch: TensorDict, opt_actor: torch.optim.Optimizer,
@@ -311,7 +354,7 @@ _TRANSITION_KEYS = ("observation", "action", ("next", "observation"), ("next", "
 
 
 def refine_ddpg(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, tracker: Tracker,
-                checkpoint: Checkpoint, demos: Any, bar: Any) -> None:
+                checkpoint: Checkpoint, demos: Any, bar: Any, run_eval: Any) -> None:
     """DDPG with the demonstrations in its replay buffer; noise decays 0.3 -> 0.05."""
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
     from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
@@ -356,7 +399,7 @@ def refine_ddpg(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
             state["iteration"] += 1
             tracker.log({"train/loss_actor": losses["loss_actor"], "train/loss_value": losses["loss_value"],
                          "train/noise_std": sigma, "train/buffer": len(buffer)}, state["timestep"])
-            _maybe_evaluate(cfg, actor, state, tracker, lambda: checkpoint.save(objects, state))
+            _maybe_evaluate(cfg, run_eval, state, tracker, lambda: checkpoint.save(objects, state))
 
 
 REFINE = {"trpo": refine_trpo, "ddpg": refine_ddpg}
@@ -369,7 +412,6 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     from tqdm import tqdm
 
     from r3l_torchrl.collectors import R3LCollector
-    from r3l_torchrl.envs.batched import BatchedClassicEnv
     from r3l_torchrl.envs.tasks import get_task
     from r3l_torchrl.modules.actor import make_actor
     from r3l_torchrl.pretrain import pretrain_bc
@@ -383,8 +425,13 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     _seed_everything(cfg.seed)
     torch.set_num_threads(1)  # small MLPs: intra-op threads cost more than they bring
     task = get_task(cfg.task)
-    env = BatchedClassicEnv(cfg.task, cfg.num_envs, seed=cfg.seed)
+    env = make_rl_env(cfg.task, cfg.num_envs, cfg.seed)
     actor = make_actor(task, env.action_spec.shape[-1], init_std=cfg.init_std)
+    eval_env = make_rl_env(cfg.task, cfg.eval_episodes, cfg.seed + 10_000)
+
+    def run_eval() -> dict[str, float]:  # the same start states at every evaluation
+        return evaluate(actor, cfg.task, cfg.eval_episodes, cfg.seed + 10_000, env=eval_env)
+
     checkpoint = Checkpoint(out / "checkpoint.pt", env)
     tracker = Tracker(cfg, out)
     state: dict[str, Any] = {"timestep": 0, "iteration": 0, "explore_timesteps": 0, "curve": [],
@@ -415,7 +462,7 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
         say(f"explore: {len(solved)}/{len(collector.runs)} runs solved in {collector.timesteps} timesteps")
         if solved:
             history = pretrain_bc(actor, demos, steps=cfg.bc_steps, lr=cfg.bc_lr)
-            ev = evaluate(actor, cfg.task, cfg.eval_episodes, seed=cfg.seed + 10_000)
+            ev = run_eval()
             state["pretrain"] = {"bc_loss": history[-1][1], "eval_return": ev["return"],
                                  "eval_success_rate": ev["success_rate"]}
             tracker.log({"pretrain/bc_loss": history[-1][1], "pretrain/eval_return": ev["return"],
@@ -430,9 +477,9 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     # 3. refine
     bar = tqdm(total=cfg.total_timesteps, initial=min(state["timestep"], cfg.total_timesteps),
                unit="step", desc=cfg.algo, disable=not cfg.progress, file=sys.stderr)
-    REFINE[cfg.algo](cfg, task, env, actor, state, tracker, checkpoint, demos, bar)
+    REFINE[cfg.algo](cfg, task, env, actor, state, tracker, checkpoint, demos, bar, run_eval)
     bar.close()
-    final = evaluate(actor, cfg.task, cfg.eval_episodes, seed=cfg.seed + 10_000)
+    final = run_eval()
     if not state["curve"] or state["curve"][-1][0] != state["timestep"]:
         state["curve"].append((state["timestep"], final["return"], final["success_rate"]))
         tracker.log({"eval/return": final["return"], "eval/success_rate": final["success_rate"]},

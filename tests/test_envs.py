@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import gymnasium as gym
-import mujoco
 import numpy as np
 import pytest
 import torch

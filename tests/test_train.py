@@ -121,7 +121,8 @@ def test_resume_continues_from_the_checkpoint(tmp_path):
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    ({"task": "r3l/ReacherSparse-v0"}, "batched classic-control"),
+    ({"task": "r3l/Nope-v0"}, "unknown task"),
+    ({"baseline": "critic"}, "baseline"),
     ({"total_timesteps": 0}, "total-timesteps"),
     ({"p_g": 3.0}, "p-g"),
     ({"algo": "ppo"}, "algo"),
@@ -177,6 +178,12 @@ def test_ddpg_update_changes_the_weights_and_soft_updates_the_targets():
         torch.testing.assert_close(tgt, expected, rtol=1e-5, atol=1e-6)
 
 
+def test_trpo_with_a_value_network_and_gae_runs(tmp_path):
+    summary = train(_tiny(tmp_path, wandb="disabled", baseline="value", gae_lambda=0.95,
+                          total_timesteps=12_000))
+    assert summary["iterations"] >= 1 and all(math.isfinite(r) for _, r in summary["eval_curve"])
+
+
 def test_ddpg_pipeline_runs_end_to_end(tmp_path):
     summary = train(_tiny(tmp_path, algo="ddpg", wandb="disabled", total_timesteps=12_000,
                           ddpg_warmup=1000, ddpg_updates_per_step=1))
@@ -225,3 +232,32 @@ def test_wandb_mode_auto_is_offline_without_an_account(monkeypatch, tmp_path):
     assert _wandb_mode("auto") == "online"
     monkeypatch.setenv("WANDB_MODE", "disabled")
     assert _wandb_mode("auto") == "disabled" and _wandb_mode("offline") == "offline"
+
+
+def test_mujoco_tasks_train_through_a_vector_env():
+    from torchrl.envs.utils import check_env_specs
+
+    from r3l_torchrl.train import make_rl_env
+
+    env = make_rl_env("r3l/ReacherSparse-v0", 3, seed=0)
+    check_env_specs(env, seed=0)
+    rollout = env.rollout(60, break_when_any_done=False)  # past the 50-step horizon: resets
+    assert rollout["step_count"].max() <= 50 and rollout["next", "done"].any()
+    actor = make_actor(get_task("r3l/ReacherSparse-v0"), 2)
+    result = evaluate(actor, "r3l/ReacherSparse-v0", 4, seed=0)
+    assert result["return"] <= -1 and 0.0 <= result["success_rate"] <= 1.0
+    assert result["episode_length"] <= 50
+
+
+def test_evaluation_is_the_same_with_a_reused_env():
+    from r3l_torchrl.train import make_rl_env
+
+    torch.manual_seed(0)
+    actor = make_actor(get_task("r3l/PendulumSparse-v0"), 1)
+    env = make_rl_env("r3l/PendulumSparse-v0", 6, seed=0)
+    first = evaluate(actor, "r3l/PendulumSparse-v0", 6, seed=3, env=env)
+    again = evaluate(actor, "r3l/PendulumSparse-v0", 6, seed=3, env=env)
+    fresh = evaluate(actor, "r3l/PendulumSparse-v0", 6, seed=3)
+    assert first == again == fresh
+    with pytest.raises(ValueError, match="batch size"):
+        evaluate(actor, "r3l/PendulumSparse-v0", 5, seed=3, env=env)

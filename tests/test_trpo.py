@@ -113,3 +113,16 @@ def test_linear_baseline_fits_a_function_of_state_and_time():
     b.fit(obs, t, target)
     torch.testing.assert_close(b.predict(obs, t).double(), target, atol=1e-4, rtol=0)
     assert math.isfinite(float(b.coeffs.sum()))
+
+
+def test_value_network_baseline_fits_a_function_of_state():
+    from r3l_torchrl.objectives import ValueNetworkBaseline
+
+    torch.manual_seed(0)
+    obs = torch.rand(4000, 2) * 2 - 1
+    target = (torch.sin(2 * obs[:, :1]) + obs[:, 1:] ** 2).double()
+    b = ValueNetworkBaseline(torch.tensor([-1.0, -1.0]), torch.tensor([1.0, 1.0]), epochs=60, lr=3e-3)
+    before = ((b.predict(obs, None).double() - target) ** 2).mean()
+    b.fit(obs, None, target)
+    after = ((b.predict(obs, None).double() - target) ** 2).mean()
+    assert after < 0.05 * before and after < 0.01

@@ -190,7 +190,6 @@ class R3LCollector(BaseCollector):
         env_like = create_env_fn
         if callable(env_like) and not isinstance(env_like, str) and not hasattr(env_like, "reset"):
             env_like = env_like()
-        self._torchrl_env = env_like if hasattr(env_like, "base_env") else None
         self.env = _protocol_env(env_like)
         if isinstance(task, str):
             task = get_task(task)
@@ -222,7 +221,7 @@ class R3LCollector(BaseCollector):
     def _reset_progress(self) -> None:
         self.runs: list[RunSummary] = []
         self.demonstrations: list[TensorDict] = []
-        self._run = getattr(self, "first_run", 0) - 1
+        self._run = self.first_run - 1
         self._emitted_upto = 1  # next node of the current tree to emit (root excluded)
         self._frames = 0
         self._iter = 0

@@ -1,10 +1,10 @@
-"""Baselines for policy-gradient advantages: the paper's linear feature baseline."""
+"""Baselines for policy-gradient advantages: the paper's linear feature baseline, or a value network."""
 
 from __future__ import annotations
 
 import torch
 
-__all__ = ["LinearFeatureBaseline"]
+__all__ = ["LinearFeatureBaseline", "ValueNetworkBaseline"]
 
 
 class LinearFeatureBaseline:
@@ -52,3 +52,57 @@ class LinearFeatureBaseline:
 
     def load_state_dict(self, state: dict) -> None:
         self.coeffs, self.reg_coeff = state["coeffs"], state["reg_coeff"]
+
+
+class ValueNetworkBaseline:
+    """A value network ``V(obs)`` fitted by regression on the value targets, as a baseline.
+
+    Same interface as :class:`LinearFeatureBaseline` (``fit``, ``predict``); use it with
+    GAE (``gae_lambda`` below 1, e.g. 0.95). An MLP on the observation normalised by
+    the task's bounds, trained by Adam for ``epochs`` passes over each batch.
+
+    Args:
+        obs_low: lower observation bounds (for the normaliser).
+        obs_high: upper observation bounds.
+        hidden: hidden layer sizes.
+        lr: Adam learning rate.
+        epochs: passes over the batch per ``fit``.
+        batch_size: minibatch size.
+    """
+
+    def __init__(self, obs_low, obs_high, *, hidden: tuple[int, ...] = (32, 32), lr: float = 1e-3,
+                 epochs: int = 5, batch_size: int = 256) -> None:
+        from torch import nn
+
+        from r3l_torchrl.modules.actor import ObservationNormalizer
+
+        layers: list[nn.Module] = [ObservationNormalizer(torch.as_tensor(obs_low), torch.as_tensor(obs_high))]
+        width = len(obs_low)
+        for h in hidden:
+            layers += [nn.Linear(width, h), nn.Tanh()]
+            width = h
+        layers.append(nn.Linear(width, 1))
+        self.net = nn.Sequential(*layers)
+        self.optim = torch.optim.Adam(self.net.parameters(), lr=lr)
+        self.epochs, self.batch_size = int(epochs), int(batch_size)
+
+    def fit(self, obs: torch.Tensor, step: torch.Tensor, returns: torch.Tensor) -> None:
+        x = obs.reshape(-1, obs.shape[-1]).float()
+        y = returns.reshape(-1, 1).float()
+        for _ in range(self.epochs):
+            for idx in torch.randperm(x.shape[0]).split(self.batch_size):
+                loss = torch.nn.functional.mse_loss(self.net(x[idx]), y[idx])
+                self.optim.zero_grad()
+                loss.backward()
+                self.optim.step()
+
+    @torch.no_grad()
+    def predict(self, obs: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+        return self.net(obs.float())
+
+    def state_dict(self) -> dict:
+        return {"net": self.net.state_dict(), "optim": self.optim.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.net.load_state_dict(state["net"])
+        self.optim.load_state_dict(state["optim"])

@@ -139,6 +139,8 @@ def main() -> None:
                         help="goal-biased samples: nearest node and steering in the goal dims only")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--fresh", action="store_true", help="ignore cached cells")
+    parser.add_argument("--cached-only", action="store_true",
+                        help="report the cached cells and run nothing (cells not run are listed)")
     args = parser.parse_args()
 
     settings = {"budget": args.budget, "steer_step": args.steer_step,
@@ -149,6 +151,7 @@ def main() -> None:
         if saved.get("settings") == settings:
             cache = saved["cells"]
     cells: dict = {}
+    missing: list[str] = []
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         for task_id in args.tasks:
             heavy = "Fetch" in task_id or "Hand" in task_id
@@ -158,6 +161,9 @@ def main() -> None:
                 key = f"{task_id}|{p_g}|{policy}"
                 if key in cache and cache[key]["runs"] == n_runs:
                     cells[key] = cache[key]
+                    continue
+                if args.cached_only:
+                    missing.append(key)
                     continue
                 t = time.perf_counter()
                 runs = list(pool.map(one_run, *zip(*[
@@ -171,8 +177,14 @@ def main() -> None:
                       f"  length {_fmt(c['trajectory_length_mean'], c['trajectory_length_std'])}"
                       f"  ({time.perf_counter() - t:.0f} s)", flush=True)
     md = markdown(cells)
+    if missing:
+        md += "\n\nNot run: " + ", ".join(missing)
     (RESULTS / "table1.md").write_text(md + "\n")
     path = write_result("table1", {"settings": settings, "cells": cells, "targets": targets(cells),
+                                   "cells_not_run": missing,
+                                   "cells_computed_by": ("earlier `python benchmarks/table1.py --workers 2` "
+                                                         "runs with these settings (the cache)"
+                                                         if args.cached_only else "this command"),
                                    "paper": {k: {f"{p}|{q}": v for (p, q), v in d.items()} for k, d in PAPER.items()}})
     print(md)
     print(json.dumps(targets(cells), indent=1))

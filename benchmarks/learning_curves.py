@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -139,6 +140,7 @@ def main() -> None:
             r3l_s, base_s = stats[f"r3l-{algo}"], stats[algo]
             valid = ~np.isnan(np.array(r3l_s["median"])) & ~np.isnan(np.array(base_s["median"]))
             figures[f"{task}|{algo}"] = {
+                "command": "python " + " ".join(sys.argv),
                 "budget": budget, "seeds": args.seeds, "exploration_offsets": offsets,
                 "demo_return": demo, "curves": stats, "figure": str(png.relative_to(RESULTS)),
                 "paper_medians": PAPER.get(task, {}),
@@ -149,6 +151,10 @@ def main() -> None:
             }
             print(f"{task} {algo}: final median R3L {np.median(r3l_s['final_returns']):.1f} "
                   f"vs {np.median(base_s['final_returns']):.1f}; offset {np.median(offsets):.0f}")
+    # Tasks run by earlier invocations stay in the file; this one's replace their own.
+    previous = RESULTS / "learning_curves.json"
+    if previous.exists():
+        figures = {**json.loads(previous.read_text()).get("runs", {}), **figures}
     path = write_result("learning_curves", {"runs": figures})
     print(f"wrote {path}")
 

@@ -108,16 +108,16 @@ def test_end_to_end_tiny_run_writes_summary_metrics_and_an_offline_wandb_run(tmp
     assert json.loads((out / "config.json").read_text())["task"] == MC
 
 
-def test_resume_continues_from_the_checkpoint(tmp_path):
-    cfg = _tiny(tmp_path, wandb="disabled")
-    first = train(cfg)
+def test_resumed_run_equals_the_uninterrupted_one(tmp_path):
+    cfg = _tiny(tmp_path, wandb="disabled", total_timesteps=32_000)
+    whole = train(dataclasses.replace(cfg, out=str(tmp_path / "whole")))
+    first = train(dataclasses.replace(cfg, total_timesteps=20_000))  # "interrupted" at 20k
     with pytest.raises(SystemExit, match="already holds a run"):
         train(cfg)
-    longer = dataclasses.replace(cfg, total_timesteps=32_000)
-    second = train(longer, resume=True)
-    assert second["explore_timesteps"] == first["explore_timesteps"]  # no second exploration
-    assert second["iterations"] > first["iterations"]
-    assert second["eval_curve"][: len(first["eval_curve"]) - 1] == first["eval_curve"][:-1]
+    resumed = train(cfg, resume=True)
+    assert resumed["explore_timesteps"] == first["explore_timesteps"]  # no second exploration
+    assert resumed["eval_curve"] == whole["eval_curve"]
+    assert resumed["final_eval_return"] == whole["final_eval_return"]
 
 
 @pytest.mark.parametrize("kwargs, match", [

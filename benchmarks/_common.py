@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import shlex
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+from r3l_torchrl._io import write_json  # re-exported: the benchmarks write through it
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -32,17 +32,6 @@ def machine() -> dict[str, Any]:
         "torch": torch.__version__,
         "platform": platform.platform(),
     }
-
-
-def write_json(path: Path, payload: dict[str, Any]) -> Path:
-    """Writes ``payload`` atomically (a temporary file renamed over the target)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(payload, f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)
-    return path
 
 
 def write_result(name: str, figures: dict[str, Any]) -> Path:

@@ -22,10 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import shutil
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +32,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from r3l_torchrl._io import atomic_dir, write_json
 from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP
 
 __all__ = ["ExploreConfig", "explore", "plot_tree"]
@@ -85,33 +83,6 @@ class ExploreConfig:
         for k in ("out", "progress", "n_demos", "max_runs"):
             d.pop(k)
         return d
-
-
-def _atomic_dir(final: Path, write: Any) -> None:
-    """Calls ``write(tmp_dir)`` then renames ``tmp_dir`` onto ``final``."""
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}."))
-    try:
-        write(tmp)
-        if final.exists():
-            old = final.with_name(f".{final.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(final, old)
-            os.replace(tmp, final)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
-def _write_json(path: Path, payload: dict[str, Any]) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        json.dump(payload, f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)
 
 
 def plot_tree(tree_td: TensorDict, task: Any, path: np.ndarray, out: Path) -> None:
@@ -174,7 +145,7 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
                 "use another --out or remove it"
             )
     else:
-        _write_json(identity_file, cfg.identity())
+        write_json(identity_file, cfg.identity())
     task = get_task(cfg.task)
     finished = _load_finished(out)
     demos: dict[int, TensorDict] = {}
@@ -215,7 +186,7 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
                 collector.demonstrations[0].memmap(tmp / "demo")
             (tmp / "run.json").write_text(json.dumps(info, indent=2) + "\n")
 
-        _atomic_dir(out / "trees" / f"run_{r:03d}", write)
+        atomic_dir(out / "trees" / f"run_{r:03d}", write)
         finished[r] = info
         if collector.demonstrations:
             demos[r] = collector.demonstrations[0]
@@ -228,7 +199,7 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
 
     if demos:
         flat = torch.cat([demos[k] for k in sorted(demos)])
-        _atomic_dir(out / "demos", lambda tmp: flat.memmap(tmp, copy_existing=True))
+        atomic_dir(out / "demos", lambda tmp: flat.memmap(tmp, copy_existing=True))
     first = min(finished) if finished else None
     if first is not None:
         tree_td = TensorDict.load_memmap(out / "trees" / f"run_{first:03d}" / "tree")
@@ -245,5 +216,5 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
         "demo_steps": int(sum(d.shape[0] for d in demos.values())),
         "wall_seconds": round(time.perf_counter() - t0, 3),
     }
-    _write_json(out / "summary.json", summary)
+    write_json(out / "summary.json", summary)
     return summary

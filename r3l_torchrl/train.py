@@ -22,11 +22,9 @@ continues from it. ``DIR/summary.json`` holds the results and the evaluation cur
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import random
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +33,8 @@ from typing import Any
 import numpy as np
 import torch
 from tensordict import TensorDict
+
+from r3l_torchrl._io import atomic_file, write_json
 
 __all__ = ["TrainConfig", "ddpg_update", "evaluate", "make_rl_env", "refine_ddpg", "refine_trpo",
            "train"]
@@ -124,21 +124,6 @@ def _seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
-
-
-def _atomic_write_bytes(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _write_json(path: Path, payload: dict) -> None:
-    _atomic_write_bytes(path, lambda tmp: Path(tmp).write_text(json.dumps(payload, indent=2) + "\n"))
 
 
 class Tracker:
@@ -275,7 +260,7 @@ class Checkpoint:
         payload = {"objects": {k: v.state_dict() for k, v in objects.items()}, "state": state,
                    "torch_rng": torch.get_rng_state(),
                    "env_rng": None if rng is None else rng.bit_generator.state}
-        _atomic_write_bytes(self.path, lambda tmp: torch.save(payload, tmp))
+        atomic_file(self.path, lambda tmp: torch.save(payload, tmp))
 
     def load(self, objects: dict[str, Any], state: dict[str, Any]) -> None:
         if not self.path.exists():
@@ -421,7 +406,7 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     if not resume and (out / "checkpoint.pt").exists():
         raise SystemExit(f"{out} already holds a run; pass --resume {out} or another --out")
-    _write_json(out / "config.json", dataclasses.asdict(cfg))
+    write_json(out / "config.json", dataclasses.asdict(cfg))
     _seed_everything(cfg.seed)
     torch.set_num_threads(1)  # small MLPs: intra-op threads cost more than they bring
     task = get_task(cfg.task)
@@ -495,7 +480,7 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
         "exploration": state["explore"], "pretrain": state["pretrain"],
         "wandb_mode": tracker.wandb_mode, "wall_seconds": round(time.perf_counter() - t0, 2),
     }
-    _write_json(out / "summary.json", summary)
+    write_json(out / "summary.json", summary)
     tracker.close()
     say(f"final: success {final['success_rate']:.0%}, return {final['return']:.1f} "
         f"after {state['timestep']} timesteps ({summary['wall_seconds']} s); {out}/summary.json")

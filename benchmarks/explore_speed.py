@@ -23,8 +23,7 @@ import numpy as np
 
 import r3l_torchrl
 from r3l_torchrl.envs import get_task
-from r3l_torchrl.modules import BLRLocalPolicy
-from r3l_torchrl.planning import GoalBiasedSampler, MinReturn, R3LPlanner
+from r3l_torchrl.planning import MinReturn, R3LPlanner, make_planner
 
 from _common import write_result
 from env_throughput import step_restore_rate
@@ -34,11 +33,7 @@ NEVER = MinReturn(float("inf"))
 
 
 def _planner(task_id: str, seed: int = 0, success=None) -> R3LPlanner:
-    task = get_task(task_id)
-    env = gym.make(task_id).unwrapped
-    space = env.action_space
-    pi = BLRLocalPolicy(task.state_dim, space.low, space.high, seed=seed)
-    planner = R3LPlanner(env, task, pi, GoalBiasedSampler(task, 0.05), success=success)
+    planner = make_planner(gym.make(task_id).unwrapped, get_task(task_id), seed=seed, success=success)
     planner.start(seed=seed)
     return planner
 

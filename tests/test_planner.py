@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from r3l_torchrl.envs import get_task
-from r3l_torchrl.modules import BLRLocalPolicy, RandomLocalPolicy
+from r3l_torchrl.modules import RandomLocalPolicy
 from r3l_torchrl.planning import (
     BruteForceIndex,
     GoalBiasedSampler,
@@ -15,6 +15,7 @@ from r3l_torchrl.planning import (
     MinReturn,
     PlannerStatus,
     R3LPlanner,
+    make_planner,
 )
 
 
@@ -47,12 +48,8 @@ def test_kdtree_index_agrees_with_brute_force_across_rebuilds():
 
 
 def _planner(task_id, policy="blr", seed=0, p_g=0.05, **kw):
-    task = get_task(task_id)
-    env = gym.make(task_id).unwrapped
-    space = env.action_space
-    pi = (BLRLocalPolicy(task.state_dim, space.low, space.high, seed=seed) if policy == "blr"
-          else RandomLocalPolicy(space.low, space.high))
-    return R3LPlanner(env, task, pi, GoalBiasedSampler(task, p_g), **kw)
+    return make_planner(gym.make(task_id).unwrapped, get_task(task_id), p_g=p_g,
+                        local_policy=policy, seed=seed, **kw)
 
 
 @pytest.mark.parametrize("task_id", ["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0"])

@@ -294,14 +294,12 @@ class R3LPlanner:
         return {
             "status": self.status.value,
             "tree": self.tree.state_dict(),
-            "norm": self._norm[: len(self.tree)].copy(),
             "index": self.index.state_dict(),
             "env_at": self._env_at,
             "env_snapshot": self.env.save_snapshot(),
             "timesteps": self.timesteps,
             "success_nodes": list(self.success_nodes),
             "rng": self.rng.bit_generator.state,
-            "sampler_root": getattr(self.sampler, "_root", None),
             "local_policy": self.local_policy.state_dict(),
         }
 
@@ -312,8 +310,11 @@ class R3LPlanner:
         t = state["tree"]
         self.tree = SearchTree(t["observation"].shape[1], t["snapshot"].shape[1], t["action"].shape[1])
         self.tree.load_state_dict(t)
+        # Derived, as start() and _iterate() derive them: normalised states, sampler root.
         self._norm = np.empty((self.tree.observation.shape[0], self.task.state_dim))
-        self._norm[: len(self.tree)] = state["norm"]
+        self._norm[: len(self.tree)] = self.task.normalize(
+            self.tree.observation[: len(self.tree)].astype(np.float64))
+        self.sampler.set_root(self.tree.observation[0].astype(np.float64))
         self.index = self.nn_factory(self.task.state_dim)
         self.index.load_state_dict(state["index"])
         self._goal_index = self._new_goal_index()
@@ -323,6 +324,4 @@ class R3LPlanner:
         self.success_nodes = list(state["success_nodes"])
         self.rng = np.random.default_rng()
         self.rng.bit_generator.state = state["rng"]
-        if state.get("sampler_root") is not None:
-            self.sampler.set_root(state["sampler_root"])
         self.local_policy.load_state_dict(state["local_policy"])

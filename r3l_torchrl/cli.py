@@ -100,19 +100,18 @@ def _apply_config_file(parser: argparse.ArgumentParser, subparser: argparse.Argu
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="r3l", description="R3L for TorchRL")
     sub = parser.add_subparsers(dest="command", required=True)
+    import r3l_torchrl.explore as explore_module
+    import r3l_torchrl.train as train_module
     from r3l_torchrl.config import add_dataclass_arguments, config_from_args
-    from r3l_torchrl.explore import ExploreConfig
 
     explore = sub.add_parser("explore", help="R3L exploration: trees and demonstrations",
-                             description=__import__("r3l_torchrl.explore").explore.__doc__,
+                             description=explore_module.__doc__,
                              formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dataclass_arguments(explore, ExploreConfig)
-    from r3l_torchrl.train import TrainConfig
-
+    add_dataclass_arguments(explore, explore_module.ExploreConfig)
     train_p = sub.add_parser("train", help="the R3L pipeline: explore, pretrain, refine",
-                             description=__import__("r3l_torchrl.train").train.__doc__,
+                             description=train_module.__doc__,
                              formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dataclass_arguments(train_p, TrainConfig)
+    add_dataclass_arguments(train_p, train_module.TrainConfig)
     train_p.add_argument("--config", default=None, metavar="FILE",
                          help="a TOML file of settings (configs/); flags given here override it")
     train_p.add_argument("--resume", default=None, metavar="DIR",
@@ -127,32 +126,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
 
     if args.command == "explore":
-        from r3l_torchrl.explore import explore as run_explore
-
         try:
-            cfg = config_from_args(ExploreConfig, args)
+            cfg = config_from_args(explore_module.ExploreConfig, args)
         except ValueError as err:
             parser.error(str(err))
-        summary = run_explore(cfg)
+        summary = explore_module.explore(cfg)
         solved = sum(r["success"] for r in summary["runs"])
         print(f"{solved}/{len(summary['runs'])} runs solved; {summary['demos_found']} "
               f"demonstrations in {cfg.out}/demos; {summary['wall_seconds']} s")
         return 0 if summary["demos_found"] else 1
     if args.command == "train":
-        import json as _json
+        import json
         from pathlib import Path
-
-        from r3l_torchrl.train import train as run_train
 
         try:
             if args.resume:
-                saved = _json.loads((Path(args.resume) / "config.json").read_text())
-                cfg = TrainConfig(**saved)
+                saved = json.loads((Path(args.resume) / "config.json").read_text())
+                cfg = train_module.TrainConfig(**saved)
             else:
-                cfg = config_from_args(TrainConfig, args)
+                cfg = config_from_args(train_module.TrainConfig, args)
         except (ValueError, FileNotFoundError) as err:
             parser.error(str(err))
-        summary = run_train(cfg, resume=bool(args.resume))
+        summary = train_module.train(cfg, resume=bool(args.resume))
         print(f"{summary['algo']} on {summary['task']}: success {summary['final_eval_success_rate']:.0%}, "
               f"return {summary['final_eval_return']:.1f}, {summary['total_timesteps']} timesteps")
         return 0

@@ -250,10 +250,15 @@ def _advantages(batch: TensorDict, baseline, gamma: float, lam: float) -> tuple[
 
 # --------------------------------------------------------------------------- checkpoints
 class Checkpoint:
-    """Saves and restores named ``state_dict`` holders and the run's progress, atomically."""
+    """Saves and restores named ``state_dict`` holders and the run's progress, atomically.
+
+    :meth:`load` reads the file once (progress and random states at once);
+    :meth:`restore` then hands each object its saved state, when it has one.
+    """
 
     def __init__(self, path: Path, env: Any) -> None:
         self.path, self.env = path, env
+        self._objects: dict[str, Any] = {}
 
     def save(self, objects: dict[str, Any], state: dict[str, Any]) -> None:
         rng = getattr(self.env, "_rng", None)  # BatchedClassicEnv's start-state generator
@@ -262,17 +267,20 @@ class Checkpoint:
                    "env_rng": None if rng is None else rng.bit_generator.state}
         atomic_file(self.path, lambda tmp: torch.save(payload, tmp))
 
-    def load(self, objects: dict[str, Any], state: dict[str, Any]) -> None:
+    def load(self, state: dict[str, Any]) -> None:
         if not self.path.exists():
             return
         payload = torch.load(self.path, weights_only=False)
-        for name, obj in objects.items():
-            if name in payload["objects"]:
-                obj.load_state_dict(payload["objects"][name])
+        self._objects = payload["objects"]
         state.update(payload["state"])
         torch.set_rng_state(payload["torch_rng"])
         if payload["env_rng"] is not None:
             self.env._rng.bit_generator.state = payload["env_rng"]
+
+    def restore(self, objects: dict[str, Any]) -> None:
+        for name, obj in objects.items():
+            if name in self._objects:
+                obj.load_state_dict(self._objects[name])
 
 
 def _maybe_evaluate(cfg: TrainConfig, run_eval, state: dict, tracker: Tracker, save) -> None:
@@ -298,7 +306,7 @@ def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
                 else ValueNetworkBaseline(task.state_low, task.state_high))
     loss = TRPOLoss(actor, max_kl=cfg.max_kl, damping=cfg.cg_damping, cg_iters=cfg.cg_iters)
     objects = {"actor": actor, "baseline": baseline}
-    checkpoint.load(objects, state)
+    checkpoint.restore(objects)
     batch_steps = cfg.num_envs * task.horizon
     while state["timestep"] + batch_steps <= cfg.total_timesteps:
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
@@ -354,7 +362,7 @@ def refine_ddpg(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
     opt_actor = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=cfg.ddpg_actor_lr)
     opt_critic = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=cfg.ddpg_critic_lr)
     objects = {"actor": actor, "loss": loss, "opt_actor": opt_actor, "opt_critic": opt_critic}
-    checkpoint.load(objects, state)
+    checkpoint.restore(objects)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.ddpg_buffer_size),
                                     batch_size=cfg.ddpg_batch_size)
     if demos is not None and len(demos):
@@ -422,7 +430,7 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     state: dict[str, Any] = {"timestep": 0, "iteration": 0, "explore_timesteps": 0, "curve": [],
                              "explore": None, "pretrain": None}
     if resume:
-        checkpoint.load({}, state)
+        checkpoint.load(state)
     say = (lambda msg: print(msg, file=sys.stderr)) if cfg.progress else (lambda msg: None)
 
     # 1-2. explore and pretrain (skipped by --no-explore; resumed runs keep their demos)

@@ -25,7 +25,7 @@ from torchrl.collectors import BaseCollector
 
 from r3l_torchrl.envs.snapshot import check_snapshot_env
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
-from r3l_torchrl.planning.factory import LocalPolicyArg, make_local_policy
+from r3l_torchrl.planning.factory import LocalPolicyArg, make_planner
 from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP, PlannerStatus, R3LPlanner
 from r3l_torchrl.planning.samplers import GoalBiasedSampler, SuccessCriterion
 from r3l_torchrl.planning.tree import SearchTree
@@ -197,9 +197,8 @@ class R3LCollector(BaseCollector):
         if self.task is None:
             raise ValueError("the env carries no `task`; pass task=TaskSpec(...)")
         # Checks that fail before any step: the goal sampler against the state size.
-        self._sampler = GoalBiasedSampler(self.task, p_g)
         obs, _ = self.env.reset(seed=seed)
-        self._sampler.set_root(obs.astype(np.float64))
+        GoalBiasedSampler(self.task, p_g).set_root(obs.astype(np.float64))
 
         self.frames_per_batch = self.requested_frames_per_batch = int(frames_per_batch)
         self.total_frames = int(total_frames)
@@ -213,7 +212,7 @@ class R3LCollector(BaseCollector):
         self.local_policy_kwargs = dict(local_policy_kwargs or {})
         self.replay_buffer = replay_buffer
         self._success = success
-        self._ignored_kwargs = kwargs
+        del kwargs  # other collectors' arguments (TorchRL's multi-process collectors pass ~30)
         self._planner: R3LPlanner | None = None
         self._reset_progress()
 
@@ -229,11 +228,10 @@ class R3LCollector(BaseCollector):
         self._planner = None
 
     def _new_planner(self) -> R3LPlanner:
-        run_seed = self.seed + self._run
-        pi = make_local_policy(self.local_policy_arg, self.task, self.env.action_space, run_seed,
-                               **self.local_policy_kwargs)
-        return R3LPlanner(self.env, self.task, pi, self._sampler, success=self._success,
-                          steer_step=self.steer_step, goal_subspace=self.goal_subspace)
+        return make_planner(self.env, self.task, p_g=self.p_g, local_policy=self.local_policy_arg,
+                            seed=self.seed + self._run, steer_step=self.steer_step,
+                            success=self._success, local_policy_kwargs=self.local_policy_kwargs,
+                            goal_subspace=self.goal_subspace)
 
     def _start_next_run(self) -> bool:
         if (self._run + 1 >= self.first_run + self.max_runs

@@ -141,7 +141,7 @@ def make_critic(task: TaskSpec, action_dim: int) -> TensorDictModule:
     """The DDPG critic of the paper's size: (32, 32) relu, (128,) x 4 for the larger tasks."""
     from torchrl.modules import ValueOperator
 
-    hidden = (128, 128, 128, 128) if network_for_task(task.id)[0] != (32, 32) else (32, 32)
+    hidden = network_for_task(task.id)[0]  # the policy's sizes; the critic always uses relu
     net = QNetwork(torch.as_tensor(task.state_low), torch.as_tensor(task.state_high), action_dim,
                    hidden=hidden)
     return ValueOperator(net, in_keys=["observation", "action"], out_keys=["state_action_value"])

@@ -1,7 +1,9 @@
 """``r3l explore``: R3L exploration runs on a task, written to a folder.
 
-One linear script: build the env and the collector, run the runs one at a time
-(showing progress), persist each finished run atomically, then write the
+One linear script: run the runs (one at a time, or ``--workers N`` at once on
+TorchRL's multi-process or Ray collectors, see
+:func:`~r3l_torchrl.collectors.collect_demonstrations`), showing progress; each
+finished run is written atomically by the worker that made it; then write the
 demonstrations, the tree figure and ``summary.json``. Runs are independent by seed
 (run ``r`` uses ``seed + r``), so a rerun with the same ``--out`` skips finished runs
 and continues exactly as the uninterrupted command would have.
@@ -35,7 +37,7 @@ from tensordict import TensorDict
 from r3l_torchrl._io import atomic_dir, write_json
 from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP
 
-__all__ = ["ExploreConfig", "explore", "plot_tree"]
+__all__ = ["ExploreConfig", "RunWriter", "explore", "plot_tree"]
 
 
 @dataclass
@@ -57,6 +59,12 @@ class ExploreConfig:
         "help": "goal-biased samples: nearest node and steering in the goal dimensions only"})
     n_demos: int = field(default=1, metadata={"help": "demonstrations wanted"})
     max_runs: int | None = field(default=None, metadata={"help": "most runs (default 2 * n-demos)"})
+    workers: int = field(default=1, metadata={
+        "help": "parallel R3L workers, one tree each at a time (TorchRL's multi-process or "
+                "Ray collectors)"})
+    backend: str = field(default="process", metadata={
+        "help": "where the workers run: processes on this machine, or Ray actors (local or "
+                "a cluster: set RAY_ADDRESS)", "choices": ["process", "ray"]})
     progress: bool = field(default=True, metadata={"help": "show progress bars"})
 
     def __post_init__(self) -> None:
@@ -73,6 +81,8 @@ class ExploreConfig:
             self.max_runs = 2 * self.n_demos
         if self.max_runs < self.n_demos:
             raise ValueError(f"--max-runs ({self.max_runs}) must be >= --n-demos ({self.n_demos})")
+        if self.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {self.workers}")
         if self.out is None:
             name = self.task.split("/")[-1]
             self.out = f"runs/explore/{name}-seed{self.seed}"
@@ -80,7 +90,7 @@ class ExploreConfig:
     def identity(self) -> dict[str, Any]:
         """The settings that make runs what they are (a resumed folder must match them)."""
         d = dataclasses.asdict(self)
-        for k in ("out", "progress", "n_demos", "max_runs"):
+        for k in ("out", "progress", "n_demos", "max_runs", "workers", "backend"):
             d.pop(k)
         return d
 
@@ -126,11 +136,37 @@ def _load_finished(out: Path) -> dict[int, dict[str, Any]]:
     return done
 
 
+class RunWriter:
+    """A run hook (see :class:`~r3l_torchrl.collectors.R3LCollector`): writes each
+    finished run to ``out/trees/run_XXX`` atomically, from whichever worker made it.
+
+    Plain data only, so it pickles into worker processes and Ray actors; with Ray on
+    several machines ``out`` must be on a filesystem every node shares.
+    """
+
+    def __init__(self, out: Path | str, progress: bool = True) -> None:
+        self.out, self.progress = Path(out), progress
+
+    def __call__(self, summary: Any, tree: Any, demo: TensorDict | None) -> None:
+        info = dataclasses.asdict(summary)
+        tree_td = tree.as_tensordict()
+
+        def write(tmp: Path) -> None:
+            tree_td.memmap(tmp / "tree")
+            if demo is not None:
+                demo.memmap(tmp / "demo")
+            (tmp / "run.json").write_text(json.dumps(info, indent=2) + "\n")
+
+        atomic_dir(self.out / "trees" / f"run_{summary.run:03d}", write)
+        if self.progress:
+            state = "solved" if summary.success else "not solved"
+            print(f"run {summary.run}: {state} in {summary.timesteps} timesteps, "
+                  f"trajectory length {summary.trajectory_length}", file=sys.stderr)
+
+
 def explore(cfg: ExploreConfig) -> dict[str, Any]:
     """Runs ``r3l explore``; returns the summary written to ``summary.json``."""
-    from tqdm import tqdm
-
-    from r3l_torchrl.collectors import R3LCollector
+    from r3l_torchrl.collectors import collect_demonstrations
     from r3l_torchrl.envs import get_task
 
     t0 = time.perf_counter()
@@ -148,54 +184,20 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
         write_json(identity_file, cfg.identity())
     task = get_task(cfg.task)
     finished = _load_finished(out)
-    demos: dict[int, TensorDict] = {}
-    for r, info in finished.items():
-        if info["success"]:
-            demos[r] = TensorDict.load_memmap(out / "trees" / f"run_{r:03d}" / "demo").clone()
-    r = 0
-    while len(demos) < cfg.n_demos and r < cfg.max_runs:
-        if r in finished:
-            r += 1
-            continue
-        collector = R3LCollector(
-            cfg.task, frames_per_batch=1000, n_demos=1, max_runs=1, budget=cfg.budget,
-            p_g=cfg.p_g, local_policy=cfg.local_policy, steer_step=cfg.steer_step,
-            goal_subspace=cfg.goal_subspace, seed=cfg.seed, first_run=r,
-        )
-        bar = tqdm(total=cfg.budget, desc=f"run {r} (seed {cfg.seed + r})", unit="step",
-                   disable=not cfg.progress, leave=False, file=sys.stderr)
-        seen = 0
-        run_t0 = time.perf_counter()
-        for _ in collector:
-            bar.update(collector.timesteps - seen)
-            seen = collector.timesteps
-        bar.close()
-        summary = collector.runs[0]
-        info = {
-            "run": r, "seed": summary.seed, "success": summary.success,
-            "timesteps": summary.timesteps, "trajectory_length": summary.trajectory_length,
-            "demo_return": summary.demo_return, "nodes": len(collector.last_tree),
-            "wall_seconds": round(time.perf_counter() - run_t0, 3),
-        }
-        tree_td = collector.last_tree.as_tensordict()
-
-        def write(tmp: Path, tree_td: TensorDict = tree_td, info: dict = info,
-                  collector: R3LCollector = collector) -> None:
-            tree_td.memmap(tmp / "tree")
-            if collector.demonstrations:
-                collector.demonstrations[0].memmap(tmp / "demo")
-            (tmp / "run.json").write_text(json.dumps(info, indent=2) + "\n")
-
-        atomic_dir(out / "trees" / f"run_{r:03d}", write)
-        finished[r] = info
-        if collector.demonstrations:
-            demos[r] = collector.demonstrations[0]
-        if cfg.progress:
-            state = "solved" if info["success"] else "not solved"
-            print(f"run {r}: {state} in {info['timesteps']} timesteps, "
-                  f"trajectory length {info['trajectory_length']}", file=sys.stderr)
-        collector.shutdown()
-        r += 1
+    solved = sum(info["success"] for info in finished.values())
+    pending = [r for r in range(cfg.max_runs) if r not in finished]
+    if solved < cfg.n_demos and pending:
+        collect_demonstrations(
+            cfg.task, n_demos=cfg.n_demos - solved, run_ids=pending, num_workers=cfg.workers,
+            backend=cfg.backend, seed=cfg.seed, budget=cfg.budget, p_g=cfg.p_g,
+            local_policy=cfg.local_policy, steer_step=cfg.steer_step,
+            goal_subspace=cfg.goal_subspace, run_hook=RunWriter(out, cfg.progress),
+            progress=cfg.progress)
+        finished = _load_finished(out)
+    # The first n_demos solved runs (workers may finish a few more runs than needed).
+    solved_runs = sorted(r for r, info in finished.items() if info["success"])[:cfg.n_demos]
+    demos = {r: TensorDict.load_memmap(out / "trees" / f"run_{r:03d}" / "demo").clone()
+             for r in solved_runs}
 
     if demos:
         flat = torch.cat([demos[k] for k in sorted(demos)])

@@ -1,7 +1,8 @@
 """``r3l train``: explore -> pretrain -> refine, the whole R3L pipeline, in one linear script.
 
-1. Explore: :class:`~r3l_torchrl.collectors.R3LCollector` grows ``n_demos`` trees and puts
-   their demonstrations into a TorchRL replay buffer. Its timesteps start the run's
+1. Explore: :class:`~r3l_torchrl.collectors.R3LCollector` grows trees until ``n_demos``
+   are solved (``--explore-workers N``: N at once, on TorchRL's multi-process or Ray
+   collectors) and their demonstrations go into a TorchRL replay buffer. Its timesteps start the run's
    timestep axis (the paper's dashed offset). ``--no-explore`` skips steps 1 and 2: the
    vanilla baseline (same algorithm, Gaussian exploration noise, random init).
 2. Pretrain: behaviour cloning of the Gaussian MLP actor on the demonstrations.
@@ -58,6 +59,11 @@ class TrainConfig:
     n_demos: int = field(default=10, metadata={"help": "demonstrations from R3L exploration"})
     explore_budget: int = field(default=50_000, metadata={"help": "timesteps per exploration run"})
     p_g: float = field(default=0.05, metadata={"help": "goal sampling probability"})
+    explore_workers: int = field(default=1, metadata={
+        "help": "parallel R3L exploration workers (TorchRL's multi-process or Ray collectors)"})
+    explore_backend: str = field(default="process", metadata={
+        "help": "where exploration workers run (ray: local, or the cluster at RAY_ADDRESS)",
+        "choices": ["process", "ray"]})
     bc_steps: int = field(default=1000, metadata={"help": "behaviour-cloning gradient steps"})
     bc_lr: float = field(default=1e-3, metadata={"help": "behaviour-cloning Adam learning rate"})
     bc_batch_size: int = field(default=256, metadata={"help": "behaviour-cloning minibatch"})
@@ -98,7 +104,8 @@ class TrainConfig:
             raise ValueError(f"--baseline must be 'linear' or 'value', got {self.baseline!r}")
         if self.algo not in ALGOS:
             raise ValueError(f"--algo must be one of {ALGOS}, got {self.algo!r}")
-        for name in ("total_timesteps", "n_demos", "explore_budget", "bc_steps", "num_envs",
+        for name in ("total_timesteps", "n_demos", "explore_budget", "explore_workers",
+                     "bc_steps", "num_envs",
                      "eval_every", "eval_episodes", "cg_iters", "ddpg_batch_size",
                      "ddpg_buffer_size", "ddpg_updates_per_step"):
             if getattr(self, name) <= 0:
@@ -404,7 +411,7 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
     from tqdm import tqdm
 
-    from r3l_torchrl.collectors import R3LCollector
+    from r3l_torchrl.collectors import collect_demonstrations
     from r3l_torchrl.envs.tasks import get_task
     from r3l_torchrl.modules.actor import make_actor
     from r3l_torchrl.pretrain import pretrain_bc
@@ -437,22 +444,25 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     demos = TensorDictReplayBuffer(storage=LazyTensorStorage(1_000_000), batch_size=cfg.bc_batch_size)
     demo_path = out / "demos"
     if cfg.explore and state["explore"] is None:
-        collector = R3LCollector(cfg.task, frames_per_batch=2000, n_demos=cfg.n_demos,
-                                 budget=cfg.explore_budget, p_g=cfg.p_g, seed=cfg.seed,
-                                 replay_buffer=demos)
-        collector.collect()
-        solved = [r for r in collector.runs if r.success]
-        state["explore_timesteps"] = state["timestep"] = collector.timesteps
+        found = collect_demonstrations(
+            cfg.task, n_demos=cfg.n_demos, num_workers=cfg.explore_workers,
+            backend=cfg.explore_backend, frames_per_batch=2000, budget=cfg.explore_budget,
+            p_g=cfg.p_g, seed=cfg.seed, progress=cfg.progress)
+        used = {int(d["collector", "traj_ids"][0]) for d in found.demonstrations}
+        solved = [r for r in found.runs if r.run in used]
+        state["explore_timesteps"] = state["timestep"] = found.timesteps
         state["explore"] = {
-            "runs": len(collector.runs), "demos": len(solved), "timesteps": collector.timesteps,
+            "runs": len(found.runs), "demos": len(solved), "timesteps": found.timesteps,
             "demo_return": float(np.mean([r.demo_return for r in solved])) if solved else None,
         }
         if solved:
-            torch.cat(collector.demonstrations).memmap(demo_path)
-        tracker.log({"explore/timesteps": collector.timesteps, "explore/demos": len(solved),
-                     "explore/runs": len(collector.runs),
+            flat = torch.cat(found.demonstrations)
+            demos.extend(flat)
+            flat.memmap(demo_path)
+        tracker.log({"explore/timesteps": found.timesteps, "explore/demos": len(solved),
+                     "explore/runs": len(found.runs),
                      **({"explore/demo_return": state["explore"]["demo_return"]} if solved else {})}, 0)
-        say(f"explore: {len(solved)}/{len(collector.runs)} runs solved in {collector.timesteps} timesteps")
+        say(f"explore: {len(solved)}/{len(found.runs)} runs solved in {found.timesteps} timesteps")
         if solved:
             history = pretrain_bc(actor, demos, steps=cfg.bc_steps, lr=cfg.bc_lr)
             ev = run_eval()

@@ -8,10 +8,11 @@ import pytest
 import torch
 from torchrl.collectors import BaseCollector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs.utils import step_mdp
 
 from r3l_torchrl.collectors import R3LCollector
 from r3l_torchrl.envs import make_env
+
+from conftest import replay_demo
 
 MC = "r3l/MountainCarSparse-v0"
 KEYS = [
@@ -45,19 +46,6 @@ def test_batches_are_tree_transitions():
     np.testing.assert_array_equal(data["next", "snapshot"].numpy(), tree.snapshot[node])
 
 
-def _replay(demo, task_id):
-    env = make_env(task_id)
-    td = env.reset(demo[0:1].squeeze(0).select("snapshot").clone(), set_state=True)
-    torch.testing.assert_close(td["observation"], demo["observation"][0], rtol=0, atol=0)
-    for t in range(demo.shape[0]):
-        td["action"] = demo["action"][t]
-        td = env.step(td)
-        for key in ("observation", "reward", "terminated", "truncated"):
-            assert torch.equal(td["next", key], demo["next", key][t]), (t, key)
-        td = step_mdp(td)
-    return td
-
-
 @pytest.mark.parametrize("task_id", [MC, "r3l/PendulumSparse-v0", "r3l/ReacherSparse-v0"])
 def test_every_demonstration_replays_and_reaches_the_goal(task_id):
     c = R3LCollector(task_id, frames_per_batch=1000, n_demos=3, budget=20_000, seed=0)
@@ -69,7 +57,7 @@ def test_every_demonstration_replays_and_reaches_the_goal(task_id):
     task = c.task
     for demo in demos:
         assert demo["observation"].dtype == torch.float32  # the env's own space
-        _replay(demo, task_id)
+        replay_demo(demo, task_id)
         last = demo["next", "observation"][-1].double().numpy()
         assert task.is_goal(last) and bool(demo["next", "is_goal"][-1])
 

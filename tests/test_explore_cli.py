@@ -51,6 +51,24 @@ def test_an_interrupted_command_resumes_to_the_same_result(tmp_path):
     assert (TensorDict.load_memmap(out / "demos") == demos_first).all()
 
 
+def test_workers_give_the_serial_runs_and_resume_them(tmp_path):
+    serial, parallel = tmp_path / "serial", tmp_path / "parallel"
+    assert _explore(serial) == 0
+    assert _explore(parallel, "--workers", "2", "--backend", "process") == 0
+    strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_seconds"} for r in rs]  # noqa: E731
+    runs = lambda out: json.loads((out / "summary.json").read_text())["runs"]  # noqa: E731
+    # Runs 0 and 1 as the serial command made them (workers may have made 2 and 3 too).
+    assert strip(runs(parallel))[:2] == strip(runs(serial))
+    assert (TensorDict.load_memmap(parallel / "demos") == TensorDict.load_memmap(serial / "demos")).all()
+    for r in range(4):
+        shutil.rmtree(parallel / "trees" / f"run_{r:03d}", ignore_errors=True)
+    shutil.rmtree(parallel / "demos")
+    (parallel / "trees" / "run_000").mkdir()  # an interrupted run leaves no run.json
+    assert _explore(parallel, "--workers", "2") == 0
+    assert strip(runs(parallel))[:2] == strip(runs(serial))
+    assert (TensorDict.load_memmap(parallel / "demos") == TensorDict.load_memmap(serial / "demos")).all()
+
+
 def test_resuming_with_other_settings_is_refused(tmp_path):
     out = tmp_path / "run"
     assert _explore(out) == 0

@@ -184,6 +184,20 @@ def test_trpo_with_a_value_network_and_gae_runs(tmp_path):
     assert summary["iterations"] >= 1 and all(math.isfinite(r) for _, r in summary["eval_curve"])
 
 
+def test_exploration_workers_give_the_serial_demonstrations(tmp_path):
+    serial = train(_tiny(tmp_path, wandb="disabled", total_timesteps=3000,
+                         out=str(tmp_path / "serial")))
+    parallel = train(_tiny(tmp_path, wandb="disabled", total_timesteps=3000, explore_workers=2,
+                           out=str(tmp_path / "parallel")))
+    assert parallel["exploration"]["demos"] == serial["exploration"]["demos"] == 2
+    assert parallel["exploration"]["demo_return"] == serial["exploration"]["demo_return"]
+    a = TensorDict.load_memmap(tmp_path / "serial" / "demos")
+    b = TensorDict.load_memmap(tmp_path / "parallel" / "demos")
+    assert (a == b).all()
+    # Every step the workers took is on the timestep axis (runs cut short included).
+    assert parallel["explore_timesteps"] >= serial["explore_timesteps"]
+
+
 def test_ddpg_pipeline_runs_end_to_end(tmp_path):
     summary = train(_tiny(tmp_path, algo="ddpg", wandb="disabled", total_timesteps=12_000,
                           ddpg_warmup=1000, ddpg_updates_per_step=1))

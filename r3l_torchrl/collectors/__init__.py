@@ -1,7 +1,13 @@
-"""Collectors: R3L exploration as a TorchRL collector."""
+"""R3L exploration as TorchRL collectors: one tree at a time, or many across workers."""
 
-from __future__ import annotations
-
+from r3l_torchrl.collectors.parallel import (
+    BACKENDS,
+    DemoSet,
+    collect_demonstrations,
+    make_demo_buffer,
+    make_parallel_collector,
+)
 from r3l_torchrl.collectors.r3l import R3LCollector, RunSummary
 
-__all__ = ["R3LCollector", "RunSummary"]
+__all__ = ["BACKENDS", "DemoSet", "R3LCollector", "RunSummary", "collect_demonstrations",
+           "make_demo_buffer", "make_parallel_collector"]

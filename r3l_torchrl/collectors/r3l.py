@@ -14,14 +14,16 @@ TorchRL's per-step machinery; TensorDicts are built per batch, from the tree's a
 from __future__ import annotations
 
 from collections import OrderedDict
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
+import time
 from typing import Any
 
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import BaseCollector
+from torchrl.data.utils import CloudpickleWrapper
 
 from r3l_torchrl.envs.snapshot import check_snapshot_env
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
@@ -43,6 +45,8 @@ class RunSummary:
     timesteps: int
     trajectory_length: int
     demo_return: float | None
+    nodes: int = 0
+    wall_seconds: float = 0.0
 
 
 def _protocol_env(env: Any) -> Any:
@@ -93,6 +97,25 @@ def _transitions(tree: SearchTree, src: np.ndarray, dst: np.ndarray, run: int) -
     )
 
 
+RunHook = Callable[[RunSummary, SearchTree, "TensorDict | None"], None]
+_IDLE_SLEEP = 0.05  # seconds an exhausted worker waits before each empty batch
+
+
+def _run_ids(run_ids: Any, first_run: int, max_runs: int, worker_idx: int | None) -> list[int]:
+    if run_ids is None:
+        start = first_run + (worker_idx or 0) * max_runs
+        return list(range(start, start + max_runs))
+    run_ids = list(run_ids)
+    if run_ids and not isinstance(run_ids[0], (int, np.integer)):  # one list per worker
+        if worker_idx is None or worker_idx >= len(run_ids):
+            raise ValueError(f"run_ids holds {len(run_ids)} per-worker lists, but this collector "
+                             f"is worker {worker_idx}")
+        run_ids = list(run_ids[worker_idx])
+    if any(int(r) < 0 for r in run_ids) or len(set(run_ids)) != len(run_ids):
+        raise ValueError(f"run_ids must be distinct non-negative ints, got {run_ids}")
+    return [int(r) for r in run_ids]
+
+
 class R3LCollector(BaseCollector):
     """R3L exploration (Algorithm 1) as a TorchRL collector.
 
@@ -122,8 +145,21 @@ class R3LCollector(BaseCollector):
         task: the :class:`TaskSpec`, for an env that does not carry ``env.task``.
         seed: the base seed; run ``r`` uses ``seed + r``.
         first_run: the index of the first run (to continue a set of runs elsewhere).
+        run_ids: the run indices to make, in order (instead of ``first_run`` and
+            ``max_runs``): a sequence of ints, or one such sequence per worker (indexed
+            by ``worker_idx``) for a collector built by TorchRL's multi-process or Ray
+            collectors.
+        run_hook: called as ``run_hook(summary, tree, demo)`` when a run ends (``demo``
+            is ``None`` for an unsolved run); it must pickle to be used in workers.
+            ``r3l explore`` writes each run to disk with one.
         replay_buffer: if given, demonstrations are written into it and iteration
             yields ``None`` per batch (TorchRL's convention).
+        worker_idx: set by TorchRL's ``MultiSyncCollector``, ``MultiAsyncCollector``
+            and ``RayCollector``. Worker ``w`` makes runs ``first_run + w * max_runs``
+            to ``first_run + (w + 1) * max_runs - 1`` (distinct seeds and start
+            states), and once they are done it yields empty batches instead of ending:
+            a TorchRL worker cannot stop on its own, its parent decides (see
+            :func:`r3l_torchrl.collectors.collect_demonstrations`).
         **kwargs: other TorchRL collector arguments, accepted and ignored.
 
     Raises:
@@ -166,7 +202,10 @@ class R3LCollector(BaseCollector):
         task: TaskSpec | str | None = None,
         seed: int = 0,
         first_run: int = 0,
+        run_ids: Sequence[int] | Sequence[Sequence[int]] | None = None,
+        run_hook: RunHook | None = None,
         replay_buffer: Any = None,
+        worker_idx: int | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__()
@@ -183,11 +222,22 @@ class R3LCollector(BaseCollector):
         if n_demos <= 0:
             raise ValueError(f"n_demos must be > 0, got {n_demos}")
         max_runs = 2 * n_demos if max_runs is None else max_runs
-        if max_runs < n_demos:
+        if max_runs < n_demos and run_ids is None:
             raise ValueError(f"max_runs ({max_runs}) must be >= n_demos ({n_demos})")
+        if first_run < 0:
+            raise ValueError(f"first_run must be >= 0, got {first_run}")
+        self.worker_idx = None if worker_idx is None else int(worker_idx)
+        self.run_ids = _run_ids(run_ids, first_run, max_runs, self.worker_idx)
         if isinstance(local_policy, str) and local_policy not in ("blr", "random"):
             raise ValueError(f"local_policy must be 'blr', 'random', a LocalPolicy or a factory, got {local_policy!r}")
         env_like = create_env_fn
+        if isinstance(env_like, (list, tuple)):  # RayCollector passes [create_env_fn]
+            if len(env_like) != 1:
+                raise ValueError(f"R3LCollector grows its trees from one env, got {len(env_like)} "
+                                 "env constructors (RayCollector: num_workers_per_collector=1)")
+            env_like = env_like[0]
+        if isinstance(env_like, CloudpickleWrapper):  # how TorchRL's workers pass it on
+            env_like = env_like.fn
         if callable(env_like) and not isinstance(env_like, str) and not hasattr(env_like, "reset"):
             env_like = env_like()
         self.env = _protocol_env(env_like)
@@ -202,12 +252,11 @@ class R3LCollector(BaseCollector):
 
         self.frames_per_batch = self.requested_frames_per_batch = int(frames_per_batch)
         self.total_frames = int(total_frames)
-        self.n_demos, self.max_runs, self.budget = int(n_demos), int(max_runs), int(budget)
+        self.n_demos, self.max_runs, self.budget = int(n_demos), len(self.run_ids), int(budget)
         self.p_g, self.steer_step, self.seed = float(p_g), steer_step, int(seed)
         self.goal_subspace = bool(goal_subspace)
-        if first_run < 0:
-            raise ValueError(f"first_run must be >= 0, got {first_run}")
-        self.first_run = int(first_run)
+        self.first_run = self.run_ids[0] if self.run_ids else int(first_run)
+        self.run_hook = run_hook
         self.local_policy_arg = local_policy
         self.local_policy_kwargs = dict(local_policy_kwargs or {})
         self.replay_buffer = replay_buffer
@@ -220,7 +269,8 @@ class R3LCollector(BaseCollector):
     def _reset_progress(self) -> None:
         self.runs: list[RunSummary] = []
         self.demonstrations: list[TensorDict] = []
-        self._run = self.first_run - 1
+        self._run_pos = -1  # position of the current run in run_ids
+        self._run = -1
         self._emitted_upto = 1  # next node of the current tree to emit (root excluded)
         self._frames = 0
         self._iter = 0
@@ -233,11 +283,18 @@ class R3LCollector(BaseCollector):
                             success=self._success, local_policy_kwargs=self.local_policy_kwargs,
                             goal_subspace=self.goal_subspace)
 
+    @property
+    def exhausted(self) -> bool:
+        """Whether every run is done (enough demonstrations, or no run left to make)."""
+        return self._planner is None and (
+            self._run_pos + 1 >= len(self.run_ids) or len(self.demonstrations) >= self.n_demos)
+
     def _start_next_run(self) -> bool:
-        if (self._run + 1 >= self.first_run + self.max_runs
-                or len(self.demonstrations) >= self.n_demos):
+        if self.exhausted:
             return False
-        self._run += 1
+        self._run_pos += 1
+        self._run = self.run_ids[self._run_pos]
+        self._run_t0 = time.perf_counter()
         self._planner = self._new_planner()
         self._planner.start(seed=self.seed + self._run)
         self._emitted_upto = 1
@@ -253,10 +310,14 @@ class R3LCollector(BaseCollector):
             self.demonstrations.append(demo)
             if self.replay_buffer is not None:
                 self.replay_buffer.extend(demo)
-        self.runs.append(RunSummary(self._run, self.seed + self._run, result.solved,
-                                    result.timesteps, result.trajectory_length, demo_return))
+        summary = RunSummary(self._run, self.seed + self._run, result.solved, result.timesteps,
+                             result.trajectory_length, demo_return, len(result.tree),
+                             round(time.perf_counter() - self._run_t0, 3))
+        self.runs.append(summary)
         self.last_tree = result.tree
         self._planner = None
+        if self.run_hook is not None:
+            self.run_hook(summary, result.tree, self.demonstrations[-1] if result.solved else None)
 
     def _frames_left(self) -> int:
         return self.frames_per_batch if self.total_frames < 0 else min(
@@ -295,7 +356,12 @@ class R3LCollector(BaseCollector):
         while self.total_frames < 0 or self._frames < self.total_frames:
             batch = self._next_batch()
             if batch is None:
-                return
+                if self.worker_idx is None:
+                    return
+                # A TorchRL worker must keep yielding: empty batches, slowly, until
+                # the parent stops (it reads `exhausted` through stats()).
+                time.sleep(_IDLE_SLEEP)
+                batch = self._empty_batch()
             if self._post_collect_hook is not None:
                 self._post_collect_hook(batch)
             yield None if self.replay_buffer is not None else batch
@@ -305,6 +371,19 @@ class R3LCollector(BaseCollector):
         for _ in self:
             pass
         return self.demonstrations
+
+    def _empty_batch(self) -> TensorDict:
+        tree = getattr(self, "last_tree", None)
+        if tree is None:  # no run was made: an empty tree of the right sizes
+            obs_dim = self.env.observation_space.shape[0]
+            tree = SearchTree(obs_dim, self.env.snapshot_size, self.env.action_space.shape[0], 1)
+        none = np.zeros(0, dtype=np.int64)
+        return _transitions(tree, none, none, max(self._run, 0))
+
+    def stats(self) -> dict[str, int | float | bool]:
+        """TorchRL's counters plus ``runs``, ``demos``, ``timesteps`` and ``exhausted``."""
+        return {**super().stats(), "runs": len(self.runs), "demos": len(self.demonstrations),
+                "timesteps": self.timesteps, "exhausted": self.exhausted}
 
     def set_seed(self, seed: int, static_seed: bool = False) -> int:
         """Sets the first run's seed (later runs use ``seed + r``); restarts the runs."""
@@ -316,6 +395,7 @@ class R3LCollector(BaseCollector):
         """The runs so far, the current tree, the local policy and every random state."""
         return OrderedDict(
             run=self._run,
+            run_pos=self._run_pos,
             emitted_upto=self._emitted_upto,
             frames=self._frames,
             iter=self._iter,
@@ -330,6 +410,7 @@ class R3LCollector(BaseCollector):
         """Continues exactly where :meth:`state_dict` was taken."""
         self._reset_progress()
         self._run = int(state_dict["run"])
+        self._run_pos = int(state_dict["run_pos"])
         self._emitted_upto = int(state_dict["emitted_upto"])
         self._frames, self._iter = int(state_dict["frames"]), int(state_dict["iter"])
         self.timesteps, self.seed = int(state_dict["timesteps"]), int(state_dict["seed"])
@@ -338,6 +419,7 @@ class R3LCollector(BaseCollector):
             TensorDict.from_dict(d, batch_dims=1) for d in state_dict["demonstrations"]
         ]
         if state_dict["planner"] is not None:
+            self._run_t0 = time.perf_counter()  # a resumed run's wall time restarts
             self._planner = self._new_planner()
             self._planner.load_state_dict(state_dict["planner"])
 
@@ -352,13 +434,16 @@ class R3LCollector(BaseCollector):
     def _maybe_fallback_update(self, *args: Any, **kwargs: Any) -> None:
         return None
 
+    def __bool__(self) -> bool:  # not __len__'s: an unbounded collector has no length
+        return True
+
     def __len__(self) -> int:
         """Batches in ``total_frames``; unbounded collectors (``-1``) have no length.
 
         Raises ``TypeError`` rather than TorchRL's ``RuntimeError`` in that case, so
         that ``list(collector)`` (which asks for a length hint) works.
         """
-        if self.total_frames > 0:
+        if getattr(self, "total_frames", -1) > 0:
             return -(self.total_frames // -self.requested_frames_per_batch)
         raise TypeError("an R3LCollector with total_frames=-1 has no length")
 

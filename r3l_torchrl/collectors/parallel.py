@@ -1,0 +1,264 @@
+"""Many R3L trees at once, on TorchRL's own engines.
+
+The paper's demonstration set is N independent R3L runs. Here each worker is an
+:class:`R3LCollector` inside one of TorchRL's collectors:
+
+* ``backend="process"``: :class:`torchrl.collectors.MultiAsyncCollector` (or
+  ``MultiSyncCollector`` with ``sync=True``), one process per worker;
+* ``backend="ray"``: :class:`torchrl.collectors.distributed.RayCollector`, one Ray
+  actor per worker, on a local Ray instance or a cluster (``ray_init_config``).
+
+Worker ``w`` makes its own runs (distinct seeds, hence distinct start states and
+random streams); every demonstration goes into one shared replay buffer
+(:func:`make_demo_buffer`): shared memory for processes, a Ray service buffer for Ray.
+Run ``r`` is the same tree whichever worker grows it (its seed is ``seed + r``).
+
+:func:`collect_demonstrations` is the whole loop (stop when enough demonstrations are
+in, or every worker is out of runs); :func:`make_parallel_collector` gives the TorchRL
+collector itself, for a training loop of one's own.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+import time
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import BaseCollector
+
+from r3l_torchrl.collectors.r3l import R3LCollector, RunSummary
+from r3l_torchrl.envs.tasks import get_task
+
+__all__ = ["BACKENDS", "DemoSet", "collect_demonstrations", "make_demo_buffer",
+           "make_parallel_collector"]
+
+BACKENDS = ("process", "ray")
+# RayCollector warns that there is no nn.Module policy to synchronise: R3L has none.
+_NO_POLICY_WARNINGS = "(The policy is not an nn.Module|RayCollector iteration started before)"
+
+
+@dataclass
+class DemoSet:
+    """What a set of runs produced: demonstrations (by run index), runs, timesteps."""
+
+    demonstrations: list[TensorDict]
+    runs: list[RunSummary]
+    timesteps: int
+
+
+def _check_backend(backend: str, num_workers: int) -> None:
+    if num_workers < 1:
+        raise ValueError(f"num_workers must be >= 1, got {num_workers}")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError as err:
+            raise ImportError("backend='ray' needs Ray: pip install 'r3l_torchrl[ray]'") from err
+
+
+def make_demo_buffer(capacity: int, backend: str = "process", batch_size: int | None = None) -> Any:
+    """A TorchRL replay buffer that workers of ``backend`` can all write to.
+
+    ``"process"``: a ``LazyTensorStorage(shared_init=True)`` buffer (shared memory,
+    laid out by the first write); ``"ray"``: the same buffer as a Ray service
+    (``service_backend="ray"``, an actor holding no CPU, so it never takes a worker's).
+    """
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    _check_backend(backend, 1)
+    if backend == "ray":
+        return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=batch_size,
+                                      service_backend="ray",
+                                      service_backend_options={"remote_config": {"num_cpus": 0}})
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity, shared_init=True),
+                                  batch_size=batch_size)
+
+
+def make_parallel_collector(
+    create_env_fn: Any,
+    *,
+    num_workers: int,
+    backend: str = "process",
+    frames_per_batch: int = 1000,
+    total_frames: int = -1,
+    sync: bool = False,
+    replay_buffer: Any = None,
+    ray_init_config: dict[str, Any] | None = None,
+    **r3l_kwargs: Any,
+) -> BaseCollector:
+    """``num_workers`` :class:`R3LCollector` workers in one TorchRL collector.
+
+    Args:
+        create_env_fn: what :class:`R3LCollector` takes (a task id, or a picklable
+            env constructor).
+        num_workers: workers (processes or Ray actors), one tree at a time each.
+        backend: ``"process"`` or ``"ray"``.
+        frames_per_batch: tree transitions per yielded batch (per worker for the
+            asynchronous collectors; in all for ``sync=True``).
+        total_frames: transitions in all (``-1``: until the caller stops).
+        sync: ``MultiSyncCollector`` / ``RayCollector(sync=True)`` (batches from every
+            worker at once) instead of the asynchronous first-ready collectors.
+        replay_buffer: from :func:`make_demo_buffer` (same backend): the workers write
+            their demonstrations into it, and iteration yields ``None``.
+        ray_init_config: ``ray.init`` arguments when Ray is not initialised yet
+            (default: join the cluster at ``RAY_ADDRESS`` when set, else start a
+            local instance with ``num_workers`` CPUs).
+        **r3l_kwargs: :class:`R3LCollector` settings, the same for every worker
+            (``run_ids`` may hold one list per worker).
+    """
+    _check_backend(backend, num_workers)
+    envs = [create_env_fn] * num_workers
+    if backend == "process":
+        from torchrl.collectors import MultiAsyncCollector, MultiSyncCollector
+
+        cls = MultiSyncCollector if sync else MultiAsyncCollector
+        extra = {"cat_results": "stack"} if sync else {}
+        batch = frames_per_batch if sync else frames_per_batch * num_workers
+        return cls(envs, collector_class=functools.partial(R3LCollector, **r3l_kwargs),
+                   frames_per_batch=batch, total_frames=total_frames, use_buffers=False,
+                   replay_buffer=replay_buffer, **extra)
+    from torchrl.collectors.distributed import RayCollector
+
+    warnings.filterwarnings("ignore", message=_NO_POLICY_WARNINGS)
+    if sync and frames_per_batch % num_workers:
+        raise ValueError(f"sync=True: frames_per_batch ({frames_per_batch}) must divide "
+                         f"among {num_workers} workers")
+    return RayCollector(
+        envs, collector_class=R3LCollector, collector_kwargs=dict(r3l_kwargs),
+        frames_per_batch=frames_per_batch,
+        # RayCollector reads -1 literally (it would stop at once): "no bound" is a huge one.
+        total_frames=total_frames if total_frames > 0 else 2**62, sync=sync,
+        replay_buffer=replay_buffer,
+        ray_init_config=ray_init_config or _default_ray_init(num_workers),
+        remote_configs={"num_cpus": 1},
+        # R3L has no policy to broadcast: no weight-sync scheme (the default would
+        # look for the collector's policy).
+        weight_sync_schemes={},
+    )
+
+
+def _default_ray_init(num_workers: int) -> dict[str, Any]:
+    """Join the cluster in ``RAY_ADDRESS`` if set, else a local instance of ``num_workers`` CPUs."""
+    address = os.environ.get("RAY_ADDRESS")
+    return {"address": address} if address else {"num_cpus": num_workers}
+
+
+def _split_by_run(flat: TensorDict) -> dict[int, TensorDict]:
+    flat = flat.exclude("index")  # the buffer's own key
+    ids = flat["collector", "traj_ids"]
+    return {int(r): flat[ids == r] for r in torch.unique(ids)}
+
+
+def collect_demonstrations(
+    create_env_fn: Any,
+    *,
+    n_demos: int,
+    num_workers: int = 1,
+    backend: str = "process",
+    max_runs: int | None = None,
+    run_ids: Sequence[int] | None = None,
+    seed: int = 0,
+    frames_per_batch: int = 1000,
+    progress: bool = False,
+    poll_seconds: float = 0.5,
+    ray_init_config: dict[str, Any] | None = None,
+    **r3l_kwargs: Any,
+) -> DemoSet:
+    """R3L runs until ``n_demos`` demonstrations are found or the runs are spent.
+
+    With one worker this is an :class:`R3LCollector` in this process. With more, the
+    runs ``run_ids`` (default ``0 .. max_runs - 1``; ``max_runs`` defaults to
+    ``2 * n_demos``) are dealt out in turn (worker ``w`` gets ``run_ids[w::W]``),
+    each worker may find all ``n_demos``, and the workers are stopped as soon as
+    ``n_demos`` are in. The runs that finished are returned, in run order; with
+    several workers the demonstrations can number more than ``n_demos`` (runs that
+    finished together), or fewer when every run is spent.
+
+    Raises:
+        ValueError, ImportError: bad settings, before any worker starts.
+        RuntimeError: a worker failed (its error and traceback in the message).
+    """
+    _check_backend(backend, num_workers)
+    if n_demos <= 0:
+        raise ValueError(f"n_demos must be > 0, got {n_demos}")
+    ids = list(range(2 * n_demos if max_runs is None else max_runs)) if run_ids is None else list(run_ids)
+    if not ids:
+        return DemoSet([], [], 0)
+    bar = _Progress(progress, f"explore ({backend} x{num_workers})" if num_workers > 1 else "explore")
+    if num_workers == 1:
+        collector = R3LCollector(create_env_fn, n_demos=n_demos, run_ids=ids, seed=seed,
+                                 frames_per_batch=frames_per_batch, **r3l_kwargs)
+        try:
+            for _ in collector:
+                bar.show(len(collector.runs), len(collector.demonstrations), collector.timesteps)
+        finally:
+            collector.shutdown()
+            bar.close()
+        return DemoSet(list(collector.demonstrations), list(collector.runs), collector.timesteps)
+
+    num_workers = min(num_workers, len(ids))
+    task = r3l_kwargs.get("task", create_env_fn if isinstance(create_env_fn, str) else None)
+    horizon = get_task(task).horizon if isinstance(task, str) else getattr(task, "horizon", 10_000)
+    buffer = make_demo_buffer(num_workers * n_demos * (horizon + 1), backend)
+    collector = make_parallel_collector(
+        create_env_fn, num_workers=num_workers, backend=backend, frames_per_batch=frames_per_batch,
+        replay_buffer=buffer, ray_init_config=ray_init_config, n_demos=n_demos, seed=seed,
+        run_ids=[ids[w::num_workers] for w in range(num_workers)], **r3l_kwargs)
+    runs: list[RunSummary] = []
+    timesteps = 0
+    try:
+        next_poll = time.monotonic() + poll_seconds
+        for _ in collector:
+            if time.monotonic() < next_poll:
+                continue
+            next_poll = time.monotonic() + poll_seconds
+            per = _worker_stats(collector, num_workers)
+            demos, timesteps = sum(s["demos"] for s in per), sum(s["timesteps"] for s in per)
+            bar.show(sum(s["runs"] for s in per), demos, timesteps)
+            if demos >= n_demos or all(s["exhausted"] for s in per):
+                break
+        for worker_runs in collector.get_distant_attr("runs"):
+            runs.extend(worker_runs)
+        timesteps = sum(s["timesteps"] for s in _worker_stats(collector, num_workers))
+    finally:
+        collector.shutdown()
+        bar.close()
+    runs.sort(key=lambda r: r.run)
+    by_run = _split_by_run(buffer[:]) if len(buffer) else {}
+    demos = [by_run[r.run] for r in runs if r.success and r.run in by_run][:n_demos]
+    return DemoSet(demos, runs, timesteps)
+
+
+def _worker_stats(collector: BaseCollector, num_workers: int) -> list[dict[str, Any]]:
+    flat = collector.stats(workers="per_worker")
+    per = [{k.split("/", 1)[1]: v for k, v in flat.items() if k.startswith(f"worker_{w}/")}
+           for w in range(num_workers)]
+    missing = [w for w, s in enumerate(per) if "exhausted" not in s]
+    if missing:
+        raise RuntimeError(f"R3L workers {missing} did not answer (died?); stats: {flat}")
+    return per
+
+
+class _Progress:
+    """A tqdm bar of exploration timesteps, with runs and demonstrations beside it."""
+
+    def __init__(self, enabled: bool, desc: str) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(desc=desc, unit="step", disable=not enabled, file=sys.stderr, leave=False)
+
+    def show(self, runs: int, demos: int, timesteps: int) -> None:
+        self.bar.set_postfix(runs=runs, demos=demos, refresh=False)
+        self.bar.update(timesteps - self.bar.n)
+
+    def close(self) -> None:
+        self.bar.close()

@@ -57,6 +57,10 @@ class ExploreConfig:
         "help": "steering step toward s_rand in normalised space ('none': to s_rand)"})
     goal_subspace: bool = field(default=False, metadata={
         "help": "goal-biased samples: nearest node and steering in the goal dimensions only"})
+    expand_batch: int = field(default=1, metadata={
+        "help": "nodes expanded per planner iteration through batched dynamics (1: the paper's)"})
+    expand_device: str | None = field(default=None, metadata={
+        "help": "device of the batched classic-control dynamics (default NumPy; e.g. cuda)"})
     n_demos: int = field(default=1, metadata={"help": "demonstrations wanted"})
     max_runs: int | None = field(default=None, metadata={"help": "most runs (default 2 * n-demos)"})
     workers: int = field(default=1, metadata={
@@ -81,6 +85,8 @@ class ExploreConfig:
             self.max_runs = 2 * self.n_demos
         if self.max_runs < self.n_demos:
             raise ValueError(f"--max-runs ({self.max_runs}) must be >= --n-demos ({self.n_demos})")
+        if self.expand_batch < 1:
+            raise ValueError(f"--expand-batch must be >= 1, got {self.expand_batch}")
         if self.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
         if self.out is None:
@@ -191,7 +197,8 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
             cfg.task, n_demos=cfg.n_demos - solved, run_ids=pending, num_workers=cfg.workers,
             backend=cfg.backend, seed=cfg.seed, budget=cfg.budget, p_g=cfg.p_g,
             local_policy=cfg.local_policy, steer_step=cfg.steer_step,
-            goal_subspace=cfg.goal_subspace, run_hook=RunWriter(out, cfg.progress),
+            goal_subspace=cfg.goal_subspace, expand_batch=cfg.expand_batch,
+            expand_device=cfg.expand_device, run_hook=RunWriter(out, cfg.progress),
             progress=cfg.progress)
         finished = _load_finished(out)
     # The first n_demos solved runs (workers may finish a few more runs than needed).

@@ -59,6 +59,8 @@ class TrainConfig:
     n_demos: int = field(default=10, metadata={"help": "demonstrations from R3L exploration"})
     explore_budget: int = field(default=50_000, metadata={"help": "timesteps per exploration run"})
     p_g: float = field(default=0.05, metadata={"help": "goal sampling probability"})
+    explore_expand_batch: int = field(default=1, metadata={
+        "help": "nodes expanded per exploration iteration (batched dynamics; 1: the paper's)"})
     explore_workers: int = field(default=1, metadata={
         "help": "parallel R3L exploration workers (TorchRL's multi-process or Ray collectors)"})
     explore_backend: str = field(default="process", metadata={
@@ -105,6 +107,7 @@ class TrainConfig:
         if self.algo not in ALGOS:
             raise ValueError(f"--algo must be one of {ALGOS}, got {self.algo!r}")
         for name in ("total_timesteps", "n_demos", "explore_budget", "explore_workers",
+                     "explore_expand_batch",
                      "bc_steps", "num_envs",
                      "eval_every", "eval_episodes", "cg_iters", "ddpg_batch_size",
                      "ddpg_buffer_size", "ddpg_updates_per_step"):
@@ -447,7 +450,8 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
         found = collect_demonstrations(
             cfg.task, n_demos=cfg.n_demos, num_workers=cfg.explore_workers,
             backend=cfg.explore_backend, frames_per_batch=2000, budget=cfg.explore_budget,
-            p_g=cfg.p_g, seed=cfg.seed, progress=cfg.progress)
+            p_g=cfg.p_g, expand_batch=cfg.explore_expand_batch, seed=cfg.seed,
+            progress=cfg.progress)
         used = {int(d["collector", "traj_ids"][0]) for d in found.demonstrations}
         solved = [r for r in found.runs if r.run in used]
         state["explore_timesteps"] = state["timestep"] = found.timesteps

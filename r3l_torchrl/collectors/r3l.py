@@ -141,6 +141,11 @@ class R3LCollector(BaseCollector):
         steer_step: the planner's steering step (``None``: steer to ``s_rand``).
         goal_subspace: for goal-biased samples, nearest node and steering in the goal
             dimensions only (see :class:`~r3l_torchrl.planning.R3LPlanner`).
+        expand_batch: nodes expanded per planner iteration (``B``; default 1, the
+            paper's). ``B > 1`` steps ``B`` snapshots at once through the task's batched
+            dynamics (see :mod:`r3l_torchrl.planning.batched`).
+        expand_device: where batched classic-control dynamics run (``None``: NumPy;
+            else a PyTorch device such as ``"cuda"``).
         success: a success criterion (default: the goal set is reached).
         task: the :class:`TaskSpec`, for an env that does not carry ``env.task``.
         seed: the base seed; run ``r`` uses ``seed + r``.
@@ -198,6 +203,8 @@ class R3LCollector(BaseCollector):
         local_policy_kwargs: dict[str, Any] | None = None,
         steer_step: float | None = DEFAULT_STEER_STEP,
         goal_subspace: bool = False,
+        expand_batch: int = 1,
+        expand_device: Any = None,
         success: SuccessCriterion | None = None,
         task: TaskSpec | str | None = None,
         seed: int = 0,
@@ -221,6 +228,8 @@ class R3LCollector(BaseCollector):
             raise ValueError(f"total_frames must be > 0 or -1 (unbounded), got {total_frames}")
         if n_demos <= 0:
             raise ValueError(f"n_demos must be > 0, got {n_demos}")
+        if expand_batch < 1:
+            raise ValueError(f"expand_batch must be >= 1, got {expand_batch}")
         max_runs = 2 * n_demos if max_runs is None else max_runs
         if max_runs < n_demos and run_ids is None:
             raise ValueError(f"max_runs ({max_runs}) must be >= n_demos ({n_demos})")
@@ -255,6 +264,7 @@ class R3LCollector(BaseCollector):
         self.n_demos, self.max_runs, self.budget = int(n_demos), len(self.run_ids), int(budget)
         self.p_g, self.steer_step, self.seed = float(p_g), steer_step, int(seed)
         self.goal_subspace = bool(goal_subspace)
+        self.expand_batch, self.expand_device = int(expand_batch), expand_device
         self.first_run = self.run_ids[0] if self.run_ids else int(first_run)
         self.run_hook = run_hook
         self.local_policy_arg = local_policy
@@ -281,7 +291,8 @@ class R3LCollector(BaseCollector):
         return make_planner(self.env, self.task, p_g=self.p_g, local_policy=self.local_policy_arg,
                             seed=self.seed + self._run, steer_step=self.steer_step,
                             success=self._success, local_policy_kwargs=self.local_policy_kwargs,
-                            goal_subspace=self.goal_subspace)
+                            goal_subspace=self.goal_subspace, expand_batch=self.expand_batch,
+                            expand_device=self.expand_device)
 
     @property
     def exhausted(self) -> bool:

@@ -26,7 +26,7 @@ from __future__ import annotations
 from typing import Any, Literal
 
 import numpy as np
-from scipy.linalg import blas, cho_factor, cho_solve
+from scipy.linalg import blas, cho_factor, cho_solve, solve_triangular
 
 __all__ = [
     "BLRLocalPolicy",
@@ -95,6 +95,17 @@ class LocalPolicy:
     def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray) -> None:
         raise NotImplementedError
 
+    def act_batch(self, states: np.ndarray, deltas: np.ndarray,
+                  rng: np.random.Generator) -> np.ndarray:
+        """``act`` for ``[B, d]`` states and deltas: ``[B, k]`` actions (a loop by default)."""
+        return np.stack([np.asarray(self.act(s, d, rng), dtype=np.float64).reshape(-1)
+                         for s, d in zip(states, deltas, strict=True)])
+
+    def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray) -> None:
+        """``update`` with ``B`` transitions at once (a loop by default)."""
+        for s, d, a in zip(states, deltas, actions, strict=True):
+            self.update(s, d, a)
+
     def state_dict(self) -> dict[str, Any]:
         return {}
 
@@ -112,7 +123,14 @@ class RandomLocalPolicy(LocalPolicy):
     def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return rng.uniform(self.low, self.high)
 
+    def act_batch(self, states: np.ndarray, deltas: np.ndarray,
+                  rng: np.random.Generator) -> np.ndarray:
+        return rng.uniform(self.low, self.high, size=(len(states), *self.low.shape))
+
     def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray) -> None:
+        return None
+
+    def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray) -> None:
         return None
 
 
@@ -186,7 +204,7 @@ class BLRLocalPolicy(LocalPolicy):
         d, k = self.n_features, self.low.shape[0]
         self.cov = np.asfortranarray(np.eye(d) / self.alpha)  # only the upper triangle is kept current
         self.mu = np.zeros((d, k), order="F")
-        self._precision = self.alpha * np.eye(d)
+        self._precision = np.asfortranarray(self.alpha * np.eye(d))  # upper triangle kept current
         self._b = np.zeros((d, k))
         self._pending_phi = np.empty((_BLOCK, d))
         self._pending_y = np.empty((_BLOCK, k))
@@ -227,11 +245,66 @@ class BLRLocalPolicy(LocalPolicy):
         if self.refresh_every and self.n_updates % self.refresh_every == 0:
             self.refresh()
 
+    def act_batch(self, states: np.ndarray, deltas: np.ndarray,
+                  rng: np.random.Generator) -> np.ndarray:
+        """One feature map and one matrix product for ``B`` actions.
+
+        Row ``i`` is distributed as ``act(states[i], deltas[i], rng)`` (the random
+        stream is drawn in another order, so the values differ from a loop's).
+        """
+        phi = self.features(np.concatenate([states, deltas], axis=-1))
+        a = phi @ self.mu
+        if self.action_mode == "sample":
+            var = 1.0 / self.beta + np.einsum("bi,bi->b", phi, blas.dsymm(1.0, self.cov, phi.T).T)
+            a = a + np.sqrt(np.maximum(var, 0.0))[:, None] * rng.standard_normal(a.shape)
+        a = np.clip(a, self.low, self.high)
+        if self.action_mode == "mixed":
+            rand = rng.random(len(a)) < self.random_prob
+            a[rand] = rng.uniform(self.low, self.high, size=(int(rand.sum()), *self.low.shape))
+        return a
+
+    def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray) -> None:
+        """Rank-``B`` posterior update (Woodbury, O(D^2 B)): equal to ``B`` rank-1 updates.
+
+        With ``G = S Phi^T`` and ``M = I / beta + Phi G``: ``mu += G M^-1 (Y - Phi mu)``,
+        ``S -= G M^-1 G^T`` (as ``H H^T`` with ``H = G L^-T``, ``M = L L^T``).
+        """
+        n = len(states)
+        if n == 0:
+            return
+        if n == 1:
+            self.update(states[0], deltas[0], actions[0])
+            return
+        phi = self.features(np.concatenate([states, deltas], axis=-1))
+        y = np.asarray(actions, dtype=np.float64).reshape(n, -1)
+        g = blas.dsymm(1.0, self.cov, phi.T)  # S Phi^T [D, B], from the upper triangle
+        m = np.eye(n) / self.beta + phi @ g
+        l_inv = solve_triangular(np.linalg.cholesky(m), np.eye(n), lower=True, check_finite=False)
+        h = g @ l_inv.T  # G L^-T (a small inverse and a product: faster than a [D, B] solve)
+        resid = l_inv @ (y - phi @ self.mu)  # L^-1 (Y - Phi mu)
+        self.mu = np.asfortranarray(self.mu + h @ resid)
+        self.cov = blas.dsyrk(-1.0, h, beta=1.0, c=self.cov, lower=0, overwrite_c=1)
+        before = self.n_updates
+        i = 0
+        while i < n:  # the exact statistics, folded in blocks as update() does
+            take = min(_BLOCK - self._n_pending, n - i)
+            rows = slice(self._n_pending, self._n_pending + take)
+            self._pending_phi[rows], self._pending_y[rows] = phi[i:i + take], y[i:i + take]
+            self._n_pending += take
+            i += take
+            if self._n_pending == _BLOCK:
+                self._fold_pending()
+        self.n_updates += n
+        if self.refresh_every and self.n_updates // self.refresh_every > before // self.refresh_every:
+            self.refresh()
+
     def _fold_pending(self) -> None:
         n = self._n_pending
         if n:
             phi, y = self._pending_phi[:n], self._pending_y[:n]
-            self._precision += self.beta * phi.T @ phi
+            # Upper triangle only (all that refresh()'s Cholesky reads): half the work.
+            self._precision = blas.dsyrk(self.beta, phi, beta=1.0, c=self._precision, trans=1,
+                                         lower=0, overwrite_c=1)
             self._b += self.beta * phi.T @ y
             self._n_pending = 0
 
@@ -267,7 +340,7 @@ class BLRLocalPolicy(LocalPolicy):
         self.features.W = np.array(state["W"])
         self.cov = np.asfortranarray(state["cov"])
         self.mu = np.asfortranarray(state["mu"])
-        self._precision = np.array(state["precision"])
+        self._precision = np.asfortranarray(state["precision"])
         self._b = np.array(state["b"])
         n = len(state["pending_phi"])
         self._pending_phi[:n] = state["pending_phi"]

@@ -2,6 +2,13 @@
 
 from __future__ import annotations
 
+from r3l_torchrl.planning.batched import (
+    BatchedR3LPlanner,
+    BatchPropagator,
+    ClassicBatchPropagator,
+    EnvPropagator,
+    make_propagator,
+)
 from r3l_torchrl.planning.factory import make_local_policy, make_planner
 from r3l_torchrl.planning.nearest import BruteForceIndex, KDTreeIndex, NearestNeighbors
 from r3l_torchrl.planning.rrt import PlannerResult, PlannerStatus, R3LPlanner
@@ -16,7 +23,11 @@ from r3l_torchrl.planning.samplers import (
 from r3l_torchrl.planning.tree import SearchTree
 
 __all__ = [
+    "BatchPropagator",
+    "BatchedR3LPlanner",
     "BruteForceIndex",
+    "ClassicBatchPropagator",
+    "EnvPropagator",
     "GoalBiasedSampler",
     "GoalReached",
     "KDTreeIndex",
@@ -31,4 +42,5 @@ __all__ = [
     "UniformSampler",
     "make_local_policy",
     "make_planner",
+    "make_propagator",
 ]

@@ -36,8 +36,13 @@ def make_planner(env: Any, task: TaskSpec, *, p_g: float = 0.05,
                  local_policy: LocalPolicyArg = "blr", seed: int = 0,
                  steer_step: float | None = DEFAULT_STEER_STEP, success: SuccessCriterion | None = None,
                  local_policy_kwargs: dict[str, Any] | None = None,
-                 goal_subspace: bool = False) -> R3LPlanner:
+                 goal_subspace: bool = False, expand_batch: int = 1,
+                 expand_device: Any = None) -> R3LPlanner:
     """An :class:`R3LPlanner` with a goal-biased sampler and a local policy for ``seed``.
+
+    ``expand_batch > 1`` gives a :class:`~r3l_torchrl.planning.batched.BatchedR3LPlanner`
+    (``expand_batch`` nodes per iteration, through the task's batched dynamics on
+    ``expand_device``: NumPy for ``None``, else a PyTorch device).
 
     Examples:
         >>> import gymnasium as gym
@@ -51,5 +56,13 @@ def make_planner(env: Any, task: TaskSpec, *, p_g: float = 0.05,
     """
     inner = getattr(env, "unwrapped", env)
     pi = make_local_policy(local_policy, task, inner.action_space, seed, **(local_policy_kwargs or {}))
-    return R3LPlanner(inner, task, pi, GoalBiasedSampler(task, p_g), success=success,
-                      steer_step=steer_step, goal_subspace=goal_subspace)
+    parts = dict(success=success, steer_step=steer_step, goal_subspace=goal_subspace)
+    if expand_batch > 1 or expand_device is not None:
+        from r3l_torchrl.planning.batched import BatchedR3LPlanner, make_propagator
+
+        return BatchedR3LPlanner(inner, task, pi, GoalBiasedSampler(task, p_g),
+                                 batch_size=expand_batch,
+                                 propagator=make_propagator(inner, task, expand_device), **parts)
+    if expand_batch < 1:
+        raise ValueError(f"expand_batch must be >= 1, got {expand_batch}")
+    return R3LPlanner(inner, task, pi, GoalBiasedSampler(task, p_g), **parts)

@@ -51,8 +51,25 @@ class NearestNeighbors:
         self._items[self._n] = item
         self._n += 1
 
+    def add_batch(self, points: np.ndarray, items: np.ndarray) -> None:
+        """``add`` for ``[B, dim]`` points."""
+        n = len(points)
+        while self._n + n > self._points.shape[0]:
+            self._points = np.concatenate([self._points, np.empty_like(self._points)])
+            self._sqnorm = np.concatenate([self._sqnorm, np.empty_like(self._sqnorm)])
+            self._items = np.concatenate([self._items, np.empty_like(self._items)])
+        rows = slice(self._n, self._n + n)
+        self._points[rows] = points
+        self._sqnorm[rows] = np.einsum("bi,bi->b", points, points)
+        self._items[rows] = items
+        self._n += n
+
     def nearest(self, query: np.ndarray) -> int:
         raise NotImplementedError
+
+    def nearest_batch(self, queries: np.ndarray) -> np.ndarray:
+        """``nearest`` for ``[B, dim]`` queries (a loop by default)."""
+        return np.array([self.nearest(q) for q in queries], dtype=np.int64)
 
     @property
     def points(self) -> np.ndarray:
@@ -76,6 +93,14 @@ def _scan(points: np.ndarray, sqnorm: np.ndarray, query: np.ndarray) -> tuple[in
     d2 = sqnorm - 2.0 * (points @ query)
     j = int(d2.argmin())
     return j, float(d2[j] + query @ query)
+
+
+def _scan_batch(points: np.ndarray, sqnorm: np.ndarray, queries: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_scan` for ``[B, dim]`` queries: one matrix product."""
+    d2 = sqnorm[None, :] - 2.0 * (queries @ points.T)
+    j = d2.argmin(axis=1)
+    return j, d2[np.arange(len(queries)), j] + np.einsum("bi,bi->b", queries, queries)
 
 
 class BruteForceIndex(NearestNeighbors):
@@ -131,6 +156,22 @@ class KDTreeIndex(NearestNeighbors):
             if d2 < best_d2:
                 best = self._kd_n + j
         return int(self._items[best])
+
+    def nearest_batch(self, queries: np.ndarray) -> np.ndarray:
+        if not self._n:
+            raise LookupError("nearest_batch() on an empty index")
+        self._maybe_rebuild()
+        best = np.full(len(queries), -1, dtype=np.int64)
+        best_d2 = np.full(len(queries), math.inf)
+        if self._kd is not None:
+            d, j = self._kd.query(queries)
+            best, best_d2 = j.astype(np.int64), d**2
+        if self._n > self._kd_n:
+            lo, hi = self._kd_n, self._n
+            j, d2 = _scan_batch(self._points[lo:hi], self._sqnorm[lo:hi], queries)
+            closer = d2 < best_d2
+            best[closer] = lo + j[closer]
+        return self._items[best]
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         super().load_state_dict(state)

@@ -211,7 +211,7 @@ class R3LPlanner:
             stop = min(stop, budget)
         with single_blas_thread():
             while self.status is PlannerStatus.RUNNING and self.timesteps < stop:
-                self._iterate()
+                self._iterate(stop - self.timesteps)
         if self.status is PlannerStatus.RUNNING and budget is not None and self.timesteps >= budget:
             self.status = PlannerStatus.TIMEOUT
         return self.timesteps - begin
@@ -235,8 +235,8 @@ class R3LPlanner:
         return PlannerResult(self.solved, self.status, self.timesteps, leaf, path, tree)
 
     # ------------------------------------------------------------------ one iteration
-    def _iterate(self) -> None:
-        rng, task, tree = self.rng, self.task, self.tree
+    def _target(self, rng: np.random.Generator) -> tuple[int, np.ndarray, np.ndarray]:
+        """Steps 1-3 up to the action: ``s_rand``, the nearest node, the steering delta."""
         s_rand = self.sampler.sample(rng)
         goal_dims = self.sampler.last_goal_dims if self._goal_index is not None else None
         if goal_dims is None:
@@ -252,31 +252,24 @@ class R3LPlanner:
             dist = float(np.sqrt(diff @ diff))
             if dist > 0:
                 diff = diff * (self.steer_step / dist)
-        action = np.asarray(self.local_policy.act(s_near, diff, rng), dtype=np.float32)
+        return near, s_near, diff
+
+    def _check_actions(self, action: np.ndarray) -> np.ndarray:
         if not np.isfinite(action).all():
             raise FloatingPointError(
-                f"{type(self.local_policy).__name__}.act returned a non-finite action {action}"
+                f"{type(self.local_policy).__name__} returned a non-finite action {action}"
             )
-        action = action.reshape(self._action_shape).clip(self._action_low, self._action_high)
-        env = self.env
-        if self._env_at != near:
-            env.restore_snapshot(tree.snapshot[near])
-        obs, reward, terminated, truncated, info = env.step(action)
-        self.timesteps += 1
-        s_new = task.normalize(obs.astype(np.float64))
-        moved = s_new - s_near
-        if float(moved @ moved) < self.min_move**2:
-            self._env_at = -1  # the step counter moved on: the env is at no node
-            return
-        self.local_policy.update(s_near, moved, action.reshape(-1).astype(np.float64))
-        is_goal = info.get("is_goal")
-        is_goal = bool(task.is_goal(obs.astype(np.float64)) if is_goal is None else is_goal)
-        node = tree.add(near, obs, env.save_snapshot(), action.reshape(-1), reward,
-                        is_goal, terminated, truncated)
+        return action.clip(self._action_low.reshape(-1), self._action_high.reshape(-1))
+
+    def _add_node(self, near: int, obs: np.ndarray, snapshot: np.ndarray, action: np.ndarray,
+                  reward: float, is_goal: bool, terminated: bool, truncated: bool,
+                  s_new: np.ndarray) -> int:
+        """Step 5-6 for a transition that moved: the new node, indexed; success checked."""
+        tree = self.tree
+        node = tree.add(near, obs, snapshot, action, reward, is_goal, terminated, truncated)
         if node >= self._norm.shape[0]:
             self._norm = np.concatenate([self._norm, np.empty_like(self._norm)])
         self._norm[node] = s_new
-        self._env_at = node
         episode_end = terminated or truncated
         if not episode_end:
             self.index.add(s_new, node)
@@ -285,6 +278,28 @@ class R3LPlanner:
         if self.success(is_goal=is_goal, ret=float(tree.ret[node]), episode_end=episode_end):
             self.success_nodes.append(node)
             self.status = PlannerStatus.EXACT_SOLUTION
+        return node
+
+    def _iterate(self, max_timesteps: int = 1) -> None:
+        rng, task, tree = self.rng, self.task, self.tree
+        near, s_near, diff = self._target(rng)
+        action = np.asarray(self.local_policy.act(s_near, diff, rng), dtype=np.float32).reshape(-1)
+        action = self._check_actions(action)
+        env = self.env
+        if self._env_at != near:
+            env.restore_snapshot(tree.snapshot[near])
+        obs, reward, terminated, truncated, info = env.step(action.reshape(self._action_shape))
+        self.timesteps += 1
+        s_new = task.normalize(obs.astype(np.float64))
+        moved = s_new - s_near
+        if float(moved @ moved) < self.min_move**2:
+            self._env_at = -1  # the step counter moved on: the env is at no node
+            return
+        self.local_policy.update(s_near, moved, action.astype(np.float64))
+        is_goal = info.get("is_goal")
+        is_goal = bool(task.is_goal(obs.astype(np.float64)) if is_goal is None else is_goal)
+        self._env_at = self._add_node(near, obs, env.save_snapshot(), action, reward, is_goal,
+                                      terminated, truncated, s_new)
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, Any]:

@@ -34,6 +34,10 @@ class StateSampler:
     def sample(self, rng: np.random.Generator) -> np.ndarray:
         raise NotImplementedError
 
+    def sample_batch(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """``n`` draws ``[n, dim]`` (a loop by default; ``last_goal_dims`` is the last's)."""
+        return np.stack([self.sample(rng) for _ in range(n)])
+
 
 class UniformSampler(StateSampler):
     """Uniform in ``[-1, 1]^d`` (Assumption 1, after normalisation by the task's bounds)."""
@@ -95,6 +99,21 @@ class GoalBiasedSampler(StateSampler):
             self.last_goal_dims = self._dims
         if self._static.size:
             s[self._static] = self._root_norm[self._static]
+        return s
+
+    def sample_batch(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """``n`` draws at once, each distributed as :meth:`sample`'s."""
+        s = rng.uniform(-1.0, 1.0, (n, self.dim))
+        if self.p_g:
+            if self._root is None:
+                raise RuntimeError("GoalBiasedSampler.set_root was not called")
+            for i in np.flatnonzero(rng.random(n) < self.p_g):
+                full = self.task.state_low.copy()
+                full[self._dims] = self.task.goal_values(self._root, rng)
+                s[i, self._dims] = self.task.normalize(full)[self._dims]
+        if self._static.size:
+            s[:, self._static] = self._root_norm[self._static]
+        self.last_goal_dims = None
         return s
 
 

@@ -85,6 +85,22 @@ class SearchTree:
         self.n = i + 1
         return i
 
+    def add_batch(self, parent: np.ndarray, observation: np.ndarray, snapshot: np.ndarray,
+                  action: np.ndarray, reward: np.ndarray, is_goal: np.ndarray,
+                  terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:
+        """``add`` for ``B`` nodes (their parents already in the tree); returns their ids."""
+        n = len(parent)
+        while self.n + n > self.observation.shape[0]:
+            self._grow()
+        ids = np.arange(self.n, self.n + n)
+        self.observation[ids], self.snapshot[ids], self.action[ids] = observation, snapshot, action
+        self.reward[ids], self.parent[ids] = reward, parent
+        self.ret[ids] = self.ret[parent] + reward
+        self.depth[ids] = self.depth[parent] + 1
+        self.is_goal[ids], self.terminated[ids], self.truncated[ids] = is_goal, terminated, truncated
+        self.n += n
+        return ids
+
     def path(self, leaf: int) -> np.ndarray:
         """Node indices from the root to ``leaf``."""
         out = np.empty(int(self.depth[leaf]) + 1, dtype=np.int64)

@@ -209,6 +209,7 @@ class BLRLocalPolicy(LocalPolicy):
         self._pending_phi = np.empty((_BLOCK, d))
         self._pending_y = np.empty((_BLOCK, k))
         self._n_pending = 0
+        self._factor = None  # Cholesky factor of the precision, when the mean was solved by it
         self.n_updates = 0
 
     def _phi(self, state: np.ndarray, delta: np.ndarray) -> np.ndarray:
@@ -264,10 +265,14 @@ class BLRLocalPolicy(LocalPolicy):
         return a
 
     def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray) -> None:
-        """Rank-``B`` posterior update (Woodbury, O(D^2 B)): equal to ``B`` rank-1 updates.
+        """``B`` transitions at once: equal to ``B`` rank-1 updates.
 
-        With ``G = S Phi^T`` and ``M = I / beta + Phi G``: ``mu += G M^-1 (Y - Phi mu)``,
-        ``S -= G M^-1 G^T`` (as ``H H^T`` with ``H = G L^-T``, ``M = L L^T``).
+        Small batches: a rank-``B`` Woodbury update, O(D^2 B): with ``G = S Phi^T`` and
+        ``M = I / beta + Phi G``, ``mu += G M^-1 (Y - Phi mu)`` and ``S -= G M^-1 G^T``
+        (as ``H H^T``, ``H = G L^-T``, ``M = L L^T``). From ``D / 6`` rows on (about
+        2.5 D^2 B > D^3 / 3 flops) the exact posterior is recomputed instead: the rows
+        go into the sufficient statistics and the mean is solved by Cholesky; the
+        covariance is then formed only when something asks for it.
         """
         n = len(states)
         if n == 0:
@@ -277,6 +282,14 @@ class BLRLocalPolicy(LocalPolicy):
             return
         phi = self.features(np.concatenate([states, deltas], axis=-1))
         y = np.asarray(actions, dtype=np.float64).reshape(n, -1)
+        if 6 * n >= self.n_features:
+            self._add_pending(phi, y)
+            self._fold_pending()
+            self._factor = cho_factor(self._precision, lower=False)
+            self.mu = np.asfortranarray(cho_solve(self._factor, self._b))
+            self._cov = None  # formed on demand from the factor
+            self.n_updates += n
+            return
         g = blas.dsymm(1.0, self.cov, phi.T)  # S Phi^T [D, B], from the upper triangle
         m = np.eye(n) / self.beta + phi @ g
         l_inv = solve_triangular(np.linalg.cholesky(m), np.eye(n), lower=True, check_finite=False)
@@ -285,8 +298,15 @@ class BLRLocalPolicy(LocalPolicy):
         self.mu = np.asfortranarray(self.mu + h @ resid)
         self.cov = blas.dsyrk(-1.0, h, beta=1.0, c=self.cov, lower=0, overwrite_c=1)
         before = self.n_updates
-        i = 0
-        while i < n:  # the exact statistics, folded in blocks as update() does
+        self._add_pending(phi, y)
+        self.n_updates += n
+        if self.refresh_every and self.n_updates // self.refresh_every > before // self.refresh_every:
+            self.refresh()
+
+    def _add_pending(self, phi: np.ndarray, y: np.ndarray) -> None:
+        """Rows for the exact statistics, folded in blocks as :meth:`update` does."""
+        i, n = 0, len(phi)
+        while i < n:
             take = min(_BLOCK - self._n_pending, n - i)
             rows = slice(self._n_pending, self._n_pending + take)
             self._pending_phi[rows], self._pending_y[rows] = phi[i:i + take], y[i:i + take]
@@ -294,9 +314,17 @@ class BLRLocalPolicy(LocalPolicy):
             i += take
             if self._n_pending == _BLOCK:
                 self._fold_pending()
-        self.n_updates += n
-        if self.refresh_every and self.n_updates // self.refresh_every > before // self.refresh_every:
-            self.refresh()
+
+    @property
+    def cov(self) -> np.ndarray:
+        """The posterior covariance (upper triangle current; see :meth:`covariance`)."""
+        if self._cov is None:
+            self._cov = np.asfortranarray(cho_solve(self._factor, np.eye(self.n_features)))
+        return self._cov
+
+    @cov.setter
+    def cov(self, value: np.ndarray) -> None:
+        self._cov = value
 
     def _fold_pending(self) -> None:
         n = self._n_pending

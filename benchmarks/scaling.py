@@ -1,0 +1,179 @@
+"""Scaling R3L exploration: batched expansion (B nodes per iteration) and parallel workers.
+
+Three parts, each written to ``results/scaling.json`` with the command that measured it
+(parts not rerun are kept):
+
+* ``throughput``: exploration timesteps per second against B, for each task, next to
+  the raw single-env simulator rate (``env.unwrapped.step``) measured in the same run,
+  in alternating windows (the machine's speed drifts). The target: with B = 64 the
+  planner outruns the single-env simulator limit. Runs use a success criterion that
+  never holds, so every configuration spends exactly the same number of timesteps.
+  On a machine with a GPU the classic tasks also run their batched dynamics there.
+* ``efficiency``: Table 1's measure (mean timesteps to the goal, learned pi_l,
+  ``p_g`` 0.05, budget 50k) for B = 1, 4, 16 (and 64), with the solution depth: a
+  path of depth T needs at least T iterations, i.e. ``B * T`` timesteps, which is
+  why large B costs samples on tasks with long solutions.
+* ``workers``: demonstrations per minute and exploration timesteps per second for 1,
+  2 (and more, where the machine has the cores) workers, per backend (``process``,
+  ``ray``), start-up included.
+
+    python benchmarks/scaling.py                      # everything (about 10 min, 2 cores)
+    python benchmarks/scaling.py --parts throughput   # one part
+    python benchmarks/scaling.py --quick              # fewer steps and seeds
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import r3l_torchrl  # noqa: F401  (registers the tasks)
+from r3l_torchrl.envs import get_task
+from r3l_torchrl.planning import MinReturn, make_planner
+
+from _common import RESULTS, write_result
+from env_throughput import raw_rate
+
+CLASSIC = ["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0", "r3l/AcrobotSparse-v0",
+           "r3l/CartpoleSwingupSparse-v0"]
+NEVER = MinReturn(math.inf, at_episode_end=False)
+
+
+def _planner_rate(task_id: str, batch: int, steps: int, device: Any = None, seed: int = 0) -> float:
+    p = make_planner(gym.make(task_id).unwrapped, get_task(task_id), seed=seed, success=NEVER,
+                     expand_batch=batch, expand_device=device)
+    p.start(seed=seed)
+    p.run(min(steps // 10, 2000))  # warm up (a tree of some size, caches)
+    t = time.perf_counter()
+    done = p.run(steps)
+    return done / (time.perf_counter() - t)
+
+
+def throughput(tasks: list[str], batches: list[int], steps: int, windows: int) -> dict[str, Any]:
+    import torch
+
+    devices: list[Any] = [None] + (["cuda"] if torch.cuda.is_available() else [])
+    out: dict[str, Any] = {}
+    for task_id in tasks:
+        classic = task_id in CLASSIC
+        raw, rates = [], {}
+        for _ in range(windows):  # alternate: raw, then every B, then raw again
+            raw.append(raw_rate(task_id, steps))
+            for dev in devices if classic else [None]:
+                for b in batches:
+                    key = f"B={b}" + ("" if dev is None else f"@{dev}")
+                    rates.setdefault(key, []).append(_planner_rate(task_id, b, steps, dev))
+        raw_rate_ = float(np.median(raw))
+        out[task_id] = {
+            "raw_single_env_steps_per_s": round(raw_rate_),
+            "planner_steps_per_s": {k: round(float(np.median(v))) for k, v in rates.items()},
+            "ratio_to_raw_single_env": {k: round(float(np.median(v)) / raw_rate_, 3)
+                                        for k, v in rates.items()},
+        }
+        print(task_id, json.dumps(out[task_id]), flush=True)
+    return out
+
+
+def efficiency(tasks: list[str], batches: list[int], seeds: int, budget: int) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for task_id in tasks:
+        row: dict[str, Any] = {}
+        for b in batches:
+            ts, depth, solved = [], [], 0
+            for seed in range(seeds):
+                p = make_planner(gym.make(task_id).unwrapped, get_task(task_id), seed=seed,
+                                 expand_batch=b)
+                p.start(seed=seed)
+                res = p.solve(budget)
+                solved += res.solved
+                ts.append(res.timesteps)
+                depth.append(res.trajectory_length if res.solved else np.nan)
+            row[f"B={b}"] = {"solved": f"{solved}/{seeds}", "mean_timesteps": round(float(np.mean(ts)), 1),
+                             "mean_depth": round(float(np.nanmean(depth)), 1) if solved else None,
+                             "B_times_depth": round(b * float(np.nanmean(depth)), 1) if solved else None}
+        base = row["B=1"]["mean_timesteps"]
+        for b in batches:
+            row[f"B={b}"]["ratio_to_B1"] = round(row[f"B={b}"]["mean_timesteps"] / base, 3)
+        row["within_10pct_up_to_B16"] = all(row[f"B={b}"]["ratio_to_B1"] <= 1.1 for b in batches if b <= 16)
+        out[task_id] = row
+        print(task_id, json.dumps(row), flush=True)
+    return out
+
+
+def workers(task_id: str, counts: list[int], backends: list[str], n_demos: int,
+            budget: int) -> dict[str, Any]:
+    from r3l_torchrl.collectors import collect_demonstrations
+
+    out: dict[str, Any] = {}
+    if "ray" in backends:
+        import ray
+
+        os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+        ray.init(num_cpus=max(counts), include_dashboard=False, log_to_driver=False)
+    for backend in backends:
+        for w in counts:
+            if w == 1 and backend != backends[0]:
+                continue  # one worker runs in this process, whatever the backend
+            t = time.perf_counter()
+            res = collect_demonstrations(task_id, n_demos=n_demos, max_runs=2 * n_demos, num_workers=w,
+                                         backend=backend, budget=budget)
+            wall = time.perf_counter() - t
+            key = "serial" if w == 1 else f"{backend} x{w}"
+            out[key] = {"wall_seconds": round(wall, 2), "demos": len(res.demonstrations),
+                        "runs": len(res.runs), "timesteps": res.timesteps,
+                        "demos_per_minute": round(60 * len(res.demonstrations) / wall, 2),
+                        "timesteps_per_s": round(res.timesteps / wall)}
+            print(key, json.dumps(out[key]), flush=True)
+    serial = out["serial"]["demos_per_minute"]
+    for k, v in out.items():
+        v["speedup_demos_per_minute"] = round(v["demos_per_minute"] / serial, 2)
+    if "ray" in backends:
+        import ray
+
+        ray.shutdown()
+    return {"task": task_id, "n_demos": n_demos, "budget": budget, "cores": os.cpu_count(), **out}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--parts", nargs="+", default=["throughput", "efficiency", "workers"],
+                    choices=["throughput", "efficiency", "workers"])
+    ap.add_argument("--tasks", nargs="+", default=CLASSIC + ["r3l/ReacherSparse-v0"])
+    ap.add_argument("--batches", nargs="+", type=int, default=[1, 4, 16, 64, 256])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--workers-task", default="r3l/AcrobotSparse-v0")
+    ap.add_argument("--backends", nargs="+", default=["process", "ray"], choices=["process", "ray"])
+    args = ap.parse_args()
+    steps = 4000 if args.quick else 20000
+    path = RESULTS / "scaling.json"
+    figures: dict[str, Any] = {}
+    if path.exists():
+        old = json.loads(path.read_text())
+        figures = {k: old[k] for k in ("throughput", "efficiency", "workers") if k in old}
+    stamp = {"command": " ".join(["python", *sys.argv]),
+             "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    if "throughput" in args.parts:
+        figures["throughput"] = {**stamp, **throughput(args.tasks, args.batches, steps,
+                                                       1 if args.quick else 3)}
+    if "efficiency" in args.parts:
+        eff_tasks = [t for t in args.tasks if t in CLASSIC]
+        figures["efficiency"] = {**stamp, **efficiency(eff_tasks, [b for b in args.batches if b <= 64],
+                                                       4 if args.quick else 10, 50_000)}
+    if "workers" in args.parts:
+        cores = os.cpu_count() or 1
+        counts = sorted({1, 2, *([4] if cores >= 4 else []), *([cores] if cores >= 8 else [])})
+        figures["workers"] = {**stamp, **workers(args.workers_task, counts, args.backends,
+                                                 4 if args.quick else 8, 50_000)}
+    print(write_result("scaling", figures))
+
+
+if __name__ == "__main__":
+    main()

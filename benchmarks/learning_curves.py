@@ -1,7 +1,7 @@
-"""The paper's Figure 3: R3L-TRPO vs TRPO (and R3L-DDPG vs DDPG) learning curves.
+"""The paper's Figure 3: R3L-TRPO vs TRPO (and vs VIME-TRPO; R3L-DDPG vs DDPG) learning curves.
 
 For each task and algorithm, runs ``r3l train`` with and without R3L exploration over
-``--seeds`` seeds, then plots the median and inter-quartile range of the deterministic
+``--seeds`` seeds (``--vime``: also TRPO with VIME's bonus, no R3L), then plots the median and inter-quartile range of the deterministic
 evaluation return against timesteps (exploration timesteps included, the dashed
 offset), with the mean return of the R3L demonstrations (orange). Every run is its own
 folder under ``benchmarks/results/learning_curves/`` and is skipped when already done,
@@ -10,6 +10,7 @@ rewritten from all finished runs.
 
     python benchmarks/learning_curves.py --tasks r3l/MountainCarSparse-v0 --seeds 10 --budget 2000000
     python benchmarks/learning_curves.py --algos trpo ddpg --budget 300000 --seeds 5 --workers 2
+    python benchmarks/learning_curves.py --tasks r3l/MountainCarSparse-v0 --vime --vime-seeds 4 --vime-updates 500
 
 The paper's medians (read off its plots) are stored beside ours for comparison.
 """
@@ -29,33 +30,44 @@ from _common import RESULTS, write_result
 OUT = RESULTS / "learning_curves"
 PAPER = {  # (timestep, median return) points read off the authors' Figure 3
     "r3l/MountainCarSparse-v0": {"budget": 2_000_000, "r3l-trpo": [[300_000, -70], [2_000_000, -65]],
-                                 "trpo": [[1_650_000, -200], [2_000_000, -105]]},
+                                 "trpo": [[1_650_000, -200], [2_000_000, -105]],
+                                 "vime-trpo": [[500_000, -67]]},
     "r3l/PendulumSparse-v0": {"budget": 4_000_000, "r3l-trpo": [[1_000_000, 0], [4_000_000, 15]],
-                              "trpo": [[4_000_000, -88]]},
+                              "trpo": [[4_000_000, -88]], "vime-trpo": [[4_000_000, -93]]},
     "r3l/AcrobotSparse-v0": {"budget": 5_000_000, "r3l-trpo": [[1_000_000, -185], [5_000_000, -155]],
-                             "trpo": [[5_000_000, -205]]},
+                             "trpo": [[5_000_000, -205]], "vime-trpo": [[5_000_000, -185]]},
     "r3l/CartpoleSwingupSparse-v0": {"budget": 10_000_000, "r3l-trpo": [[10_000_000, -330]],
                                      "trpo": [[10_000_000, -355]]},
 }
 
 
-def _run_dir(task: str, algo: str, r3l: bool, seed: int) -> Path:
-    return OUT / task.split("/")[1] / f"{'r3l-' if r3l else ''}{algo}-seed{seed}"
+VARIANTS = {"r3l": "r3l-{algo}", "base": "{algo}", "vime": "vime-{algo}"}  # run-folder names
 
 
-def one_run(task: str, algo: str, r3l: bool, seed: int, budget: int, config: str | None) -> dict:
+def _name(algo: str, variant: str) -> str:
+    return VARIANTS[variant].format(algo=algo)
+
+
+def _run_dir(task: str, algo: str, variant: str, seed: int) -> Path:
+    return OUT / task.split("/")[1] / f"{_name(algo, variant)}-seed{seed}"
+
+
+def one_run(task: str, algo: str, variant: str, seed: int, budget: int, config: str | None,
+            vime_updates: int = 5000) -> dict:
     import tomllib
 
     from r3l_torchrl.train import TrainConfig, train
 
-    out = _run_dir(task, algo, r3l, seed)
+    out = _run_dir(task, algo, variant, seed)
     if (out / "summary.json").exists():
         return json.loads((out / "summary.json").read_text())
     settings = {}
     if config:
         settings = tomllib.loads(Path(config).read_text())
-    settings.update(task=task, algo=algo, seed=seed, explore=r3l, total_timesteps=budget,
+    settings.update(task=task, algo=algo, seed=seed, explore=variant == "r3l", total_timesteps=budget,
                     out=str(out), wandb="disabled", progress=False)
+    if variant == "vime":
+        settings.update(intrinsic="vime", vime_updates=vime_updates)
     resume = (out / "checkpoint.pt").exists()
     return train(TrainConfig(**settings), resume=resume)
 
@@ -79,7 +91,7 @@ def plot(task: str, algo: str, stats: dict, offsets: list[int], demo_return: flo
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
-    for name, colour in ((f"r3l-{algo}", "tab:blue"), (algo, "tab:green")):
+    for name, colour in ((f"r3l-{algo}", "tab:blue"), (f"vime-{algo}", "tab:red"), (algo, "tab:green")):
         if name not in stats:
             continue
         s = stats[name]
@@ -107,6 +119,11 @@ def main() -> None:
     parser.add_argument("--budget", type=int, default=None, help="timesteps (default: the paper's)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--points", type=int, default=50, help="timestep grid of the curves")
+    parser.add_argument("--vime", action="store_true", help="add VIME-TRPO (TRPO runs only)")
+    parser.add_argument("--vime-seeds", type=int, default=None,
+                        help="seeds of the VIME-TRPO runs (default --seeds)")
+    parser.add_argument("--vime-updates", type=int, default=5000,
+                        help="VIME model updates per batch (the authors' 5000 cost ~7 s a batch here)")
     args = parser.parse_args()
     config_dir = Path(__file__).resolve().parents[1] / "configs"
     jobs = []
@@ -114,9 +131,12 @@ def main() -> None:
         budget = args.budget or PAPER[task]["budget"]
         for algo in args.algos:
             config = config_dir / f"{task.split('/')[1].replace('Sparse-v0', '').lower()}-{algo}.toml"
-            for r3l in (True, False):
-                for seed in range(args.seeds):
-                    jobs.append((task, algo, r3l, seed, budget, str(config) if config.exists() else None))
+            variants = ["r3l", "base"] + (["vime"] if args.vime and algo == "trpo" else [])
+            for variant in variants:
+                seeds = args.vime_seeds if variant == "vime" and args.vime_seeds else args.seeds
+                for seed in range(seeds):
+                    jobs.append((task, algo, variant, seed, budget,
+                                 str(config) if config.exists() else None, args.vime_updates))
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         results = list(pool.map(one_run, *zip(*jobs)))
     figures: dict = {}
@@ -125,13 +145,19 @@ def main() -> None:
         grid = np.linspace(0, budget, args.points)
         for algo in args.algos:
             stats, offsets, demo_returns = {}, [], []
-            for r3l in (True, False):
-                name = f"{'r3l-' if r3l else ''}{algo}"
-                runs = [s for (t, a, r, *_), s in zip(jobs, results) if t == task and a == algo and r == r3l]
+            for variant in VARIANTS:
+                name = _name(algo, variant)
+                runs = [s for (t, a, v, *_), s in zip(jobs, results, strict=True)
+                        if t == task and a == algo and v == variant]
+                if not runs:
+                    continue
                 stats[name] = {**_curve_stats(runs, grid),
                                "final_returns": [s["final_eval_return"] for s in runs],
                                "final_success_rates": [s["final_eval_success_rate"] for s in runs]}
-                if r3l:
+                if variant == "vime":
+                    stats[name]["vime_updates_per_batch"] = args.vime_updates
+                    stats[name]["seeds"] = len(runs)
+                if variant == "r3l":
                     offsets = [s["explore_timesteps"] for s in runs]
                     demo_returns = [s["exploration"]["demo_return"] for s in runs if s["exploration"]]
             demo = float(np.mean(demo_returns)) if demo_returns else None
@@ -149,8 +175,15 @@ def main() -> None:
                 "r3l_q25_above_at_every_point": bool(np.all(
                     np.array(r3l_s["q25"])[valid] >= np.array(base_s["q25"])[valid])),
             }
+            vime_s = stats.get(f"vime-{algo}")
+            if vime_s is not None:
+                ok = ~np.isnan(np.array(r3l_s["median"])) & ~np.isnan(np.array(vime_s["median"]))
+                figures[f"{task}|{algo}"]["r3l_median_above_vime_at_every_point"] = bool(np.all(
+                    np.array(r3l_s["median"])[ok] >= np.array(vime_s["median"])[ok]))
             print(f"{task} {algo}: final median R3L {np.median(r3l_s['final_returns']):.1f} "
-                  f"vs {np.median(base_s['final_returns']):.1f}; offset {np.median(offsets):.0f}")
+                  f"vs {np.median(base_s['final_returns']):.1f}"
+                  + (f" (VIME {np.median(vime_s['final_returns']):.1f})" if vime_s else "")
+                  + f"; offset {np.median(offsets):.0f}")
     # Tasks run by earlier invocations stay in the file; this one's replace their own.
     previous = RESULTS / "learning_curves.json"
     if previous.exists():

@@ -40,7 +40,7 @@ from r3l_torchrl._io import atomic_file, write_json
 __all__ = ["TrainConfig", "ddpg_update", "evaluate", "make_rl_env", "refine_ddpg", "refine_trpo",
            "train"]
 
-ALGOS = ("trpo", "ddpg")
+ALGOS = ("trpo", "ddpg", "vime-trpo")  # vime-trpo: TRPO with --intrinsic vime
 
 
 @dataclass
@@ -92,6 +92,12 @@ class TrainConfig:
     noise_start: float = field(default=0.3, metadata={
         "help": "DDPG Gaussian action noise at the start (times half the action range)"})
     noise_end: float = field(default=0.05, metadata={"help": "DDPG action noise at the end"})
+    intrinsic: str = field(default="none", metadata={
+        "help": "intrinsic reward for TRPO: VIME's information gain (Houthooft et al., 2016)",
+        "choices": ["none", "vime"]})
+    vime_eta: float = field(default=1e-4, metadata={"help": "VIME bonus scale (authors: 1e-4)"})
+    vime_updates: int = field(default=5000, metadata={
+        "help": "VIME dynamics-model updates per TRPO batch (authors: 5000)"})
     eval_every: int = field(default=5, metadata={"help": "TRPO iterations between evaluations"})
     eval_episodes: int = field(default=20, metadata={"help": "episodes per evaluation"})
     wandb: str = field(default="auto", metadata={
@@ -106,6 +112,14 @@ class TrainConfig:
             raise ValueError(f"--baseline must be 'linear' or 'value', got {self.baseline!r}")
         if self.algo not in ALGOS:
             raise ValueError(f"--algo must be one of {ALGOS}, got {self.algo!r}")
+        if self.algo == "vime-trpo":
+            self.algo, self.intrinsic = "trpo", "vime"
+        if self.intrinsic not in ("none", "vime"):
+            raise ValueError(f"--intrinsic must be 'none' or 'vime', got {self.intrinsic!r}")
+        if self.intrinsic == "vime" and self.algo != "trpo":
+            raise ValueError("--intrinsic vime goes with --algo trpo (VIME-TRPO, the paper's baseline)")
+        if self.vime_eta < 0 or self.vime_updates < 0:
+            raise ValueError("--vime-eta and --vime-updates must be >= 0")
         for name in ("total_timesteps", "n_demos", "explore_budget", "explore_workers",
                      "explore_expand_batch",
                      "bc_steps", "num_envs",
@@ -126,7 +140,8 @@ class TrainConfig:
         if self.out is None:
             name = self.task.split("/")[-1]
             prefix = "r3l-" if self.explore else ""
-            self.out = f"runs/train/{name}-{prefix}{self.algo}-seed{self.seed}"
+            algo = "vime-trpo" if self.intrinsic == "vime" else self.algo
+            self.out = f"runs/train/{name}-{prefix}{algo}-seed{self.seed}"
 
 
 # --------------------------------------------------------------------------- small factories
@@ -315,7 +330,13 @@ def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
     baseline = (LinearFeatureBaseline() if cfg.baseline == "linear"
                 else ValueNetworkBaseline(task.state_low, task.state_high))
     loss = TRPOLoss(actor, max_kl=cfg.max_kl, damping=cfg.cg_damping, cg_iters=cfg.cg_iters)
-    objects = {"actor": actor, "baseline": baseline}
+    objects: dict[str, Any] = {"actor": actor, "baseline": baseline}
+    vime = None
+    if cfg.intrinsic == "vime":
+        from r3l_torchrl.modules.vime import VIME
+
+        vime = objects["vime"] = VIME(task.state_dim, env.action_spec.shape[-1], eta=cfg.vime_eta,
+                                      updates_per_batch=cfg.vime_updates, seed=cfg.seed)
     checkpoint.restore(objects)
     batch_steps = cfg.num_envs * task.horizon
     while state["timestep"] + batch_steps <= cfg.total_timesteps:
@@ -323,6 +344,13 @@ def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
             batch = env.rollout(task.horizon, actor, break_when_any_done=False)
         state["timestep"] += batch_steps
         state["iteration"] += 1
+        extrinsic = float(batch["next", "reward"].sum())
+        if vime is not None:  # the bonus from the model before it sees this batch
+            bonus = vime.bonus(batch)
+            tracker.log({"train/vime_bonus": float(bonus.mean()),
+                         **{f"train/vime_{k}": v for k, v in vime.update(batch).items()}},
+                        state["timestep"])
+            batch["next", "reward"] = batch["next", "reward"] + bonus.to(batch["next", "reward"].dtype)
         adv, target = _advantages(batch, baseline, cfg.gamma, cfg.gae_lambda)
         baseline.fit(batch["observation"], batch["step_count"], target)
         flat = batch.reshape(-1)
@@ -333,7 +361,7 @@ def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
         tracker.log({"train/kl": info["kl"], "train/improvement": info["improvement"],
                      "train/accepted": info["accepted"], "train/backtracks": info["backtracks"],
                      "train/policy_std": float(actor.module[0].module.log_std.detach().exp().mean()),
-                     "train/batch_return": float(batch["next", "reward"].sum()) / episodes,
+                     "train/batch_return": extrinsic / episodes,
                      "train/episodes": episodes}, state["timestep"])
         bar.update(batch_steps)
         _maybe_evaluate(cfg, run_eval, state, tracker, lambda: checkpoint.save(objects, state))
@@ -493,7 +521,8 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
                     state["timestep"])
     torch.save(actor.state_dict(), out / "policy.pt")
     summary = {
-        "algo": cfg.algo, "task": cfg.task, "seed": cfg.seed, "explore": cfg.explore,
+        "algo": "vime-trpo" if cfg.intrinsic == "vime" else cfg.algo, "task": cfg.task,
+        "seed": cfg.seed, "explore": cfg.explore,
         "total_timesteps": state["timestep"], "explore_timesteps": state["explore_timesteps"],
         "iterations": state["iteration"],
         "final_eval_return": final["return"], "final_eval_success_rate": final["success_rate"],

@@ -158,21 +158,27 @@ def main() -> None:
     if path.exists():
         old = json.loads(path.read_text())
         figures = {k: old[k] for k in ("throughput", "efficiency", "workers") if k in old}
+    def save() -> None:  # after every part: an interrupted run keeps the parts it finished
+        write_result("scaling", figures)
+
     stamp = {"command": " ".join(["python", *sys.argv]),
              "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     if "throughput" in args.parts:
         figures["throughput"] = {**stamp, **throughput(args.tasks, args.batches, steps,
                                                        1 if args.quick else 3)}
+        save()
     if "efficiency" in args.parts:
         eff_tasks = [t for t in args.tasks if t in CLASSIC]
         figures["efficiency"] = {**stamp, **efficiency(eff_tasks, [b for b in args.batches if b <= 64],
                                                        4 if args.quick else 10, 50_000)}
+        save()
     if "workers" in args.parts:
         cores = os.cpu_count() or 1
         counts = sorted({1, 2, *([4] if cores >= 4 else []), *([cores] if cores >= 8 else [])})
         figures["workers"] = {**stamp, **workers(args.workers_task, counts, args.backends,
                                                  4 if args.quick else 8, 50_000)}
-    print(write_result("scaling", figures))
+        save()
+    print(RESULTS / "scaling.json")
 
 
 if __name__ == "__main__":

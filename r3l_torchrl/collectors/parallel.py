@@ -209,8 +209,13 @@ def collect_demonstrations(
     task = r3l_kwargs.get("task", create_env_fn if isinstance(create_env_fn, str) else None)
     horizon = get_task(task).horizon if isinstance(task, str) else getattr(task, "horizon", 10_000)
     buffer = make_demo_buffer(num_workers * n_demos * (horizon + 1), backend)
+    # Synchronous for processes: the parent asks the workers for their stats between
+    # batches, when they are idle. (A MultiAsyncCollector's workers are always busy, and
+    # TorchRL's worker loop drops the batch it was making when a control message comes
+    # in, which then hangs the asynchronous parent.) Ray actors queue such calls.
     collector = make_parallel_collector(
-        create_env_fn, num_workers=num_workers, backend=backend, frames_per_batch=frames_per_batch,
+        create_env_fn, num_workers=num_workers, backend=backend,
+        frames_per_batch=frames_per_batch * num_workers, sync=backend == "process",
         replay_buffer=buffer, ray_init_config=ray_init_config, n_demos=n_demos, seed=seed,
         run_ids=[ids[w::num_workers] for w in range(num_workers)], **r3l_kwargs)
     runs: list[RunSummary] = []

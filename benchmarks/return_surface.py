@@ -14,7 +14,8 @@ standard deviation (so the two parameters are all TRPO moves):
   (panel b).
 
 The paper does not give the noise level or the batch size: we use a standard deviation
-of 0.5 and 10 episodes (up to 2000 steps) per iteration. Episodes are simulated with the
+of 0.5 and 10 episodes (up to 2000 steps) per iteration, and rllab's Fisher damping of
+1e-5 (``r3l train``'s 0.1 swamps the velocity parameter's curvature here). Episodes are simulated with the
 task's own dynamics function on NumPy arrays, all episodes of an iteration at once.
 
 Writes ``results/return_surface.json`` (grid, trajectories, and the figures that say
@@ -46,6 +47,9 @@ from _common import RESULTS, write_result
 
 TASK = get_task("r3l/MountainCarSparse-v0")
 STD, GAMMA, HORIZON = 0.5, 0.99, TASK.horizon
+# rllab's ConjugateGradientOptimizer (the VIME and R3L authors' TRPO) regularises the Fisher
+# by 1e-5; r3l train's 0.1 would swamp the velocity parameter's curvature, E[v^2] / std^2 ~ 1e-4.
+DAMPING = 1e-5
 HANDPICKED = (1.0, 40.0)
 THETA0, THETA1 = (-1.0, 2.5), (-230.0, 100.0)
 
@@ -103,16 +107,19 @@ def make_linear_actor(theta: tuple[float, float]) -> ProbabilisticActor:
 
 
 def trpo_trajectory(start: tuple[float, float], iterations: int, n_episodes: int,
-                    seed: int) -> np.ndarray:
-    """TRPO parameter path ``[iterations + 1, 2]`` from ``start``."""
+                    seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """TRPO parameter path ``[iterations + 1, 2]`` from ``start``, and each batch's
+    share of episodes that reached the goal ``[iterations]``."""
     rng = np.random.default_rng(seed)
     actor = make_linear_actor(start)
-    loss = TRPOLoss(actor, max_kl=0.01)
+    loss = TRPOLoss(actor, max_kl=0.01, damping=DAMPING)
     baseline = LinearFeatureBaseline()
     theta = actor.module[0].module.theta
     path = [theta.detach().numpy().copy()]
+    solved = []
     for _ in range(iterations):
         ep = episodes(theta.detach().numpy(), n_episodes, rng)
+        solved.append(float(ep["terminal"].any(1).mean()))
         ret = np.zeros_like(ep["reward"])
         acc = np.zeros(len(ret))
         for t in reversed(range(HORIZON)):  # returns-to-go; no bootstrap at goal or horizon
@@ -133,7 +140,7 @@ def trpo_trajectory(start: tuple[float, float], iterations: int, n_episodes: int
         batch["action_log_prob"] = actor.build_dist_from_params(batch.select("loc", "scale")).log_prob(action)
         trpo_step(loss, batch)
         path.append(theta.detach().numpy().copy())
-    return np.stack(path)
+    return np.stack(path), np.array(solved)
 
 
 def glorot(seed: int) -> tuple[float, float]:
@@ -178,20 +185,26 @@ def main() -> None:
     surface = expected_return(mesh, per_point, rng).reshape(n0, n1)
     flat = surface <= -HORIZON + 1e-9  # every episode failed: no return signal at all
 
-    def along(path: np.ndarray) -> dict[str, Any]:
+    def along(path: np.ndarray, solved: np.ndarray) -> dict[str, Any]:
         end = tuple(path[-1])
+        first = int(np.argmax(solved > 0)) if solved.any() else None  # first batch with a success
+        flat_walk = path[: (len(path) if first is None else first + 1)]
         start_ret, end_ret = expected_return(np.array([path[0], end]), 64, np.random.default_rng(1))
         return {"start": [round(float(x), 4) for x in path[0]],
                 "end": [round(float(x), 4) for x in end],
                 "path_length": round(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()), 4),
                 "displacement": round(float(np.linalg.norm(path[-1] - path[0])), 4),
-                "start_return": round(float(start_ret), 2), "end_return": round(float(end_ret), 2)}
+                "start_return": round(float(start_ret), 2), "end_return": round(float(end_ret), 2),
+                "first_iteration_with_a_success": first,
+                "path_length_before_it": round(float(
+                    np.linalg.norm(np.diff(flat_walk, axis=0), axis=1).sum()), 4)}
 
     panels: dict[str, Any] = {}
     for name, starts in (("glorot", [glorot(s) for s in range(args.seeds)]),
                          ("handpicked", [HANDPICKED] * args.seeds)):
-        paths = [trpo_trajectory(st, iters, 10, seed=s) for s, st in enumerate(starts)]
-        runs = [along(p) for p in paths]
+        out = [trpo_trajectory(st, iters, 10, seed=s) for s, st in enumerate(starts)]
+        paths = [p for p, _ in out]
+        runs = [along(p, solved) for p, solved in out]
         panels[name] = {"runs": runs,
                         "paths": [p[:: max(1, iters // 200)].round(4).tolist() for p in paths]}
         label = "Glorot initialisation" if name == "glorot" else f"hand-picked start {HANDPICKED}"
@@ -199,7 +212,8 @@ def main() -> None:
         print(name, [(r["end"], r["end_return"]) for r in runs], flush=True)
     g, h = panels["glorot"]["runs"], panels["handpicked"]["runs"]
     figures = {
-        "settings": {"std": STD, "gamma": GAMMA, "max_kl": 0.01, "episodes_per_iteration": 10,
+        "settings": {"std": STD, "gamma": GAMMA, "max_kl": 0.01, "cg_damping": DAMPING,
+                     "episodes_per_iteration": 10,
                      "iterations": iters, "seeds": args.seeds, "grid": [n0, n1],
                      "episodes_per_grid_point": per_point},
         "grid": {"theta0": grid0.round(4).tolist(), "theta1": grid1.round(4).tolist(),

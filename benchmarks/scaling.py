@@ -127,10 +127,13 @@ def workers(task_id: str, counts: list[int], backends: list[str], n_demos: int,
                                          backend=backend, budget=budget)
             wall = time.perf_counter() - t
             key = "serial" if w == 1 else f"{backend} x{w}"
+            busy = sum(r.wall_seconds for r in res.runs)  # time inside runs, start-up excluded
             out[key] = {"wall_seconds": round(wall, 2), "demos": len(res.demonstrations),
                         "runs": len(res.runs), "timesteps": res.timesteps,
                         "demos_per_minute": round(60 * len(res.demonstrations) / wall, 2),
-                        "timesteps_per_s": round(res.timesteps / wall)}
+                        "timesteps_per_s": round(res.timesteps / wall),
+                        "per_worker_timesteps_per_s_in_runs": round(
+                            sum(r.timesteps for r in res.runs) / busy)}
             print(key, json.dumps(out[key]), flush=True)
     serial = out["serial"]["demos_per_minute"]
     for k, v in out.items():
@@ -176,7 +179,7 @@ def main() -> None:
         cores = os.cpu_count() or 1
         counts = sorted({1, 2, *([4] if cores >= 4 else []), *([cores] if cores >= 8 else [])})
         figures["workers"] = {**stamp, **workers(args.workers_task, counts, args.backends,
-                                                 4 if args.quick else 8, 50_000)}
+                                                 4 if args.quick else 16, 50_000)}
         save()
     print(RESULTS / "scaling.json")
 

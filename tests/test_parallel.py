@@ -122,7 +122,10 @@ def test_parallel_collector_without_buffer_yields_tree_transitions():
         batches = list(c)
     finally:
         c.shutdown()
-    assert sum(b.shape[0] for b in batches) == 1200
+    sizes = [b.shape[0] for b in batches]
+    # Asynchronous: each worker's batches hold at most 300; the total may overshoot by
+    # the batches in flight.
+    assert max(sizes) <= 300 and 1200 <= sum(sizes) < 1200 + 2 * 300
     traj = torch.cat([b["collector", "traj_ids"] for b in batches])
     assert set(traj.tolist()) == {0, 2}  # worker w starts at run w * max_runs
     assert _no_children_left()

@@ -122,9 +122,8 @@ def make_parallel_collector(
 
         cls = MultiSyncCollector if sync else MultiAsyncCollector
         extra = {"cat_results": "stack"} if sync else {}
-        batch = frames_per_batch if sync else frames_per_batch * num_workers
         return cls(envs, collector_class=functools.partial(R3LCollector, **r3l_kwargs),
-                   frames_per_batch=batch, total_frames=total_frames, use_buffers=False,
+                   frames_per_batch=frames_per_batch, total_frames=total_frames, use_buffers=False,
                    replay_buffer=replay_buffer, **extra)
     from torchrl.collectors.distributed import RayCollector
 
@@ -209,31 +208,38 @@ def collect_demonstrations(
     task = r3l_kwargs.get("task", create_env_fn if isinstance(create_env_fn, str) else None)
     horizon = get_task(task).horizon if isinstance(task, str) else getattr(task, "horizon", 10_000)
     buffer = make_demo_buffer(num_workers * n_demos * (horizon + 1), backend)
-    # Synchronous for processes: the parent asks the workers for their stats between
-    # batches, when they are idle. (A MultiAsyncCollector's workers are always busy, and
-    # TorchRL's worker loop drops the batch it was making when a control message comes
-    # in, which then hangs the asynchronous parent.) Ray actors queue such calls.
+    # Processes report on a shared-memory board (no messages: TorchRL's worker loop
+    # drops the batch it is making when a control message arrives, which hangs an
+    # asynchronous parent); Ray actors answer stats() calls in turn.
+    board = torch.zeros(num_workers, 4, dtype=torch.float64).share_memory_() if backend == "process" else None
+    extra = {} if board is None else {"progress_board": board}
     collector = make_parallel_collector(
-        create_env_fn, num_workers=num_workers, backend=backend,
-        frames_per_batch=frames_per_batch * num_workers, sync=backend == "process",
+        create_env_fn, num_workers=num_workers, backend=backend, frames_per_batch=frames_per_batch,
         replay_buffer=buffer, ray_init_config=ray_init_config, n_demos=n_demos, seed=seed,
-        run_ids=[ids[w::num_workers] for w in range(num_workers)], **r3l_kwargs)
+        run_ids=[ids[w::num_workers] for w in range(num_workers)], **extra, **r3l_kwargs)
+
+    def progress() -> tuple[int, int, int, bool]:
+        if board is not None:
+            runs_, demos_, steps_, done_ = board.sum(0).tolist()
+            return int(runs_), int(demos_), int(steps_), done_ == num_workers
+        per = _worker_stats(collector, num_workers)
+        return (sum(s["runs"] for s in per), sum(s["demos"] for s in per),
+                sum(s["timesteps"] for s in per), all(s["exhausted"] for s in per))
+
     runs: list[RunSummary] = []
-    timesteps = 0
     try:
-        next_poll = time.monotonic() + poll_seconds
+        next_poll = time.monotonic()
         for _ in collector:
-            if time.monotonic() < next_poll:
+            if board is None and time.monotonic() < next_poll:
                 continue
             next_poll = time.monotonic() + poll_seconds
-            per = _worker_stats(collector, num_workers)
-            demos, timesteps = sum(s["demos"] for s in per), sum(s["timesteps"] for s in per)
-            bar.show(sum(s["runs"] for s in per), demos, timesteps)
-            if demos >= n_demos or all(s["exhausted"] for s in per):
+            n_runs, demos, timesteps, exhausted = progress()
+            bar.show(n_runs, demos, timesteps)
+            if demos >= n_demos or exhausted:
                 break
-        for worker_runs in collector.get_distant_attr("runs"):
+        for worker_runs in collector.get_distant_attr("runs"):  # (ends the batches in flight)
             runs.extend(worker_runs)
-        timesteps = sum(s["timesteps"] for s in _worker_stats(collector, num_workers))
+        timesteps = max(progress()[2], sum(r.timesteps for r in runs))
     finally:
         collector.shutdown()
         bar.close()
@@ -244,7 +250,10 @@ def collect_demonstrations(
 
 
 def _worker_stats(collector: BaseCollector, num_workers: int) -> list[dict[str, Any]]:
-    flat = collector.stats(workers="per_worker")
+    # RayCollector counts a worker that takes over 10 s to answer as dead: a Ray actor
+    # answers after the batch it is making, so wait for it.
+    extra = {"timeout": None} if type(collector).__name__ == "RayCollector" else {}
+    flat = collector.stats(workers="per_worker", **extra)
     per = [{k.split("/", 1)[1]: v for k, v in flat.items() if k.startswith(f"worker_{w}/")}
            for w in range(num_workers)]
     missing = [w for w, s in enumerate(per) if "exhausted" not in s]

@@ -13,10 +13,10 @@ TorchRL's per-step machinery; TensorDicts are built per batch, from the tree's a
 
 from __future__ import annotations
 
+import time
 from collections import OrderedDict
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
-import time
 from typing import Any
 
 import numpy as np
@@ -159,6 +159,10 @@ class R3LCollector(BaseCollector):
             ``r3l explore`` writes each run to disk with one.
         replay_buffer: if given, demonstrations are written into it and iteration
             yields ``None`` per batch (TorchRL's convention).
+        progress_board: a shared ``float64`` tensor ``[workers, 4]``: after every batch
+            this collector writes ``[runs, demos, timesteps, exhausted]`` into row
+            ``worker_idx``, so a parent can follow the workers without sending them
+            messages (see :func:`r3l_torchrl.collectors.collect_demonstrations`).
         worker_idx: set by TorchRL's ``MultiSyncCollector``, ``MultiAsyncCollector``
             and ``RayCollector``. Worker ``w`` makes runs ``first_run + w * max_runs``
             to ``first_run + (w + 1) * max_runs - 1`` (distinct seeds and start
@@ -212,6 +216,7 @@ class R3LCollector(BaseCollector):
         run_ids: Sequence[int] | Sequence[Sequence[int]] | None = None,
         run_hook: RunHook | None = None,
         replay_buffer: Any = None,
+        progress_board: torch.Tensor | None = None,
         worker_idx: int | None = None,
         **kwargs: Any,
     ) -> None:
@@ -270,6 +275,7 @@ class R3LCollector(BaseCollector):
         self.local_policy_arg = local_policy
         self.local_policy_kwargs = dict(local_policy_kwargs or {})
         self.replay_buffer = replay_buffer
+        self.progress_board = progress_board
         self._success = success
         del kwargs  # other collectors' arguments (TorchRL's multi-process collectors pass ~30)
         self._planner: R3LPlanner | None = None
@@ -375,6 +381,10 @@ class R3LCollector(BaseCollector):
                 batch = self._empty_batch()
             if self._post_collect_hook is not None:
                 self._post_collect_hook(batch)
+            if self.progress_board is not None:
+                self.progress_board[self.worker_idx or 0] = torch.tensor(
+                    [len(self.runs), len(self.demonstrations), self.timesteps, float(self.exhausted)],
+                    dtype=self.progress_board.dtype)
             yield None if self.replay_buffer is not None else batch
 
     def collect(self) -> list[TensorDict]:

@@ -109,3 +109,18 @@ def test_vime_trpo_trains_and_resumes(tmp_path):
     assert more["total_timesteps"] == 12_000
     with pytest.raises(ValueError, match="intrinsic vime goes with"):
         TrainConfig(algo="ddpg", intrinsic="vime")
+
+
+def test_the_diagonal_kl_hessians_used_are_the_true_ones():
+    # KL[N(m', softplus(r')^2) || N(m, softplus(r)^2)], second derivatives at (m', r') = (m, r).
+    m, r = torch.tensor(0.3, dtype=torch.float64), torch.tensor(-1.2, dtype=torch.float64)
+    sd = torch.nn.functional.softplus(r)
+
+    def kl(v):
+        sd_new = torch.nn.functional.softplus(v[1])
+        return torch.log(sd / sd_new) + (sd_new**2 + (v[0] - m) ** 2) / (2 * sd**2) - 0.5
+
+    h = torch.autograd.functional.hessian(kl, torch.stack([m, r]))
+    assert float(h[0, 0]) == pytest.approx(float(1 / sd**2), rel=1e-9)
+    assert float(h[1, 1]) == pytest.approx(float(2 * torch.sigmoid(r) ** 2 / sd**2), rel=1e-9)
+    assert float(h[0, 1]) == pytest.approx(0.0, abs=1e-12)

@@ -178,13 +178,14 @@ def collect_demonstrations(
     runs ``run_ids`` (default ``0 .. max_runs - 1``; ``max_runs`` defaults to
     ``2 * n_demos``) are dealt out in turn (worker ``w`` gets ``run_ids[w::W]``),
     each worker may find all ``n_demos``, and the workers are stopped as soon as
-    ``n_demos`` are in. The runs that finished are returned, in run order; with
-    several workers the demonstrations can number more than ``n_demos`` (runs that
-    finished together), or fewer when every run is spent.
+    ``n_demos`` are in. Every run that finished is returned, in run order, with the
+    demonstrations of the first ``n_demos`` solved ones (fewer when every run is
+    spent); ``timesteps`` counts every step taken, runs cut short included.
 
     Raises:
         ValueError, ImportError: bad settings, before any worker starts.
-        RuntimeError: a worker failed (its error and traceback in the message).
+        RuntimeError: a process worker failed (TorchRL's error; the worker's traceback
+            is on stderr). Ray raises its ``RayTaskError``, which carries it.
     """
     _check_backend(backend, num_workers)
     if n_demos <= 0:
@@ -218,7 +219,7 @@ def collect_demonstrations(
         replay_buffer=buffer, ray_init_config=ray_init_config, n_demos=n_demos, seed=seed,
         run_ids=[ids[w::num_workers] for w in range(num_workers)], **extra, **r3l_kwargs)
 
-    def progress() -> tuple[int, int, int, bool]:
+    def tally() -> tuple[int, int, int, bool]:
         if board is not None:
             runs_, demos_, steps_, done_ = board.sum(0).tolist()
             return int(runs_), int(demos_), int(steps_), done_ == num_workers
@@ -233,13 +234,13 @@ def collect_demonstrations(
             if board is None and time.monotonic() < next_poll:
                 continue
             next_poll = time.monotonic() + poll_seconds
-            n_runs, demos, timesteps, exhausted = progress()
+            n_runs, demos, timesteps, exhausted = tally()
             bar.show(n_runs, demos, timesteps)
             if demos >= n_demos or exhausted:
                 break
         for worker_runs in collector.get_distant_attr("runs"):  # (ends the batches in flight)
             runs.extend(worker_runs)
-        timesteps = max(progress()[2], sum(r.timesteps for r in runs))
+        timesteps = max(tally()[2], sum(r.timesteps for r in runs))
     finally:
         collector.shutdown()
         bar.close()

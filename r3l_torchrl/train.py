@@ -2,9 +2,10 @@
 
 1. Explore: :class:`~r3l_torchrl.collectors.R3LCollector` grows trees until ``n_demos``
    are solved (``--explore-workers N``: N at once, on TorchRL's multi-process or Ray
-   collectors) and their demonstrations go into a TorchRL replay buffer. Its timesteps start the run's
-   timestep axis (the paper's dashed offset). ``--no-explore`` skips steps 1 and 2: the
-   vanilla baseline (same algorithm, Gaussian exploration noise, random init).
+   collectors) and their demonstrations go into a TorchRL replay buffer. Its timesteps
+   start the run's timestep axis (the paper's dashed offset). ``--no-explore`` skips
+   steps 1 and 2: the vanilla baseline (same algorithm, Gaussian exploration noise,
+   random init).
 2. Pretrain: behaviour cloning of the Gaussian MLP actor on the demonstrations.
 3. Refine: TRPO (:class:`~r3l_torchrl.objectives.TRPOLoss`, :func:`~r3l_torchrl.objectives.trpo_step`)
    with the linear feature baseline and GAE, or DDPG (TorchRL's ``DDPGLoss`` and
@@ -121,10 +122,8 @@ class TrainConfig:
         if self.vime_eta < 0 or self.vime_updates < 0:
             raise ValueError("--vime-eta and --vime-updates must be >= 0")
         for name in ("total_timesteps", "n_demos", "explore_budget", "explore_workers",
-                     "explore_expand_batch",
-                     "bc_steps", "num_envs",
-                     "eval_every", "eval_episodes", "cg_iters", "ddpg_batch_size",
-                     "ddpg_buffer_size", "ddpg_updates_per_step"):
+                     "explore_expand_batch", "bc_steps", "num_envs", "eval_every", "eval_episodes",
+                     "cg_iters", "ddpg_batch_size", "ddpg_buffer_size", "ddpg_updates_per_step"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)}")
         if not 0.0 <= self.p_g <= 1.0:

@@ -54,6 +54,8 @@ def make_planner(env: Any, task: TaskSpec, *, p_g: float = 0.05,
         >>> planner.solve(5000).solved
         True
     """
+    if expand_batch < 1:
+        raise ValueError(f"expand_batch must be >= 1, got {expand_batch}")
     inner = getattr(env, "unwrapped", env)
     pi = make_local_policy(local_policy, task, inner.action_space, seed, **(local_policy_kwargs or {}))
     parts = dict(success=success, steer_step=steer_step, goal_subspace=goal_subspace)
@@ -63,6 +65,4 @@ def make_planner(env: Any, task: TaskSpec, *, p_g: float = 0.05,
         return BatchedR3LPlanner(inner, task, pi, GoalBiasedSampler(task, p_g),
                                  batch_size=expand_batch,
                                  propagator=make_propagator(inner, task, expand_device), **parts)
-    if expand_batch < 1:
-        raise ValueError(f"expand_batch must be >= 1, got {expand_batch}")
     return R3LPlanner(inner, task, pi, GoalBiasedSampler(task, p_g), **parts)

@@ -181,3 +181,17 @@ def test_bad_batch_settings():
     with pytest.raises(ValueError, match="no batched dynamics"):
         make_planner(gym.make("r3l/ReacherSparse-v0").unwrapped, get_task("r3l/ReacherSparse-v0"),
                      expand_batch=4, expand_device="cpu")
+
+
+def test_batched_planner_resumes_exactly():
+    whole = _batched(MC, 3, 16)
+    whole.start(seed=3)
+    whole.run(480)
+    state = whole.state_dict()
+    whole.run(800)
+    again = _batched(MC, 3, 16)
+    again.load_state_dict(state)
+    again.run(800)
+    n = len(whole.tree)
+    assert len(again.tree) == n and again.timesteps == whole.timesteps
+    np.testing.assert_array_equal(again.tree.snapshot[:n], whole.tree.snapshot[:n])

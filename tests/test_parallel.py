@@ -170,7 +170,7 @@ def test_a_failing_ray_worker_is_an_error_in_the_parent(ray_cluster):
     with pytest.raises(Exception, match="simulator exploded"):
         collect_demonstrations(make_failing_env, task=MC, n_demos=2, num_workers=2,
                                backend="ray", budget=2000)
-    assert time.monotonic() - t0 < 60
+    assert time.monotonic() - t0 < 120  # ~8 s on an idle 2-core machine; Ray is slow under load
     assert _cpus_back(ray_cluster)
 
 

@@ -219,8 +219,8 @@ class VIME:
         nxt = (rows[:, d + a:] - mean[:d]) / std[:d]
         return z[:, : d + a], nxt
 
-    @property
-    def pool_size(self) -> int:
+    def __len__(self) -> int:
+        """Transitions in the replay pool."""
         return self._pool_n
 
     # ------------------------------------------------------------------ the bonus
@@ -256,19 +256,16 @@ class VIME:
         updates = self.updates_per_batch if updates is None else updates
         if self._pool_n < self.min_pool_size or updates == 0:
             return {}
-        mean, std = self._stats()
-        pool = (self._pool[: self._pool_n] - mean) / std
-        d, a = self.obs_dim, self.act_dim
-        nxt = (self._pool[: self._pool_n, d + a:] - mean[:d]) / std[:d]
+        x, y = self._inputs(self._pool[: self._pool_n])
         idx = torch.randint(self._pool_n, (updates, self.pool_batch_size), generator=self._gen)
-        before = self.elbo_loss(pool[idx[:64].reshape(-1), : d + a], nxt[idx[:64].reshape(-1)])
+        probe = idx[:64].reshape(-1)  # the first minibatches, to report progress on
+        before = self.elbo_loss(x[probe], y[probe])
         for rows in idx:
-            loss = self.model.loss(pool[rows, : d + a], nxt[rows])
+            loss = self.model.loss(x[rows], y[rows])
             self.opt.zero_grad()
             loss.backward()
             self.opt.step()
-        after = self.elbo_loss(pool[idx[:64].reshape(-1), : d + a], nxt[idx[:64].reshape(-1)])
-        return {"loss_before": before, "loss_after": after}
+        return {"loss_before": before, "loss_after": self.elbo_loss(x[probe], y[probe])}
 
     def elbo_loss(self, x: torch.Tensor, y: torch.Tensor) -> float:
         with torch.no_grad():

@@ -126,14 +126,11 @@ class BatchedClassicEnv(EnvBase):
         action = torch.maximum(torch.minimum(action, self._a_high), self._a_low)
         self._state = self._cls.dynamics(self._state, action)
         self._steps += 1
-        obs = self._state.float()
-        states = obs.double().cpu().numpy()
-        in_goal_np = self.task.is_goal(states)
-        reward = torch.as_tensor(self.task.reward(states, in_goal_np), dtype=torch.float32,
-                                 device=self.device).unsqueeze(-1)
-        in_goal = torch.as_tensor(in_goal_np, device=self.device)
-        terminated = (in_goal & self.task.terminate_at_goal).unsqueeze(-1)
-        truncated = (self._steps >= self.task.horizon) & ~terminated
+        states = self._state.float().double().cpu().numpy()
+        flags = self.task.outcome(states, self._steps.squeeze(-1).cpu().numpy())
+        in_goal, reward, terminated, truncated = (torch.as_tensor(f, device=self.device) for f in flags)
+        reward = reward.float().unsqueeze(-1)
+        terminated, truncated = terminated.unsqueeze(-1), truncated.unsqueeze(-1)
         out = self._observe(in_goal)
         out.update({"reward": reward, "terminated": terminated, "truncated": truncated,
                     "done": terminated | truncated})

@@ -94,6 +94,18 @@ class TaskSpec:
         """Maps states to the planner's ``[-1, 1]`` space (linear in the bounds)."""
         return states * self._scale + self._offset
 
+    def outcome(self, states: np.ndarray, steps: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What a step into ``states [B, d]`` (``float64`` of the ``float32`` observation)
+        after ``steps [B]`` steps of the episode means: ``(in_goal, reward, terminated,
+        truncated)``, each ``[B]`` (the batched form of the single env's ``step``)."""
+        in_goal = np.asarray(self.is_goal(states), dtype=bool)
+        reward = np.broadcast_to(np.asarray(self.reward(states, in_goal), dtype=np.float64),
+                                 in_goal.shape).copy()
+        terminated = in_goal & self.terminate_at_goal
+        truncated = ~terminated & (np.asarray(steps) >= self.horizon)
+        return in_goal, reward, terminated, truncated
+
     def denormalize(self, states: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`normalize`."""
         return self.state_low + (states + 1.0) * 0.5 * (self.state_high - self.state_low)

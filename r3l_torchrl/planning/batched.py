@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from r3l_torchrl.envs.snapshot import SnapshotLayout, check_snapshot_env
+from r3l_torchrl.envs.snapshot import check_snapshot_env, task_tag
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
 from r3l_torchrl.planning.rrt import PlannerStatus, R3LPlanner
 
@@ -96,12 +96,11 @@ class ClassicBatchPropagator(BatchPropagator):
         self.task: TaskSpec = get_task(task_id)
         self._cls = _CLASSES[task_id]
         single = self._cls()
-        self._layout: SnapshotLayout = single._layout
-        self.snapshot_size = self._layout.size
+        self.snapshot_size = single.snapshot_size
         self._low = single.action_space.low.astype(np.float64)
         self._high = single.action_space.high.astype(np.float64)
         self.device = device
-        self._tag = float(single.save_snapshot()[0])
+        self._tag = task_tag(task_id)
 
     def propagate(self, snapshots: np.ndarray, actions: np.ndarray) -> Propagation:
         snapshots = np.asarray(snapshots, dtype=np.float64)
@@ -122,11 +121,7 @@ class ClassicBatchPropagator(BatchPropagator):
             new = self._cls.dynamics(t(state), t(action)).cpu().numpy()
         steps = snapshots[:, 1] + 1
         obs = new.astype(np.float32)
-        in_goal = np.asarray(self.task.is_goal(obs.astype(np.float64)), dtype=bool)
-        reward = np.asarray(self.task.reward(obs.astype(np.float64), in_goal), dtype=np.float64)
-        reward = np.broadcast_to(reward, in_goal.shape).copy()
-        terminated = in_goal & self.task.terminate_at_goal
-        truncated = ~terminated & (steps >= self.task.horizon)
+        in_goal, reward, terminated, truncated = self.task.outcome(obs.astype(np.float64), steps)
         out = np.empty_like(snapshots)
         out[:, 0], out[:, 1], out[:, 2:] = self._tag, steps, new
         return Propagation(obs, reward, terminated, truncated, in_goal, out)

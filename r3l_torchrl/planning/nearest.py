@@ -41,11 +41,15 @@ class NearestNeighbors:
     def __len__(self) -> int:
         return self._n
 
-    def add(self, point: np.ndarray, item: int) -> None:
-        if self._n == self._points.shape[0]:
+    def _reserve(self, n: int) -> None:
+        """Room for ``n`` more points (storage doubles)."""
+        while self._n + n > self._points.shape[0]:
             self._points = np.concatenate([self._points, np.empty_like(self._points)])
             self._sqnorm = np.concatenate([self._sqnorm, np.empty_like(self._sqnorm)])
             self._items = np.concatenate([self._items, np.empty_like(self._items)])
+
+    def add(self, point: np.ndarray, item: int) -> None:
+        self._reserve(1)
         self._points[self._n] = point
         self._sqnorm[self._n] = point @ point
         self._items[self._n] = item
@@ -54,10 +58,7 @@ class NearestNeighbors:
     def add_batch(self, points: np.ndarray, items: np.ndarray) -> None:
         """``add`` for ``[B, dim]`` points."""
         n = len(points)
-        while self._n + n > self._points.shape[0]:
-            self._points = np.concatenate([self._points, np.empty_like(self._points)])
-            self._sqnorm = np.concatenate([self._sqnorm, np.empty_like(self._sqnorm)])
-            self._items = np.concatenate([self._items, np.empty_like(self._items)])
+        self._reserve(n)
         rows = slice(self._n, self._n + n)
         self._points[rows] = points
         self._sqnorm[rows] = np.einsum("bi,bi->b", points, points)

@@ -48,8 +48,11 @@ def _name(algo: str, variant: str) -> str:
     return VARIANTS[variant].format(algo=algo)
 
 
-def _run_dir(task: str, algo: str, variant: str, seed: int) -> Path:
-    return OUT / task.split("/")[1] / f"{_name(algo, variant)}-seed{seed}"
+def _run_dir(task: str, algo: str, variant: str, seed: int, budget: int) -> Path:
+    """A run's folder; a budget other than the paper's is in its name (a finished run is reused)."""
+    paper = PAPER.get(task, {}).get("budget")
+    tag = "" if budget == paper else f"-{budget // 1000}k"
+    return OUT / task.split("/")[1] / f"{_name(algo, variant)}{tag}-seed{seed}"
 
 
 def one_run(task: str, algo: str, variant: str, seed: int, budget: int, config: str | None,
@@ -58,7 +61,7 @@ def one_run(task: str, algo: str, variant: str, seed: int, budget: int, config: 
 
     from r3l_torchrl.train import TrainConfig, train
 
-    out = _run_dir(task, algo, variant, seed)
+    out = _run_dir(task, algo, variant, seed, budget)
     if (out / "summary.json").exists():
         return json.loads((out / "summary.json").read_text())
     settings = {}
@@ -161,11 +164,12 @@ def main() -> None:
                     offsets = [s["explore_timesteps"] for s in runs]
                     demo_returns = [s["exploration"]["demo_return"] for s in runs if s["exploration"]]
             demo = float(np.mean(demo_returns)) if demo_returns else None
-            png = OUT / f"{task.split('/')[1]}-{algo}.png"
+            tag = "" if budget == PAPER.get(task, {}).get("budget") else f"-{budget // 1000}k"
+            png = OUT / f"{task.split('/')[1]}-{algo}{tag}.png"
             plot(task, algo, stats, offsets, demo, png)
             r3l_s, base_s = stats[f"r3l-{algo}"], stats[algo]
             valid = ~np.isnan(np.array(r3l_s["median"])) & ~np.isnan(np.array(base_s["median"]))
-            figures[f"{task}|{algo}"] = {
+            figures[f"{task}|{algo}{tag}"] = {
                 "command": "python " + " ".join(sys.argv),
                 "budget": budget, "seeds": args.seeds, "exploration_offsets": offsets,
                 "demo_return": demo, "curves": stats, "figure": str(png.relative_to(RESULTS)),
@@ -178,7 +182,7 @@ def main() -> None:
             vime_s = stats.get(f"vime-{algo}")
             if vime_s is not None:
                 ok = ~np.isnan(np.array(r3l_s["median"])) & ~np.isnan(np.array(vime_s["median"]))
-                figures[f"{task}|{algo}"]["r3l_median_above_vime_at_every_point"] = bool(np.all(
+                figures[f"{task}|{algo}{tag}"]["r3l_median_above_vime_at_every_point"] = bool(np.all(
                     np.array(r3l_s["median"])[ok] >= np.array(vime_s["median"])[ok]))
             print(f"{task} {algo}: final median R3L {np.median(r3l_s['final_returns']):.1f} "
                   f"vs {np.median(base_s['final_returns']):.1f}"

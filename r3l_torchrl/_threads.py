@@ -1,7 +1,9 @@
-"""One BLAS thread for the planner's small, sequential linear algebra.
+"""One BLAS (and PyTorch) thread for the planner's small, sequential linear algebra.
 
 The local policy's rank-1 updates are 300 x 300 BLAS calls; on a 2-core machine
-OpenBLAS's own threading makes them about 3x slower than one thread. The limit is
+OpenBLAS's own threading makes them about 3x slower than one thread. PyTorch's
+intra-op threads do the same to the batched feature map's cos/sin (``[64, 150]``:
+1.8 ms with 2 threads on a busy 2-core machine, 39 us with one). The limits are
 applied only inside the planner's loop and restored after it.
 """
 
@@ -10,6 +12,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator
 
+import torch
 from threadpoolctl import ThreadpoolController
 
 _CONTROLLER: ThreadpoolController | None = None
@@ -20,5 +23,10 @@ def single_blas_thread() -> Iterator[None]:
     global _CONTROLLER
     if _CONTROLLER is None:
         _CONTROLLER = ThreadpoolController()
-    with _CONTROLLER.limit(limits=1, user_api="blas"):
-        yield
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with _CONTROLLER.limit(limits=1, user_api="blas"):
+            yield
+    finally:
+        torch.set_num_threads(threads)

@@ -15,6 +15,7 @@ from r3l_torchrl.planning import (
     ClassicBatchPropagator,
     EnvPropagator,
     GoalBiasedSampler,
+    KDForestIndex,
     KDTreeIndex,
     make_planner,
 )
@@ -117,6 +118,53 @@ def test_act_batch_is_the_posterior_mean_with_random_rows_mixed_in():
     mean = pi.mean(np.zeros(2), np.zeros(2))
     share_random = np.mean(~np.isclose(a[:, 0], np.clip(mean[0], -1, 1)))
     assert 0.17 < share_random < 0.23  # random_prob 0.2
+
+
+def test_kd_forest_agrees_with_brute_force_across_merges_and_resume():
+    rng = np.random.default_rng(1)
+    forest, bf = KDForestIndex(4, leaf_size=8), BruteForceIndex(4)
+    sizes = []
+    for step in range(120):  # batches of 1..40 points: leaves fill, trees merge in cascades
+        n = int(rng.integers(1, 41))
+        pts = rng.uniform(-1, 1, (n, 4))
+        items = np.arange(len(bf), len(bf) + n) * 7
+        forest.add_batch(pts, items)
+        bf.add_batch(pts, items)
+        q = rng.uniform(-1.2, 1.2, (16, 4))
+        np.testing.assert_array_equal(forest.nearest_batch(q), bf.nearest_batch(q))
+        assert forest.nearest(q[0]) == bf.nearest(q[0])
+        sizes.append([hi - lo for lo, hi in forest._blocks])
+    # A binary counter: block sizes are leaf_size * distinct powers of two, decreasing.
+    last = sizes[-1]
+    assert last == sorted(last, reverse=True) and len(set(last)) == len(last)
+    assert all(s % 8 == 0 and ((s // 8) & (s // 8 - 1)) == 0 for s in last)
+    assert sum(last) + 8 > len(bf) >= sum(last)
+    again = KDForestIndex(4, leaf_size=8)
+    again.load_state_dict(forest.state_dict())
+    assert again._blocks == forest._blocks
+    q = rng.uniform(-1, 1, (200, 4))
+    np.testing.assert_array_equal(again.nearest_batch(q), forest.nearest_batch(q))
+    with pytest.raises(LookupError):
+        KDForestIndex(2).nearest_batch(np.zeros((1, 2)))
+    with pytest.raises(ValueError, match="leaf_size"):
+        KDForestIndex(2, leaf_size=0)
+    wide = KDForestIndex(40, leaf_size=8)  # above max_kd_dim: a scan, same answers
+    pts = rng.uniform(-1, 1, (300, 40))
+    wide.add_batch(pts, np.arange(300))
+    assert not wide.use_kd and not wide._blocks
+    q = rng.uniform(-1, 1, (20, 40))
+    np.testing.assert_array_equal(wide.nearest_batch(q), np.linalg.norm(
+        pts[None] - q[:, None], axis=-1).argmin(axis=1))
+
+
+def test_batched_planner_indexes_with_a_kd_forest():
+    planner = make_planner(gym.make(MC).unwrapped, get_task(MC), seed=0, expand_batch=16)
+    planner.start(seed=0)
+    assert isinstance(planner.index, KDForestIndex)
+    assert planner.solve(5000).solved  # through the forest's merges (leaf 256)
+    serial = make_planner(gym.make(MC).unwrapped, get_task(MC), seed=0)
+    serial.start(seed=0)
+    assert type(serial.index) is KDTreeIndex
 
 
 def test_batched_nearest_and_sampling_agree_with_one_at_a_time():

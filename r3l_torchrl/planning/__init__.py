@@ -10,7 +10,7 @@ from r3l_torchrl.planning.batched import (
     make_propagator,
 )
 from r3l_torchrl.planning.factory import make_local_policy, make_planner
-from r3l_torchrl.planning.nearest import BruteForceIndex, KDTreeIndex, NearestNeighbors
+from r3l_torchrl.planning.nearest import BruteForceIndex, KDForestIndex, KDTreeIndex, NearestNeighbors
 from r3l_torchrl.planning.rrt import PlannerResult, PlannerStatus, R3LPlanner
 from r3l_torchrl.planning.samplers import (
     GoalBiasedSampler,
@@ -30,6 +30,7 @@ __all__ = [
     "EnvPropagator",
     "GoalBiasedSampler",
     "GoalReached",
+    "KDForestIndex",
     "KDTreeIndex",
     "MinReturn",
     "NearestNeighbors",

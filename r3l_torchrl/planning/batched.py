@@ -25,6 +25,7 @@ import numpy as np
 
 from r3l_torchrl.envs.snapshot import check_snapshot_env, task_tag
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
+from r3l_torchrl.planning.nearest import KDForestIndex
 from r3l_torchrl.planning.rrt import PlannerStatus, R3LPlanner
 
 __all__ = ["BatchPropagator", "BatchedR3LPlanner", "ClassicBatchPropagator", "EnvPropagator",
@@ -145,6 +146,9 @@ class BatchedR3LPlanner(R3LPlanner):
         batch_size: ``B``, nodes expanded per iteration (the last iteration of a
             budget takes fewer, so the budget is never exceeded).
         propagator: steps the ``B`` snapshots (default :func:`make_propagator`).
+        nn_factory: as :class:`R3LPlanner`'s, but by default a
+            :class:`~r3l_torchrl.planning.nearest.KDForestIndex` (built for batches of
+            queries).
 
     With ``B = 1`` it grows the same kind of tree as :class:`R3LPlanner`, but not
     the same tree (the random stream is drawn in another order).
@@ -155,6 +159,7 @@ class BatchedR3LPlanner(R3LPlanner):
                  **kwargs: Any) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        kwargs.setdefault("nn_factory", KDForestIndex)
         super().__init__(env, task, local_policy, sampler, **kwargs)
         self.batch_size = int(batch_size)
         self.propagator = propagator if propagator is not None else make_propagator(self.env, task)

@@ -1,6 +1,6 @@
 """Exact nearest-neighbour indices over a growing set of points.
 
-:class:`KDTreeIndex` keeps a static ``scipy.spatial.cKDTree`` over the older points and
+:class:`KDTreeIndex` (one query at a time: the serial planner) keeps a static ``scipy.spatial.cKDTree`` over the older points and
 scans the newest ones (a buffer) by brute force; it rebuilds the k-d tree when the
 buffer outgrows ``buffer_factor * sqrt(n)``. That balances the amortised rebuild cost
 (``O(n log n)`` every ``sqrt(n)`` insertions) against the scan, so a query on a
@@ -8,6 +8,12 @@ buffer outgrows ``buffer_factor * sqrt(n)``. That balances the amortised rebuild
 (``benchmarks/explore_speed.py`` measures it). Queries are exact; among equidistant
 points the lower-cost structure's answer wins deterministically, so a run with the
 same insertions gives the same answers.
+
+:class:`KDForestIndex` (``B`` queries at a time: the batched planner) keeps several
+k-d trees instead, merged as a binary counter (the Bentley-Saxe logarithmic method),
+and a small buffer: a batch of queries costs 35-65 us per tree whatever its size, but
+about 5 ns per buffered point per query, so the big sqrt(n) buffer that suits single
+queries is what a batch of 64 pays most for.
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["BruteForceIndex", "KDTreeIndex", "NearestNeighbors"]
+__all__ = ["BruteForceIndex", "KDForestIndex", "KDTreeIndex", "NearestNeighbors"]
 
 
 class NearestNeighbors:
@@ -184,3 +190,90 @@ class KDTreeIndex(NearestNeighbors):
 
     def state_dict(self) -> dict[str, Any]:
         return {**super().state_dict(), "kd_n": self._kd_n}
+
+
+class KDForestIndex(NearestNeighbors):
+    """k-d trees over blocks of the points, merged as a binary counter, plus a buffer.
+
+    The newest points (fewer than ``leaf_size``) are scanned; a full buffer becomes a
+    k-d tree, and two trees of the same size are rebuilt as one (so about
+    ``log2(n / leaf_size)`` trees exist, and a point is rebuilt into a bigger tree
+    ``log2(n / leaf_size)`` times in its life). A query asks every tree and scans the
+    buffer. Measured (4-d, one thread, 64 queries): a query costs 35-65 us per tree
+    at any size and a scan about 5 ns per point and query, so on a 40k-point set this
+    costs about a third of :class:`KDTreeIndex`'s (whose 2048+ point buffer alone
+    takes 0.8 ms per batch of 64). Trees are built unbalanced (2.5x faster to build
+    at 40k points, as fast to query).
+
+    Args:
+        dim: point dimension.
+        capacity: initial storage (grows by doubling).
+        leaf_size: the buffer's size and the smallest tree's.
+        max_kd_dim: above this dimension no k-d tree is built, every query scans
+            (see :class:`KDTreeIndex`).
+    """
+
+    def __init__(self, dim: int, capacity: int = 1024, *, leaf_size: int = 256,
+                 max_kd_dim: int = 16) -> None:
+        super().__init__(dim, capacity)
+        if leaf_size < 1:
+            raise ValueError(f"leaf_size must be >= 1, got {leaf_size}")
+        self.leaf_size = int(leaf_size)
+        self.use_kd = dim <= max_kd_dim
+        self._blocks: list[tuple[int, int]] = []  # [lo, hi) rows of each tree, oldest first
+        self._trees: dict[tuple[int, int], cKDTree] = {}
+
+    @property
+    def _indexed(self) -> int:
+        return self._blocks[-1][1] if self._blocks else 0
+
+    def _update_blocks(self) -> None:
+        """Full buffers become blocks; equal-sized last blocks merge (a binary counter)."""
+        if not self.use_kd:
+            return
+        while self._n - self._indexed >= self.leaf_size:
+            self._blocks.append((self._indexed, self._indexed + self.leaf_size))
+            while len(self._blocks) >= 2 and (self._blocks[-1][1] - self._blocks[-1][0]
+                                              == self._blocks[-2][1] - self._blocks[-2][0]):
+                (lo, _), (_, hi) = self._blocks[-2:]
+                self._blocks[-2:] = [(lo, hi)]
+        # Trees are built when first queried, so a merge cascade builds only its result.
+        self._trees = {b: self._trees[b] for b in self._blocks if b in self._trees}
+
+    def _tree(self, block: tuple[int, int]) -> cKDTree:
+        tree = self._trees.get(block)
+        if tree is None:
+            lo, hi = block
+            tree = self._trees[block] = cKDTree(self._points[lo:hi].copy(), balanced_tree=False,
+                                                compact_nodes=False)
+        return tree
+
+    def nearest(self, query: np.ndarray) -> int:
+        return int(self.nearest_batch(np.asarray(query, dtype=np.float64)[None])[0])
+
+    def nearest_batch(self, queries: np.ndarray) -> np.ndarray:
+        if not self._n:
+            raise LookupError("nearest_batch() on an empty index")
+        self._update_blocks()
+        best = np.zeros(len(queries), dtype=np.int64)
+        best_d2 = np.full(len(queries), math.inf)
+        for block in self._blocks:
+            d, j = self._tree(block).query(queries)
+            d2 = d * d
+            closer = d2 < best_d2
+            best[closer], best_d2[closer] = block[0] + j[closer], d2[closer]
+        lo, hi = self._indexed, self._n
+        if hi > lo:
+            j, d2 = _scan_batch(self._points[lo:hi], self._sqnorm[lo:hi], queries)
+            closer = d2 < best_d2
+            best[closer] = lo + j[closer]
+        return self._items[best]
+
+    def state_dict(self) -> dict[str, Any]:
+        return {**super().state_dict(), "blocks": np.array(self._blocks, dtype=np.int64).reshape(-1, 2)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        self._trees = {}
+        blocks = state.get("blocks", np.empty((0, 2), dtype=np.int64)) if self.use_kd else []
+        self._blocks = [(int(lo), int(hi)) for lo, hi in blocks]

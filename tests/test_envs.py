@@ -294,6 +294,9 @@ def test_dynamics_batched_in_torch_equal_numpy(step, dim):
     batched = step(torch.as_tensor(states), torch.as_tensor(actions)).numpy()
     rows = np.stack([step(s, a) for s, a in zip(states, actions)])
     np.testing.assert_allclose(batched, rows, rtol=1e-12, atol=1e-12)
+    # The single env's path (a tuple of floats) gives NumPy's bits exactly.
+    floats = np.array([step(tuple(s.tolist()), (float(a[0]),)) for s, a in zip(states, actions)])
+    np.testing.assert_array_equal(floats, step(states, actions))
 
 
 # ----------------------------------------------------------- bad input

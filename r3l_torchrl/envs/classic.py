@@ -36,13 +36,46 @@ __all__ = [
 PI = math.pi
 
 
+class _Scalar:
+    """The namespace of one state given as a tuple of Python floats (the single env's path).
+
+    NumPy's per-element overhead (about 1 us per operation on 0-d arrays) made one
+    Acrobot step (4 RK4 stages) cost 80 us; on floats it is a few. Results are the
+    same bits as the ``float64`` array path (the same IEEE operations in the same
+    order; ``math.cos``/``sin`` equal NumPy's): the tests check it.
+    """
+
+    cos = staticmethod(math.cos)
+    sin = staticmethod(math.sin)
+
+    @staticmethod
+    def clip(x: float, low: float, high: float) -> float:
+        return min(max(x, low), high)
+
+    @staticmethod
+    def where(cond: bool, a: Any, b: Any) -> Any:
+        return a if cond else b
+
+    @staticmethod
+    def stack(values: list, axis: int) -> tuple:
+        return tuple(values)
+
+
 def _xp(x: Any) -> Any:
-    """The array namespace of ``x``: ``torch`` for tensors, ``numpy`` otherwise."""
+    """The namespace of ``x``: ``torch`` for tensors, :class:`_Scalar` for a tuple of
+    floats, ``numpy`` otherwise."""
+    if isinstance(x, tuple):
+        return _Scalar
     if type(x).__module__.startswith("torch"):
         import torch
 
         return torch
     return np
+
+
+def _cols(x: Any, n: int) -> tuple:
+    """The ``n`` components of a state (``x[..., i]``; a tuple is its own components)."""
+    return x if isinstance(x, tuple) else tuple(x[..., i] for i in range(n))
 
 
 def wrap_angle(x: Any) -> Any:
@@ -54,8 +87,8 @@ def wrap_angle(x: Any) -> Any:
 def mountain_car_step(state: Any, action: Any) -> Any:
     """MountainCarContinuous dynamics: state ``[position, velocity]``, force in [-1, 1]."""
     xp = _xp(state)
-    pos, vel = state[..., 0], state[..., 1]
-    force = xp.clip(action[..., 0], -1.0, 1.0)
+    pos, vel = _cols(state, 2)
+    force = xp.clip(_cols(action, 1)[0], -1.0, 1.0)
     vel = xp.clip(vel + force * 0.0015 - 0.0025 * xp.cos(3.0 * pos), -0.07, 0.07)
     pos = xp.clip(pos + vel, -1.2, 0.6)
     vel = xp.where((pos == -1.2) & (vel < 0), vel * 0.0, vel)
@@ -92,8 +125,8 @@ register_task(
 def pendulum_step(state: Any, action: Any) -> Any:
     """Pendulum dynamics (g 10, m 1, l 1, dt 0.05): state ``[theta, theta_dot]``, 0 upright."""
     xp = _xp(state)
-    th, thdot = state[..., 0], state[..., 1]
-    u = xp.clip(action[..., 0], -2.0, 2.0)
+    th, thdot = _cols(state, 2)
+    u = xp.clip(_cols(action, 1)[0], -2.0, 2.0)
     thdot = xp.clip(thdot + (15.0 * xp.sin(th) + 3.0 * u) * 0.05, -8.0, 8.0)
     th = wrap_angle(th + thdot * 0.05)
     return xp.stack([th, thdot], -1)
@@ -140,10 +173,9 @@ _ACRO_MAX_VEL_1 = 4 * PI
 _ACRO_MAX_VEL_2 = 9 * PI
 
 
-def _acrobot_dsdt(s: Any, torque: Any) -> Any:
-    """Acrobot equations of motion ("book" variant), ``s = [th1, th2, dth1, dth2]``."""
-    xp = _xp(s)
-    th1, th2, dth1, dth2 = s[..., 0], s[..., 1], s[..., 2], s[..., 3]
+def _acrobot_dsdt(s: tuple, torque: Any, xp: Any) -> tuple:
+    """Acrobot equations of motion ("book" variant), ``s = (th1, th2, dth1, dth2)``."""
+    th1, th2, dth1, dth2 = s
     m2, l1, lc1, lc2 = _ACRO_M2, _ACRO_L1, _ACRO_LC1, _ACRO_LC2
     d1 = (
         _ACRO_M1 * lc1**2
@@ -163,7 +195,7 @@ def _acrobot_dsdt(s: Any, torque: Any) -> Any:
         torque + d2 / d1 * phi1 - m2 * l1 * lc2 * dth1**2 * xp.sin(th2) - phi2
     ) / (m2 * lc2**2 + _ACRO_I2 - d2**2 / d1)
     ddth1 = -(d2 * ddth2 + phi1) / d1
-    return xp.stack([dth1, dth2, ddth1, ddth2], -1)
+    return dth1, dth2, ddth1, ddth2
 
 
 def acrobot_step(state: Any, action: Any) -> Any:
@@ -173,19 +205,20 @@ def acrobot_step(state: Any, action: Any) -> Any:
     hanging down; angles wrapped to ``[-pi, pi)``, velocities clipped to 4 pi and 9 pi.
     """
     xp = _xp(state)
-    torque = xp.clip(action[..., 0], -1.0, 1.0)
+    s = _cols(state, 4)
+    torque = xp.clip(_cols(action, 1)[0], -1.0, 1.0)
     h = _ACRO_DT
-    k1 = _acrobot_dsdt(state, torque)
-    k2 = _acrobot_dsdt(state + h / 2.0 * k1, torque)
-    k3 = _acrobot_dsdt(state + h / 2.0 * k2, torque)
-    k4 = _acrobot_dsdt(state + h * k3, torque)
-    ns = state + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    k1 = _acrobot_dsdt(s, torque, xp)
+    k2 = _acrobot_dsdt(tuple(x + h / 2.0 * k for x, k in zip(s, k1)), torque, xp)
+    k3 = _acrobot_dsdt(tuple(x + h / 2.0 * k for x, k in zip(s, k2)), torque, xp)
+    k4 = _acrobot_dsdt(tuple(x + h * k for x, k in zip(s, k3)), torque, xp)
+    ns = [x + h / 6.0 * (a + 2 * b + 2 * c + d) for x, a, b, c, d in zip(s, k1, k2, k3, k4)]
     return xp.stack(
         [
-            wrap_angle(ns[..., 0]),
-            wrap_angle(ns[..., 1]),
-            xp.clip(ns[..., 2], -_ACRO_MAX_VEL_1, _ACRO_MAX_VEL_1),
-            xp.clip(ns[..., 3], -_ACRO_MAX_VEL_2, _ACRO_MAX_VEL_2),
+            wrap_angle(ns[0]),
+            wrap_angle(ns[1]),
+            xp.clip(ns[2], -_ACRO_MAX_VEL_1, _ACRO_MAX_VEL_1),
+            xp.clip(ns[3], -_ACRO_MAX_VEL_2, _ACRO_MAX_VEL_2),
         ],
         -1,
     )
@@ -237,8 +270,8 @@ def cartpole_swingup_step(state: Any, action: Any) -> Any:
     zeroed.
     """
     xp = _xp(state)
-    x, th, xdot, thdot = state[..., 0], state[..., 1], state[..., 2], state[..., 3]
-    force = _CP_FORCE * xp.clip(action[..., 0], -1.0, 1.0)
+    x, th, xdot, thdot = _cols(state, 4)
+    force = _CP_FORCE * xp.clip(_cols(action, 1)[0], -1.0, 1.0)
     cos, sin = xp.cos(th), xp.sin(th)
     temp = (force + _CP_PML * thdot**2 * sin) / _CP_TOTAL
     thacc = (_CP_G * sin - cos * temp) / (
@@ -319,7 +352,8 @@ class _ClassicControlEnv(SparseTaskEnv):
         self._state = np.asarray(self.start_state(rng), dtype=np.float64)
 
     def _physics_step(self, action: np.ndarray) -> None:
-        self._state = self.dynamics(self._state, action)
+        # One state as Python floats (see _Scalar): the same bits, several times faster.
+        self._state = np.array(self.dynamics(tuple(self._state.tolist()), (float(action.reshape(-1)[0]),)))
 
     def _observe(self) -> np.ndarray:
         return self._state.astype(np.float32)

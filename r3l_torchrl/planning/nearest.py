@@ -110,6 +110,16 @@ def _scan_batch(points: np.ndarray, sqnorm: np.ndarray, queries: np.ndarray
     return j, d2[np.arange(len(queries)), j] + np.einsum("bi,bi->b", queries, queries)
 
 
+def _kdtree(points: np.ndarray) -> cKDTree:
+    """A sliding-midpoint k-d tree over a copy of ``points``.
+
+    scipy's default (median splits, compacted) took 2.7x as long to build at 40k points
+    and answered the planner's queries no faster: on Acrobot trees (20k nodes, 4-d),
+    single queries 20.4 vs 16.4 us, batched 8.1 vs 4.3 us per query.
+    """
+    return cKDTree(points.copy(), balanced_tree=False, compact_nodes=False)
+
+
 class BruteForceIndex(NearestNeighbors):
     """A vectorised linear scan (what the authors did; fine for small trees)."""
 
@@ -146,7 +156,7 @@ class KDTreeIndex(NearestNeighbors):
             return
         limit = max(self.min_buffer, int(self.buffer_factor * math.sqrt(self._n)))
         if self._n - self._kd_n > limit:
-            self._kd = cKDTree(self._points[: self._n].copy())
+            self._kd = _kdtree(self._points[: self._n])
             self._kd_n = self._n
 
     def nearest(self, query: np.ndarray) -> int:
@@ -185,7 +195,7 @@ class KDTreeIndex(NearestNeighbors):
         self._kd, self._kd_n = None, 0
         kd_n = int(state.get("kd_n", 0)) if self.use_kd else 0
         if kd_n:
-            self._kd = cKDTree(self._points[:kd_n].copy())
+            self._kd = _kdtree(self._points[:kd_n])
             self._kd_n = kd_n
 
     def state_dict(self) -> dict[str, Any]:
@@ -202,8 +212,7 @@ class KDForestIndex(NearestNeighbors):
     buffer. Measured (4-d, one thread, 64 queries): a query costs 35-65 us per tree
     at any size and a scan about 5 ns per point and query, so on a 40k-point set this
     costs about a third of :class:`KDTreeIndex`'s (whose 2048+ point buffer alone
-    takes 0.8 ms per batch of 64). Trees are built unbalanced (2.5x faster to build
-    at 40k points, as fast to query).
+    takes 0.8 ms per batch of 64).
 
     Args:
         dim: point dimension.
@@ -244,8 +253,7 @@ class KDForestIndex(NearestNeighbors):
         tree = self._trees.get(block)
         if tree is None:
             lo, hi = block
-            tree = self._trees[block] = cKDTree(self._points[lo:hi].copy(), balanced_tree=False,
-                                                compact_nodes=False)
+            tree = self._trees[block] = _kdtree(self._points[lo:hi])
         return tree
 
     def nearest(self, query: np.ndarray) -> int:

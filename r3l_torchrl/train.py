@@ -283,12 +283,14 @@ class Checkpoint:
     def __init__(self, path: Path, env: Any) -> None:
         self.path, self.env = path, env
         self._objects: dict[str, Any] = {}
+        self._torch_rng: torch.Tensor | None = None
 
     def save(self, objects: dict[str, Any], state: dict[str, Any]) -> None:
-        rng = getattr(self.env, "_rng", None)  # BatchedClassicEnv's start-state generator
+        # BatchedClassicEnv's states, step counters and start-state generator (DDPG
+        # carries episodes across iterations); other envs restart their episodes.
+        sim = getattr(self.env, "sim_state_dict", None)
         payload = {"objects": {k: v.state_dict() for k, v in objects.items()}, "state": state,
-                   "torch_rng": torch.get_rng_state(),
-                   "env_rng": None if rng is None else rng.bit_generator.state}
+                   "torch_rng": torch.get_rng_state(), "env": None if sim is None else sim()}
         atomic_file(self.path, lambda tmp: torch.save(payload, tmp))
 
     def load(self, state: dict[str, Any]) -> None:
@@ -297,14 +299,48 @@ class Checkpoint:
         payload = torch.load(self.path, weights_only=False)
         self._objects = payload["objects"]
         state.update(payload["state"])
-        torch.set_rng_state(payload["torch_rng"])
-        if payload["env_rng"] is not None:
+        self._torch_rng = payload["torch_rng"]
+        torch.set_rng_state(self._torch_rng)
+        if payload.get("env") is not None:
+            self.env.load_sim_state_dict(payload["env"])
+        elif payload.get("env_rng") is not None:  # a checkpoint written before sim_state_dict
             self.env._rng.bit_generator.state = payload["env_rng"]
 
-    def restore(self, objects: dict[str, Any]) -> None:
+    def restore(self, objects: dict[str, Any]) -> set[str]:
+        """Loads each object's saved state; returns the names that had one.
+
+        When the checkpoint holds all of ``objects`` it was written after they were
+        built, so the random state is set again: building them (a critic's
+        initialisation) drew from it after :meth:`load` had set it.
+        """
         for name, obj in objects.items():
             if name in self._objects:
                 obj.load_state_dict(self._objects[name])
+        if self._objects and set(objects) <= set(self._objects):
+            torch.set_rng_state(self._torch_rng)
+        return set(objects) & set(self._objects)
+
+
+class BufferState:
+    """A replay buffer's filled rows and write cursor, as ``state_dict`` / ``load_state_dict``.
+
+    TorchRL's own ``ReplayBuffer.state_dict`` holds the whole preallocated storage
+    (1M rows: 650 MB on Hand Reach), written at every checkpoint.
+    """
+
+    def __init__(self, buffer: Any) -> None:
+        self.buffer = buffer
+
+    def state_dict(self) -> dict[str, Any]:
+        n = len(self.buffer)
+        return {"rows": self.buffer[:n] if n else None, "writer": self.buffer.writer.state_dict()}
+
+    def load_state_dict(self, saved: dict[str, Any]) -> None:
+        if len(self.buffer):
+            raise RuntimeError("BufferState.load_state_dict needs an empty buffer")
+        if saved["rows"] is not None:
+            self.buffer.extend(saved["rows"])
+        self.buffer.writer.load_state_dict(saved["writer"])
 
 
 def _maybe_evaluate(cfg: TrainConfig, run_eval, state: dict, tracker: Tracker, save) -> None:
@@ -398,18 +434,26 @@ def refine_ddpg(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
     target_update = SoftUpdate(loss, tau=cfg.ddpg_tau)
     opt_actor = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=cfg.ddpg_actor_lr)
     opt_critic = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=cfg.ddpg_critic_lr)
-    objects = {"actor": actor, "loss": loss, "opt_actor": opt_actor, "opt_critic": opt_critic}
-    checkpoint.restore(objects)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.ddpg_buffer_size),
                                     batch_size=cfg.ddpg_batch_size)
-    if demos is not None and len(demos):
+    objects = {"actor": actor, "loss": loss, "opt_actor": opt_actor, "opt_critic": opt_critic,
+               "buffer": BufferState(buffer)}
+    if "buffer" not in checkpoint.restore(objects) and demos is not None and len(demos):
         buffer.extend(demos[:].select(*_TRANSITION_KEYS))  # demonstrations mixed in
     low, high = env.action_spec.space.low, env.action_spec.space.high
     half_range = (high - low) / 2
-    start, n = state["timestep"], cfg.num_envs
+    start = state.setdefault("rl_start", state["timestep"])  # the noise decays from here
+    n = cfg.num_envs
     per_iteration = n * task.horizon
-    td = env.reset()
+    # A resumed run goes on with its episodes (the env's states came with the checkpoint).
+    td = state.pop("ddpg_root", None)
+    if td is None or getattr(env, "sim_state_dict", None) is None:
+        td = env.reset()
     losses = {"loss_actor": 0.0, "loss_value": 0.0}
+
+    def save() -> None:
+        checkpoint.save(objects, {**state, "ddpg_root": td})
+
     while state["timestep"] + n <= cfg.total_timesteps:
         frac = (state["timestep"] - start) / max(1, cfg.total_timesteps - start)
         sigma = cfg.noise_start + (cfg.noise_end - cfg.noise_start) * frac
@@ -429,7 +473,7 @@ def refine_ddpg(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
             state["iteration"] += 1
             tracker.log({"train/loss_actor": losses["loss_actor"], "train/loss_value": losses["loss_value"],
                          "train/noise_std": sigma, "train/buffer": len(buffer)}, state["timestep"])
-            _maybe_evaluate(cfg, run_eval, state, tracker, lambda: checkpoint.save(objects, state))
+            _maybe_evaluate(cfg, run_eval, state, tracker, save)
 
 
 REFINE = {"trpo": refine_trpo, "ddpg": refine_ddpg}

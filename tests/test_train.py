@@ -205,6 +205,34 @@ def test_ddpg_pipeline_runs_end_to_end(tmp_path):
     assert all(math.isfinite(r) for _, r in summary["eval_curve"])
 
 
+def test_interrupted_ddpg_run_resumes_exactly(tmp_path, monkeypatch):
+    """The replay buffer, the envs' episodes and the noise schedule come back with it."""
+    import r3l_torchrl.train as train_module
+
+    cfg = _tiny(tmp_path, algo="ddpg", wandb="disabled", total_timesteps=14_000, eval_every=1,
+                ddpg_warmup=1000, ddpg_updates_per_step=1)
+    whole = train(dataclasses.replace(cfg, out=str(tmp_path / "whole")))
+    real, calls = train_module.evaluate, []
+
+    def interrupted(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 4:  # after pretraining and two refinement checkpoints
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(train_module, "evaluate", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg)
+    monkeypatch.setattr(train_module, "evaluate", real)
+    resumed = train(cfg, resume=True)
+    assert len(whole["eval_curve"]) >= 6
+    assert resumed["eval_curve"] == whole["eval_curve"]
+    # The returns barely move in 14k steps; the weights tell the runs apart.
+    a = torch.load(tmp_path / "whole" / "policy.pt")
+    b = torch.load(tmp_path / "run" / "policy.pt")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
 def test_every_config_file_is_a_valid_train_config():
     import tomllib
     from pathlib import Path

@@ -93,6 +93,19 @@ class BatchedClassicEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self._rng = np.random.default_rng(seed)
 
+    def sim_state_dict(self) -> dict[str, Any]:
+        """The simulation (states, step counters, start-state generator), for checkpoints.
+
+        (Not ``state_dict``: that is ``torch.nn.Module``'s, for parameters and buffers.)
+        """
+        return {"state": self._state.clone(), "steps": self._steps.clone(),
+                "rng": self._rng.bit_generator.state}
+
+    def load_sim_state_dict(self, saved: dict[str, Any]) -> None:
+        self._state = saved["state"].to(self.device, torch.float64).clone()
+        self._steps = saved["steps"].to(self.device).clone()
+        self._rng.bit_generator.state = saved["rng"]
+
     def _start_states(self, n: int) -> torch.Tensor:
         rows = np.stack([self._cls.start_state(self._rng) for _ in range(n)])
         return torch.as_tensor(rows, dtype=torch.float64, device=self.device)

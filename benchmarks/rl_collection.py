@@ -4,6 +4,8 @@ Collection is ``make_rl_env(task, num_envs).rollout(horizon, actor)`` with the G
 MLP actor, as training does. Classic-control tasks: against TorchRL's single
 ``GymEnv`` with the same actor (target at least 10x). MuJoCo tasks: against the raw
 single-env simulator rate (``env.unwrapped.step``, no policy; target at least 0.5).
+Reference and collection are measured in alternating windows; tasks not rerun keep
+their rows.
 
     python benchmarks/rl_collection.py
 """
@@ -11,7 +13,10 @@ single-env simulator rate (``env.unwrapped.step``, no policy; target at least 0.
 from __future__ import annotations
 
 import argparse
+import json
 import time
+
+import numpy as np
 
 import torch
 from torchrl.envs import GymEnv
@@ -23,7 +28,7 @@ from r3l_torchrl.envs.batched import BATCHED_TASKS
 from r3l_torchrl.modules.actor import make_actor
 from r3l_torchrl.train import make_rl_env
 
-from _common import write_result
+from _common import RESULTS, write_result
 from env_throughput import raw_rate
 
 MUJOCO_TASKS = ("r3l/ReacherSparse-v0", "r3l/FetchReachSparse-v0", "r3l/HandReachSparse-v0")
@@ -44,23 +49,29 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--num-envs", type=int, default=20)
     parser.add_argument("--tasks", nargs="*", default=[*BATCHED_TASKS, *MUJOCO_TASKS])
+    parser.add_argument("--windows", type=int, default=3,
+                        help="alternating reference/collection windows (medians kept)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    rows = {}
+    path = RESULTS / "rl_collection.json"
+    rows = json.loads(path.read_text()).get("tasks", {}) if path.exists() else {}  # other tasks kept
     for task_id in args.tasks:
         task = get_task(task_id)
         env = make_rl_env(task_id, args.num_envs, seed=0)
         actor = make_actor(task, env.action_spec.shape[-1])
-        collected = rate(env, actor, task.horizon, 2)
-        if task_id in BATCHED_TASKS:
-            reference, name = rate(GymEnv(task_id), actor, task.horizon, 2), "torchrl_gymenv"
-        else:
-            reference, name = raw_rate(task_id, 2000), "raw_single_env"
+        name = "torchrl_gymenv" if task_id in BATCHED_TASKS else "raw_single_env"
+        single = GymEnv(task_id) if task_id in BATCHED_TASKS else None
+        refs, collected = [], []
+        for _ in range(args.windows):  # alternate: the machine's speed drifts
+            refs.append(rate(single, actor, task.horizon, 2) if single is not None
+                        else raw_rate(task_id, 2000))
+            collected.append(rate(env, actor, task.horizon, 2))
+        reference, rate_ = float(np.median(refs)), float(np.median(collected))
         rows[task_id] = {f"{name}_steps_per_s": round(reference, 1),
-                         "collection_steps_per_s": round(collected, 1),
-                         "num_envs": args.num_envs, f"ratio_over_{name}": round(collected / reference, 3)}
-        print(f"{task_id:32s} {name} {reference:8.0f}/s  collection({args.num_envs}) {collected:9.0f}/s  "
-              f"x{collected / reference:.2f}")
+                         "collection_steps_per_s": round(rate_, 1), "num_envs": args.num_envs,
+                         f"ratio_over_{name}": round(rate_ / reference, 3), "windows": args.windows}
+        print(f"{task_id:32s} {name} {reference:8.0f}/s  collection({args.num_envs}) {rate_:9.0f}/s  "
+              f"x{rate_ / reference:.2f}")
     print(f"wrote {write_result('rl_collection', {'tasks': rows})}")
 
 

@@ -206,26 +206,17 @@ def make_rl_env(task_id: str, num_envs: int, seed: int) -> Any:
     """``num_envs`` copies of a task for RL, as one batched TorchRL env with ``step_count``.
 
     Classic-control tasks: :class:`~r3l_torchrl.envs.batched.BatchedClassicEnv` (one
-    tensor operation per step). The MuJoCo tasks: a gymnasium ``SyncVectorEnv`` (in
-    process: TorchRL's ``GymEnv(num_envs=...)`` starts a process per env, a poor fit
-    for a 2-core machine) with autoreset disabled, so that TorchRL's partial resets
-    drive it, in a ``GymWrapper`` with a ``StepCounter``.
+    array operation per step). The MuJoCo tasks:
+    :class:`~r3l_torchrl.envs.batched.LoopedTaskEnv` (the task's envs stepped in a
+    loop; gymnasium's ``SyncVectorEnv`` in a TorchRL ``GymWrapper`` collected at half its
+    rate, and TorchRL's ``GymEnv(num_envs=...)`` starts a process per env, a poor fit
+    for a 2-core machine). Both have the same keys and partial resets.
     """
-    import functools
-
-    import gymnasium as gym
-
-    from r3l_torchrl.envs.batched import BATCHED_TASKS, BatchedClassicEnv
+    from r3l_torchrl.envs.batched import BATCHED_TASKS, BatchedClassicEnv, LoopedTaskEnv
 
     if task_id in BATCHED_TASKS:
         return BatchedClassicEnv(task_id, num_envs, seed=seed)
-    from torchrl.envs import GymWrapper, StepCounter, TransformedEnv
-
-    vector = gym.vector.SyncVectorEnv([functools.partial(gym.make, task_id)] * num_envs,
-                                      autoreset_mode=gym.vector.AutoresetMode.DISABLED)
-    env = TransformedEnv(GymWrapper(vector), StepCounter())
-    env.set_seed(seed)
-    return env
+    return LoopedTaskEnv(task_id, num_envs, seed=seed)
 
 
 @torch.no_grad()

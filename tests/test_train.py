@@ -6,6 +6,7 @@ import dataclasses
 import json
 import math
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -77,6 +78,45 @@ def test_batched_env_agrees_with_the_single_env_definition():
                 break
     with pytest.raises(ValueError, match="no batched implementation"):
         BatchedClassicEnv("r3l/ReacherSparse-v0", 2)
+
+
+def test_looped_env_rows_are_the_task_env_and_resume_from_their_snapshots():
+    import gymnasium as gym
+    from torchrl.envs.utils import check_env_specs
+
+    from r3l_torchrl.envs.batched import LoopedTaskEnv
+
+    task_id = "r3l/ReacherSparse-v0"
+    env = LoopedTaskEnv(task_id, 3, seed=0)
+    check_env_specs(env, seed=0)
+    env.set_seed(5)
+    td = env.reset()
+    seeds = np.random.default_rng(5).integers(2**31, size=3)  # the rows' reset seeds
+    single = gym.make(task_id).unwrapped
+    obs, _ = single.reset(seed=int(seeds[1]))
+    np.testing.assert_array_equal(td["observation"][1].numpy(), obs)
+    g = torch.Generator().manual_seed(1)
+    saved = None
+    for t in range(80):  # past the horizon (50): rows end, are reset, go on
+        td["action"] = torch.rand(3, 2, generator=g) * 2 - 1
+        td, root = env.step_and_maybe_reset(td)
+        if t < 50 and not bool(td["next", "done"][1]):
+            obs, reward, *_ = single.step(td["action"][1].numpy())
+            np.testing.assert_array_equal(td["next", "observation"][1].numpy(), obs)
+            assert float(td["next", "reward"][1]) == reward
+        assert int(root["step_count"].max()) <= 50
+        td = root
+        if t == 30:
+            saved, saved_td, g_state = env.sim_state_dict(), td.clone(), g.get_state()
+    end = env.sim_state_dict()["snapshots"]
+    again = LoopedTaskEnv(task_id, 3, seed=123)
+    again.load_sim_state_dict(saved)
+    td, g = saved_td, torch.Generator().manual_seed(1)
+    g.set_state(g_state)
+    for _ in range(31, 80):
+        td["action"] = torch.rand(3, 2, generator=g) * 2 - 1
+        td, td = again.step_and_maybe_reset(td)
+    np.testing.assert_array_equal(again.sim_state_dict()["snapshots"], end)
 
 
 def _tiny(tmp_path, **kw):
@@ -231,6 +271,14 @@ def test_interrupted_ddpg_run_resumes_exactly(tmp_path, monkeypatch):
     a = torch.load(tmp_path / "whole" / "policy.pt")
     b = torch.load(tmp_path / "run" / "policy.pt")
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.parametrize("algo", ["trpo", "ddpg"])
+def test_mujoco_task_trains_through_the_looped_env(tmp_path, algo):
+    summary = train(_tiny(tmp_path, task="r3l/ReacherSparse-v0", algo=algo, explore=False,
+                          wandb="disabled", total_timesteps=2500, ddpg_warmup=500))
+    assert summary["total_timesteps"] == 2500
+    assert len(summary["eval_curve"]) >= 2 and all(math.isfinite(r) for _, r in summary["eval_curve"])
 
 
 def test_every_config_file_is_a_valid_train_config():

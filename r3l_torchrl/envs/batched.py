@@ -29,12 +29,36 @@ from r3l_torchrl.envs.classic import (
 )
 from r3l_torchrl.envs.tasks import get_task
 
-__all__ = ["BatchedClassicEnv", "BATCHED_TASKS"]
+__all__ = ["BatchedClassicEnv", "BATCHED_TASKS", "LoopedTaskEnv"]
 
 _CLASSES = {c.task_id: c for c in (MountainCarSparseEnv, PendulumSparseEnv, AcrobotSparseEnv,
                                     CartpoleSwingupSparseEnv)}
 #: Task ids with a batched implementation.
 BATCHED_TASKS: tuple[str, ...] = tuple(_CLASSES)
+
+
+def _declare_specs(env: EnvBase, single: Any, num_envs: int) -> None:
+    """The specs of ``num_envs`` copies of the single task env ``single``, on ``env``."""
+    d, dev = env.task.state_dim, env.device
+    env._a_low = torch.as_tensor(single.action_space.low, dtype=torch.float64, device=dev)
+    env._a_high = torch.as_tensor(single.action_space.high, dtype=torch.float64, device=dev)
+    k = env._a_low.numel()
+    env.observation_spec = Composite(
+        observation=Bounded(
+            torch.as_tensor(single.observation_space.low, device=dev).expand(num_envs, d),
+            torch.as_tensor(single.observation_space.high, device=dev).expand(num_envs, d),
+            shape=(num_envs, d), dtype=torch.float32, device=dev),
+        is_goal=Unbounded(shape=(num_envs, 1), dtype=torch.bool, device=dev),
+        step_count=Unbounded(shape=(num_envs, 1), dtype=torch.int64, device=dev),
+        shape=(num_envs,), device=dev,
+    )
+    env.action_spec = Bounded(
+        env._a_low.float().expand(num_envs, k), env._a_high.float().expand(num_envs, k),
+        shape=(num_envs, k), dtype=torch.float32, device=dev)
+    env.reward_spec = Unbounded(shape=(num_envs, 1), dtype=torch.float32, device=dev)
+    flag = Categorical(2, shape=(num_envs, 1), dtype=torch.bool, device=dev)
+    env.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(),
+                              shape=(num_envs,), device=dev)
 
 
 class BatchedClassicEnv(EnvBase):
@@ -65,30 +89,10 @@ class BatchedClassicEnv(EnvBase):
         super().__init__(batch_size=torch.Size([num_envs]), device=device or "cpu")
         self.task = get_task(task_id)
         self._cls = _CLASSES[task_id]
-        single = self._cls()
-        d = self.task.state_dim
-        dev = self.device
-        self._a_low = torch.as_tensor(single.action_space.low, dtype=torch.float64, device=dev)
-        self._a_high = torch.as_tensor(single.action_space.high, dtype=torch.float64, device=dev)
-        self.observation_spec = Composite(
-            observation=Bounded(
-                torch.as_tensor(single.observation_space.low, device=dev).expand(num_envs, d),
-                torch.as_tensor(single.observation_space.high, device=dev).expand(num_envs, d),
-                shape=(num_envs, d), dtype=torch.float32, device=dev),
-            is_goal=Unbounded(shape=(num_envs, 1), dtype=torch.bool, device=dev),
-            step_count=Unbounded(shape=(num_envs, 1), dtype=torch.int64, device=dev),
-            shape=(num_envs,), device=dev,
-        )
-        self.action_spec = Bounded(
-            self._a_low.float().expand(num_envs, 1), self._a_high.float().expand(num_envs, 1),
-            shape=(num_envs, 1), dtype=torch.float32, device=dev)
-        self.reward_spec = Unbounded(shape=(num_envs, 1), dtype=torch.float32, device=dev)
-        flag = Categorical(2, shape=(num_envs, 1), dtype=torch.bool, device=dev)
-        self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(),
-                                   shape=(num_envs,), device=dev)
+        _declare_specs(self, self._cls(), num_envs)
         self._rng = np.random.default_rng(seed)
-        self._state = torch.zeros(num_envs, d, dtype=torch.float64, device=dev)
-        self._steps = torch.zeros(num_envs, 1, dtype=torch.int64, device=dev)
+        self._state = torch.zeros(num_envs, self.task.state_dim, dtype=torch.float64, device=self.device)
+        self._steps = torch.zeros(num_envs, 1, dtype=torch.int64, device=self.device)
 
     def _set_seed(self, seed: int | None) -> None:
         self._rng = np.random.default_rng(seed)
@@ -137,7 +141,12 @@ class BatchedClassicEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action").to(torch.float64)
         action = torch.maximum(torch.minimum(action, self._a_high), self._a_low)
-        self._state = self._cls.dynamics(self._state, action)
+        if self._state.device.type == "cpu":
+            # NumPy on a CPU: 2-4x PyTorch's small-tensor ops at 20 rows (Acrobot's RK4
+            # step 118 us against 444), the same bits.
+            self._state = torch.from_numpy(self._cls.dynamics(self._state.numpy(), action.numpy()))
+        else:
+            self._state = self._cls.dynamics(self._state, action)
         self._steps += 1
         states = self._state.float().double().cpu().numpy()
         flags = self.task.outcome(states, self._steps.squeeze(-1).cpu().numpy())
@@ -148,3 +157,77 @@ class BatchedClassicEnv(EnvBase):
         out.update({"reward": reward, "terminated": terminated, "truncated": truncated,
                     "done": terminated | truncated})
         return out
+
+
+class LoopedTaskEnv(EnvBase):
+    """``num_envs`` copies of any task (MuJoCo included), stepped one after another.
+
+    The keys, specs and partial resets of :class:`BatchedClassicEnv`, for tasks without
+    batched dynamics: each row is the task's own gymnasium env (``env.unwrapped``),
+    stepped in a Python loop. It replaces gymnasium's ``SyncVectorEnv`` in a TorchRL
+    ``GymWrapper``, whose per-row info merging and wrapper layers made RL collection on
+    Reacher 0.28x the raw single-env rate. Each reset draws the row's seed from the
+    env's generator (``seed``, ``set_seed``), so rollouts are reproducible, and
+    :meth:`sim_state_dict` holds every row's snapshot.
+
+    Examples:
+        >>> env = LoopedTaskEnv("r3l/ReacherSparse-v0", num_envs=4, seed=0)
+        >>> env.rollout(50)["next", "observation"].shape
+        torch.Size([4, 50, 6])
+    """
+
+    def __init__(self, task_id: str, num_envs: int, *, seed: int = 0) -> None:
+        import gymnasium as gym
+
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        super().__init__(batch_size=torch.Size([num_envs]), device="cpu")
+        self.task = get_task(task_id)
+        self.envs = [gym.make(task_id).unwrapped for _ in range(num_envs)]
+        _declare_specs(self, self.envs[0], num_envs)
+        self._rng = np.random.default_rng(seed)
+        self._low, self._high = self._a_low.numpy(), self._a_high.numpy()
+        self._obs = np.zeros((num_envs, self.task.state_dim), dtype=np.float32)
+        self._goal = np.zeros(num_envs, dtype=bool)
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng = np.random.default_rng(seed)
+
+    def _observe(self) -> TensorDict:
+        steps = torch.tensor([[e.elapsed_steps] for e in self.envs], dtype=torch.int64)
+        return TensorDict({"observation": torch.from_numpy(self._obs.copy()),
+                           "is_goal": torch.from_numpy(self._goal.copy()).unsqueeze(-1),
+                           "step_count": steps}, batch_size=self.batch_size)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        rows = range(len(self.envs)) if mask is None else mask.reshape(-1).nonzero().squeeze(-1).tolist()
+        for i in rows:
+            self._obs[i], info = self.envs[i].reset(seed=int(self._rng.integers(2**31)))
+            self._goal[i] = info["is_goal"]
+        return self._observe()
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        actions = tensordict.get("action").double().numpy()
+        n = len(self.envs)
+        reward, terminated, truncated = np.zeros(n, np.float32), np.zeros(n, bool), np.zeros(n, bool)
+        for i, env in enumerate(self.envs):
+            self._obs[i], reward[i], terminated[i], truncated[i], info = env.step(actions[i])
+            self._goal[i] = info["is_goal"]
+        out = self._observe()
+        terminated, truncated = torch.from_numpy(terminated), torch.from_numpy(truncated)
+        out.update({"reward": torch.from_numpy(reward).unsqueeze(-1),
+                    "terminated": terminated.unsqueeze(-1), "truncated": truncated.unsqueeze(-1),
+                    "done": (terminated | truncated).unsqueeze(-1)})
+        return out
+
+    def sim_state_dict(self) -> dict[str, Any]:
+        """Every row's snapshot and the reset-seed generator, for checkpoints."""
+        return {"snapshots": np.stack([e.save_snapshot() for e in self.envs]),
+                "rng": self._rng.bit_generator.state}
+
+    def load_sim_state_dict(self, saved: dict[str, Any]) -> None:
+        for i, (env, snap) in enumerate(zip(self.envs, saved["snapshots"], strict=True)):
+            self._obs[i] = env.restore_snapshot(snap)
+            self._goal[i] = self.task.is_goal(self._obs[i].astype(np.float64))
+        self._rng.bit_generator.state = saved["rng"]

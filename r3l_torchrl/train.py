@@ -88,9 +88,6 @@ class TrainConfig:
     ddpg_batch_size: int = field(default=256, metadata={"help": "DDPG minibatch"})
     ddpg_buffer_size: int = field(default=1_000_000, metadata={"help": "DDPG replay buffer size"})
     ddpg_warmup: int = field(default=10_000, metadata={"help": "transitions before DDPG updates start"})
-    ddpg_actor_delay: int = field(default=0, metadata={
-        "help": "RL timesteps of critic-only DDPG updates before the actor's (0: the paper's DDPG; "
-                "a critic fitted first keeps the BC-pretrained actor from following an untrained one)"})
     ddpg_updates_per_step: int = field(default=4, metadata={
         "help": "DDPG updates per vectorised step (of num_envs transitions)"})
     noise_start: float = field(default=0.3, metadata={
@@ -129,8 +126,6 @@ class TrainConfig:
                      "cg_iters", "ddpg_batch_size", "ddpg_buffer_size", "ddpg_updates_per_step"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)}")
-        if self.ddpg_actor_delay < 0:
-            raise ValueError(f"--ddpg-actor-delay must be >= 0, got {self.ddpg_actor_delay}")
         if not 0.0 <= self.p_g <= 1.0:
             raise ValueError(f"--p-g must be in [0, 1], got {self.p_g}")
         if self.gamma is None:
@@ -399,19 +394,14 @@ def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
 
 
 def ddpg_update(loss: Any, batch: TensorDict, opt_actor: torch.optim.Optimizer,
-                opt_critic: torch.optim.Optimizer, target_update: Any, *,
-                update_actor: bool = True) -> dict[str, float]:
-    """One DDPG step: critic and actor gradients from ``DDPGLoss``, then the soft target update.
-
-    ``update_actor=False``: the critic's step only (the actor and its target stay put).
-    """
+                opt_critic: torch.optim.Optimizer, target_update: Any) -> dict[str, float]:
+    """One DDPG step: critic and actor gradients from ``DDPGLoss``, then the soft target update."""
     out = loss(batch)
     opt_critic.zero_grad()
     opt_actor.zero_grad()
-    (out["loss_value"] + out["loss_actor"] if update_actor else out["loss_value"]).backward()
+    (out["loss_value"] + out["loss_actor"]).backward()
     opt_critic.step()
-    if update_actor:
-        opt_actor.step()
+    opt_actor.step()
     target_update.step()
     return {"loss_actor": float(out["loss_actor"].detach()), "loss_value": float(out["loss_value"].detach())}
 
@@ -468,10 +458,8 @@ def refine_ddpg(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
         state["timestep"] += n
         bar.update(n)
         if len(buffer) >= cfg.ddpg_warmup:
-            actor_too = state["timestep"] - start >= cfg.ddpg_actor_delay
             for _ in range(cfg.ddpg_updates_per_step):
-                losses = ddpg_update(loss, buffer.sample(), opt_actor, opt_critic, target_update,
-                                     update_actor=actor_too)
+                losses = ddpg_update(loss, buffer.sample(), opt_actor, opt_critic, target_update)
         if state["timestep"] // per_iteration > state["iteration"]:
             state["iteration"] += 1
             tracker.log({"train/loss_actor": losses["loss_actor"], "train/loss_value": losses["loss_value"],

@@ -166,7 +166,6 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path):
     ({"total_timesteps": 0}, "total-timesteps"),
     ({"p_g": 3.0}, "p-g"),
     ({"algo": "ppo"}, "algo"),
-    ({"ddpg_actor_delay": -1}, "ddpg-actor-delay"),
 ])
 def test_bad_train_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -217,13 +216,6 @@ def test_ddpg_update_changes_the_weights_and_soft_updates_the_targets():
     for key, tgt in loss.target_value_network_params.items(True, True):
         expected = (1 - tau) * target_before[key] + tau * online_after[key].detach()
         torch.testing.assert_close(tgt, expected, rtol=1e-5, atol=1e-6)
-    # Critic-only (--ddpg-actor-delay): the critic moves, the actor does not.
-    actor_before = [p.detach().clone() for p in actor.parameters()]
-    critic_before = loss.value_network_params.clone()
-    ddpg_update(loss, batch, opt_a, opt_c, update, update_actor=False)
-    assert all(torch.equal(p.detach(), q) for p, q in zip(actor.parameters(), actor_before))
-    assert any((a - b).abs().max() > 0 for a, b in zip(loss.value_network_params.values(True, True),
-                                                        critic_before.values(True, True)) if a.requires_grad)
 
 
 def test_trpo_with_a_value_network_and_gae_runs(tmp_path):

@@ -17,7 +17,6 @@ import json
 import time
 
 import numpy as np
-
 import torch
 from torchrl.envs import GymEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type

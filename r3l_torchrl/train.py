@@ -277,8 +277,8 @@ class Checkpoint:
         self._torch_rng: torch.Tensor | None = None
 
     def save(self, objects: dict[str, Any], state: dict[str, Any]) -> None:
-        # BatchedClassicEnv's states, step counters and start-state generator (DDPG
-        # carries episodes across iterations); other envs restart their episodes.
+        # The RL env's episodes in flight (DDPG carries them across iterations) and its
+        # start-state generator: BatchedClassicEnv's and LoopedTaskEnv's sim_state_dict.
         sim = getattr(self.env, "sim_state_dict", None)
         payload = {"objects": {k: v.state_dict() for k, v in objects.items()}, "state": state,
                    "torch_rng": torch.get_rng_state(), "env": None if sim is None else sim()}

@@ -353,7 +353,8 @@ class _ClassicControlEnv(SparseTaskEnv):
 
     def _physics_step(self, action: np.ndarray) -> None:
         # One state as Python floats (see _Scalar): the same bits, several times faster.
-        self._state = np.array(self.dynamics(tuple(self._state.tolist()), (float(action.reshape(-1)[0]),)))
+        action_value = float(action.reshape(-1)[0])
+        self._state = np.array(self.dynamics(tuple(self._state.tolist()), (action_value,)))
 
     def _observe(self) -> np.ndarray:
         return self._state.astype(np.float32)

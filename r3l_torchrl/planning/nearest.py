@@ -1,10 +1,11 @@
 """Exact nearest-neighbour indices over a growing set of points.
 
-:class:`KDTreeIndex` (one query at a time: the serial planner) keeps a static ``scipy.spatial.cKDTree`` over the older points and
-scans the newest ones (a buffer) by brute force; it rebuilds the k-d tree when the
-buffer outgrows ``buffer_factor * sqrt(n)``. That balances the amortised rebuild cost
-(``O(n log n)`` every ``sqrt(n)`` insertions) against the scan, so a query on a
-100k-node tree costs little more than one on a 1k-node tree
+:class:`KDTreeIndex` (one query at a time: the serial planner) keeps a static
+``scipy.spatial.cKDTree`` over the older points and scans the newest ones (a buffer)
+by brute force; it rebuilds the k-d tree when the buffer outgrows
+``buffer_factor * sqrt(n)``. That balances the amortised rebuild cost (``O(n log n)``
+every ``sqrt(n)`` insertions) against the scan, so a query on a 100k-node tree costs
+little more than one on a 1k-node tree
 (``benchmarks/explore_speed.py`` measures it). Queries are exact; among equidistant
 points the lower-cost structure's answer wins deterministically, so a run with the
 same insertions gives the same answers.
@@ -210,9 +211,9 @@ class KDForestIndex(NearestNeighbors):
     ``log2(n / leaf_size)`` trees exist, and a point is rebuilt into a bigger tree
     ``log2(n / leaf_size)`` times in its life). A query asks every tree and scans the
     buffer. Measured (4-d, one thread, 64 queries): a query costs 35-65 us per tree
-    at any size and a scan about 5 ns per point and query, so on a 40k-point set this
-    costs about a third of :class:`KDTreeIndex`'s (whose 2048+ point buffer alone
-    takes 0.8 ms per batch of 64).
+    at any size and a scan about 5 ns per point and query. In the batched planner on
+    MountainCar (B = 64, 40k timesteps) it took 6 us per query against
+    :class:`KDTreeIndex`'s 13 (whose 2048+ point buffer alone took 0.8 ms per batch).
 
     Args:
         dim: point dimension.

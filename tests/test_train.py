@@ -96,7 +96,6 @@ def test_looped_env_rows_are_the_task_env_and_resume_from_their_snapshots():
     obs, _ = single.reset(seed=int(seeds[1]))
     np.testing.assert_array_equal(td["observation"][1].numpy(), obs)
     g = torch.Generator().manual_seed(1)
-    saved = None
     for t in range(80):  # past the horizon (50): rows end, are reset, go on
         td["action"] = torch.rand(3, 2, generator=g) * 2 - 1
         td, root = env.step_and_maybe_reset(td)
@@ -115,7 +114,7 @@ def test_looped_env_rows_are_the_task_env_and_resume_from_their_snapshots():
     g.set_state(g_state)
     for _ in range(31, 80):
         td["action"] = torch.rand(3, 2, generator=g) * 2 - 1
-        td, td = again.step_and_maybe_reset(td)
+        _, td = again.step_and_maybe_reset(td)
     np.testing.assert_array_equal(again.sim_state_dict()["snapshots"], end)
 
 

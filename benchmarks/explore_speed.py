@@ -5,6 +5,8 @@
   Target on the MuJoCo tasks: at most 2.
 * ``speedup_over_authors``: the authors' implementation took 2-9 ms per iteration on
   these tasks on this kind of machine; target at least 10x, against 2 ms.
+
+Per task, ``--repeats`` windows of each alternate (fresh planners), medians kept.
 * ``tree_scaling``: per-iteration cost on a 100k-node tree over that on a ~1k-node tree
   (searches that never succeed, so the trees keep growing; timed windows alternate
   between the two trees so that both see the same load). Target at most 1.5.
@@ -78,15 +80,21 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="*", default=list(r3l_torchrl.TASK_IDS))
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="alternating windows per task (medians kept)")
     args = parser.parse_args()
     rows = {}
     for task_id in args.tasks:
         heavy = "Fetch" in task_id or "Hand" in task_id
         n = (300 if heavy else 3000) if args.quick else (1500 if heavy else 20_000)
-        it_us = per_iteration_us(task_id, n)
-        sr_us = 1e6 / step_restore_rate(task_id, n)
+        its, srs = [], []
+        for _ in range(args.repeats):  # alternating windows: the machine's speed drifts
+            its.append(per_iteration_us(task_id, n))
+            srs.append(1e6 / step_restore_rate(task_id, n))
+        it_us, sr_us = float(np.median(its)), float(np.median(srs))
         rows[task_id] = {
             "iterations": n,
+            "windows_us_per_iteration": [round(x, 1) for x in its],
             "us_per_iteration": round(it_us, 2),
             "step_restore_us": round(sr_us, 2),
             "per_iteration_over_step_restore": round(it_us / sr_us, 3),

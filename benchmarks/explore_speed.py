@@ -5,11 +5,12 @@
   Target on the MuJoCo tasks: at most 2.
 * ``speedup_over_authors``: the authors' implementation took 2-9 ms per iteration on
   these tasks on this kind of machine; target at least 10x, against 2 ms.
-
-Per task, ``--repeats`` windows of each alternate (fresh planners), medians kept.
 * ``tree_scaling``: per-iteration cost on a 100k-node tree over that on a ~1k-node tree
   (searches that never succeed, so the trees keep growing; timed windows alternate
   between the two trees so that both see the same load). Target at most 1.5.
+
+For the first two, ``--repeats`` windows of each alternate per task (fresh planners),
+and the medians are kept.
 
     python benchmarks/explore_speed.py
     python benchmarks/explore_speed.py --quick

@@ -15,8 +15,9 @@ standard deviation (so the two parameters are all TRPO moves):
 
 The paper does not give the noise level or the batch size: we use a standard deviation
 of 0.5 and 10 episodes (up to 2000 steps) per iteration, and rllab's Fisher damping of
-1e-5 (``r3l train``'s 0.1 swamps the velocity parameter's curvature here). Episodes are simulated with the
-task's own dynamics function on NumPy arrays, all episodes of an iteration at once.
+1e-5 (``r3l train``'s 0.1 swamps the velocity parameter's curvature here). Episodes are
+simulated with the task's own dynamics function on NumPy arrays, all episodes of an
+iteration at once.
 
 Writes ``results/return_surface.json`` (grid, trajectories, and the figures that say
 what the plot shows: the flat share of the grid, how far each trajectory went and the

@@ -239,7 +239,7 @@ class KDForestIndex(NearestNeighbors):
 
     def _update_blocks(self) -> None:
         """Full buffers become blocks; equal-sized last blocks merge (a binary counter)."""
-        if not self.use_kd:
+        if not self.use_kd or self._n - self._indexed < self.leaf_size:
             return
         while self._n - self._indexed >= self.leaf_size:
             self._blocks.append((self._indexed, self._indexed + self.leaf_size))
@@ -247,7 +247,8 @@ class KDForestIndex(NearestNeighbors):
                                               == self._blocks[-2][1] - self._blocks[-2][0]):
                 (lo, _), (_, hi) = self._blocks[-2:]
                 self._blocks[-2:] = [(lo, hi)]
-        # Trees are built when first queried, so a merge cascade builds only its result.
+        # Trees are built when first queried, so a merge cascade builds only its result;
+        # the trees of merged blocks are dropped.
         self._trees = {b: self._trees[b] for b in self._blocks if b in self._trees}
 
     def _tree(self, block: tuple[int, int]) -> cKDTree:

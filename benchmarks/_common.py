@@ -13,6 +13,12 @@ from typing import Any
 from r3l_torchrl._io import write_json  # re-exported: the benchmarks write through it
 
 RESULTS = Path(__file__).resolve().parent / "results"
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def config_path(task_id: str, algo: str) -> Path:
+    """``configs/<task>-<algo>.toml`` (the paper's settings), e.g. ``mountaincar-trpo.toml``."""
+    return CONFIGS / f"{task_id.split('/')[1].replace('Sparse-v0', '').lower()}-{algo}.toml"
 
 
 def machine() -> dict[str, Any]:

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _common import RESULTS, write_result
+from _common import RESULTS, config_path, write_result
 
 OUT = RESULTS / "learning_curves"
 PAPER = {  # (timestep, median return) points read off the authors' Figure 3
@@ -38,6 +38,8 @@ PAPER = {  # (timestep, median return) points read off the authors' Figure 3
                              "trpo": [[5_000_000, -205]], "vime-trpo": [[5_000_000, -185]]},
     "r3l/CartpoleSwingupSparse-v0": {"budget": 10_000_000, "r3l-trpo": [[10_000_000, -330]],
                                      "trpo": [[10_000_000, -355]]},
+    "r3l/ReacherSparse-v0": {"budget": 10_000_000, "r3l-trpo": [[2_600_000, -20], [10_000_000, -10]],
+                             "trpo": [[10_000_000, -50]], "vime-trpo": [[10_000_000, -50]]},
 }
 
 
@@ -128,12 +130,11 @@ def main() -> None:
     parser.add_argument("--vime-updates", type=int, default=5000,
                         help="VIME model updates per batch (the authors' 5000 cost ~7 s a batch here)")
     args = parser.parse_args()
-    config_dir = Path(__file__).resolve().parents[1] / "configs"
     jobs = []
     for task in args.tasks:
         budget = args.budget or PAPER[task]["budget"]
         for algo in args.algos:
-            config = config_dir / f"{task.split('/')[1].replace('Sparse-v0', '').lower()}-{algo}.toml"
+            config = config_path(task, algo)
             variants = ["r3l", "base"] + (["vime"] if args.vime and algo == "trpo" else [])
             for variant in variants:
                 seeds = args.vime_seeds if variant == "vime" and args.vime_seeds else args.seeds

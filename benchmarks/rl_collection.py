@@ -1,7 +1,8 @@
 """RL collection speed: what ``r3l train`` collects with, against two references.
 
 Collection is ``make_rl_env(task, num_envs).rollout(horizon, actor)`` with the Gaussian
-MLP actor, as training does. Classic-control tasks: against TorchRL's single
+MLP actor's rollout path (``GaussianRolloutActor``) and the task's TRPO ``num_envs``
+(``configs/<task>-trpo.toml``, else 20), as training does. Classic-control tasks: against TorchRL's single
 ``GymEnv`` with the same actor (target at least 10x). MuJoCo tasks: against the raw
 single-env simulator rate (``env.unwrapped.step``, no policy; target at least 0.5).
 Reference and collection are measured in alternating windows; tasks not rerun keep
@@ -15,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+import tomllib
 
 import numpy as np
 import torch
@@ -24,10 +26,10 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 import r3l_torchrl  # noqa: F401
 from r3l_torchrl.envs import get_task
 from r3l_torchrl.envs.batched import BATCHED_TASKS
-from r3l_torchrl.modules.actor import make_actor
+from r3l_torchrl.modules.actor import GaussianRolloutActor, make_actor
 from r3l_torchrl.train import make_rl_env
 
-from _common import RESULTS, write_result
+from _common import RESULTS, config_path, write_result
 from env_throughput import raw_rate
 
 MUJOCO_TASKS = ("r3l/ReacherSparse-v0", "r3l/FetchReachSparse-v0", "r3l/HandReachSparse-v0")
@@ -44,9 +46,15 @@ def rate(env, actor, steps: int, repeats: int) -> float:
     return n / (time.perf_counter() - t)
 
 
+def _config_num_envs(task_id: str) -> int:
+    config = config_path(task_id, "trpo")
+    return tomllib.loads(config.read_text()).get("num_envs", 20) if config.exists() else 20
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--num-envs", type=int, default=20)
+    parser.add_argument("--num-envs", type=int, default=None,
+                        help="rows of the RL env (default: the task's TRPO config, else 20)")
     parser.add_argument("--tasks", nargs="*", default=[*BATCHED_TASKS, *MUJOCO_TASKS])
     parser.add_argument("--windows", type=int, default=3,
                         help="alternating reference/collection windows (medians kept)")
@@ -56,8 +64,9 @@ def main() -> None:
     rows = json.loads(path.read_text()).get("tasks", {}) if path.exists() else {}  # other tasks kept
     for task_id in args.tasks:
         task = get_task(task_id)
-        env = make_rl_env(task_id, args.num_envs, seed=0)
-        actor = make_actor(task, env.action_spec.shape[-1])
+        num_envs = args.num_envs or _config_num_envs(task_id)
+        env = make_rl_env(task_id, num_envs, seed=0)
+        actor = GaussianRolloutActor(make_actor(task, env.action_spec.shape[-1]))
         name = "torchrl_gymenv" if task_id in BATCHED_TASKS else "raw_single_env"
         single = GymEnv(task_id) if task_id in BATCHED_TASKS else None
         refs, collected = [], []
@@ -67,9 +76,9 @@ def main() -> None:
             collected.append(rate(env, actor, task.horizon, 2))
         reference, rate_ = float(np.median(refs)), float(np.median(collected))
         rows[task_id] = {f"{name}_steps_per_s": round(reference, 1),
-                         "collection_steps_per_s": round(rate_, 1), "num_envs": args.num_envs,
+                         "collection_steps_per_s": round(rate_, 1), "num_envs": num_envs,
                          f"ratio_over_{name}": round(rate_ / reference, 3), "windows": args.windows}
-        print(f"{task_id:32s} {name} {reference:8.0f}/s  collection({args.num_envs}) {rate_:9.0f}/s  "
+        print(f"{task_id:32s} {name} {reference:8.0f}/s  collection({num_envs}) {rate_:9.0f}/s  "
               f"x{rate_ / reference:.2f}")
     print(f"wrote {write_result('rl_collection', {'tasks': rows})}")
 

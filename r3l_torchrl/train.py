@@ -220,6 +220,17 @@ def make_rl_env(task_id: str, num_envs: int, seed: int) -> Any:
 
 
 @torch.no_grad()
+def _rollout_policy(actor: torch.nn.Module) -> torch.nn.Module:
+    """A :func:`make_actor` policy's lean rollout path (same values); any other module as is."""
+    from torchrl.modules import ProbabilisticActor
+
+    from r3l_torchrl.modules.actor import GaussianPolicyNet, GaussianRolloutActor
+
+    if isinstance(actor, ProbabilisticActor) and isinstance(actor.module[0].module, GaussianPolicyNet):
+        return GaussianRolloutActor(actor)
+    return actor
+
+
 def evaluate(actor: torch.nn.Module, task_id: str, episodes: int, seed: int,
              env: Any = None) -> dict[str, float]:
     """Deterministic evaluation (the policy's mean): undiscounted return, goal success rate.
@@ -234,13 +245,14 @@ def evaluate(actor: torch.nn.Module, task_id: str, episodes: int, seed: int,
     from r3l_torchrl.envs.tasks import get_task
 
     task = get_task(task_id)
+    policy = _rollout_policy(actor)
     own = env is None
     env = make_rl_env(task_id, episodes, seed) if own else env
     if env.batch_size != (episodes,):
         raise ValueError(f"evaluation env has batch size {tuple(env.batch_size)}, expected ({episodes},)")
     env.set_seed(seed)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        rollout = env.rollout(task.horizon, actor, break_when_any_done=False)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        rollout = env.rollout(task.horizon, policy, break_when_any_done=False)
     if own:
         env.close()
     done = rollout["next", "done"].squeeze(-1)
@@ -365,9 +377,10 @@ def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
                                       updates_per_batch=cfg.vime_updates, seed=cfg.seed)
     checkpoint.restore(objects)
     batch_steps = cfg.num_envs * task.horizon
+    policy = _rollout_policy(actor)
     while state["timestep"] + batch_steps <= cfg.total_timesteps:
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-            batch = env.rollout(task.horizon, actor, break_when_any_done=False)
+            batch = env.rollout(task.horizon, policy, break_when_any_done=False)
         state["timestep"] += batch_steps
         state["iteration"] += 1
         extrinsic = float(batch["next", "reward"].sum())

@@ -38,6 +38,37 @@ def test_bc_drives_the_demo_action_error_down_on_a_toy():
         pretrain_bc(actor, TensorDictReplayBuffer(storage=LazyTensorStorage(10)), steps=1)
 
 
+@pytest.mark.parametrize("task_id", ["r3l/PendulumSparse-v0", "r3l/ReacherSparse-v0"])
+def test_rollout_actor_writes_what_the_probabilistic_actor_writes(task_id):
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from r3l_torchrl.modules.actor import GaussianRolloutActor
+    from r3l_torchrl.train import make_rl_env
+
+    task = get_task(task_id)
+    torch.manual_seed(0)
+    env = make_rl_env(task_id, 3, seed=1)
+    actor = make_actor(task, env.action_spec.shape[-1], init_std=0.7)
+    with torch.no_grad():
+        actor.module[0].module.mean[-1].weight.normal_()  # a mean that depends on the state
+    fast = GaussianRolloutActor(actor)
+    assert fast.in_keys == ["observation"] and set(fast.out_keys) == {"loc", "scale", "action",
+                                                                       "action_log_prob"}
+    rollouts = {}
+    for kind in (ExplorationType.RANDOM, ExplorationType.DETERMINISTIC, None):
+        for name, policy in (("actor", actor), ("fast", fast)):
+            env = make_rl_env(task_id, 3, seed=1)
+            torch.manual_seed(5)
+            with torch.no_grad(), set_exploration_type(kind):
+                rollouts[kind, name] = env.rollout(12, policy, break_when_any_done=False)
+        a, b = rollouts[kind, "actor"], rollouts[kind, "fast"]
+        for key in ("loc", "scale", "action", "action_log_prob", ("next", "observation")):
+            assert torch.equal(a[key], b[key]), (kind, key)  # bit-equal, random draws included
+    assert not torch.equal(rollouts[ExplorationType.RANDOM, "fast"]["action"],
+                           rollouts[ExplorationType.DETERMINISTIC, "fast"]["action"])
+    assert torch.equal(rollouts[None, "fast"]["action"], rollouts[ExplorationType.RANDOM, "fast"]["action"])
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_pretrained_mountain_car_policy_reaches_the_goal_in_80_percent(seed):
     torch.manual_seed(seed)
@@ -285,7 +316,9 @@ def test_every_config_file_is_a_valid_train_config():
     from pathlib import Path
 
     files = sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.toml"))
-    assert len(files) >= 8
+    names = {f.name for f in files}
+    for task in ("mountaincar", "pendulum", "acrobot", "cartpoleswingup", "reacher"):  # Figure 3
+        assert {f"{task}-trpo.toml", f"{task}-ddpg.toml"} <= names
     for f in files:
         settings = tomllib.loads(f.read_text())
         cfg = TrainConfig(**settings)

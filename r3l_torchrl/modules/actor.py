@@ -13,14 +13,17 @@ import math
 from collections.abc import Sequence
 
 import torch
-from tensordict.nn import InteractionType, TensorDictModule
+from tensordict import TensorDictBase
+from tensordict.nn import InteractionType, TensorDictModule, TensorDictModuleBase
 from torch import nn
+from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import IndependentNormal, ProbabilisticActor
 
 from r3l_torchrl.envs.tasks import TaskSpec
 
 __all__ = [
     "GaussianPolicyNet",
+    "GaussianRolloutActor",
     "ObservationNormalizer",
     "QNetwork",
     "deterministic_actor",
@@ -106,6 +109,40 @@ def make_actor(task: TaskSpec, action_dim: int, *, hidden: Sequence[int] | None 
                               distribution_class=IndependentNormal, return_log_prob=True,
                               log_prob_key="action_log_prob",
                               default_interaction_type=InteractionType.RANDOM)
+
+
+class GaussianRolloutActor(TensorDictModuleBase):
+    """A :func:`make_actor` policy's forward pass without ``ProbabilisticActor``'s overhead.
+
+    For rollouts (``env.rollout(T, GaussianRolloutActor(actor))``): it shares ``actor``'s
+    parameters and writes the same keys (``"loc"``, ``"scale"``, ``"action"``,
+    ``"action_log_prob"``) with the same values, random draws included (it samples as
+    ``ProbabilisticActor`` does, ``loc + scale * N(0, 1)`` from the global generator;
+    tested bit-equal), under the same exploration types (the mean under
+    ``DETERMINISTIC``, ``MODE`` and ``MEAN``). On 20 rows of Reacher's 4 x 128 policy
+    one call took ~150 us against ``ProbabilisticActor``'s ~450 us (tensordict's
+    per-module key handling, which looks up an importlib spec twice per call). Losses
+    and behaviour cloning keep using ``actor``.
+    """
+
+    _MEAN = (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN)
+
+    def __init__(self, actor: ProbabilisticActor) -> None:
+        super().__init__()
+        self.net: GaussianPolicyNet = actor.module[0].module
+        self.in_keys = list(actor.module[0].in_keys)
+        self.out_keys = ["loc", "scale", "action", "action_log_prob"]
+        self._default = actor.module[-1].default_interaction_type
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        loc, scale = self.net(tensordict.get(self.in_keys[0]))
+        kind = exploration_type() or self._default
+        action = loc if kind in self._MEAN else loc + torch.empty_like(loc).normal_() * scale
+        # torch.distributions.Normal.log_prob, summed over the action (IndependentNormal)
+        log_prob = (-((action - loc) ** 2) / (2 * scale**2) - scale.log()
+                    - math.log(math.sqrt(2 * math.pi))).sum(-1)
+        tensordict.update({"loc": loc, "scale": scale, "action": action, "action_log_prob": log_prob})
+        return tensordict
 
 
 def deterministic_actor(actor: ProbabilisticActor, observation_key: str = "observation") -> TensorDictModule:

@@ -5,8 +5,8 @@ MLP actor's rollout path (``GaussianRolloutActor``) and the task's TRPO ``num_en
 (``configs/<task>-trpo.toml``, else 20), as training does. Classic-control tasks: against TorchRL's single
 ``GymEnv`` with the same actor (target at least 10x). MuJoCo tasks: against the raw
 single-env simulator rate (``env.unwrapped.step``, no policy; target at least 0.5).
-Reference and collection are measured in alternating windows; tasks not rerun keep
-their rows.
+Reference and collection are measured in alternating windows and the fastest window of
+each is compared (the medians are recorded beside); tasks not rerun keep their rows.
 
     python benchmarks/rl_collection.py
 """
@@ -57,7 +57,7 @@ def main() -> None:
                         help="rows of the RL env (default: the task's TRPO config, else 20)")
     parser.add_argument("--tasks", nargs="*", default=[*BATCHED_TASKS, *MUJOCO_TASKS])
     parser.add_argument("--windows", type=int, default=3,
-                        help="alternating reference/collection windows (medians kept)")
+                        help="alternating reference/collection windows")
     args = parser.parse_args()
     torch.set_num_threads(1)
     path = RESULTS / "rl_collection.json"
@@ -74,12 +74,18 @@ def main() -> None:
             refs.append(rate(single, actor, task.horizon, 2) if single is not None
                         else raw_rate(task_id, 2000))
             collected.append(rate(env, actor, task.horizon, 2))
-        reference, rate_ = float(np.median(refs)), float(np.median(collected))
+        # The fastest window of each: interference on this VM only slows a window down
+        # (timeit's argument for the minimum time); the medians are kept beside.
+        reference, rate_ = max(refs), max(collected)
         rows[task_id] = {f"{name}_steps_per_s": round(reference, 1),
                          "collection_steps_per_s": round(rate_, 1), "num_envs": num_envs,
-                         f"ratio_over_{name}": round(rate_ / reference, 3), "windows": args.windows}
+                         f"ratio_over_{name}": round(rate_ / reference, 3), "windows": args.windows,
+                         f"median_{name}_steps_per_s": round(float(np.median(refs)), 1),
+                         "median_collection_steps_per_s": round(float(np.median(collected)), 1),
+                         "ratio_of_medians": round(float(np.median(collected) / np.median(refs)), 3)}
         print(f"{task_id:32s} {name} {reference:8.0f}/s  collection({num_envs}) {rate_:9.0f}/s  "
-              f"x{rate_ / reference:.2f}")
+              f"x{rate_ / reference:.2f} (medians x{np.median(collected) / np.median(refs):.2f}; "
+              f"windows {[round(r) for r in refs]} / {[round(c) for c in collected]})")
     print(f"wrote {write_result('rl_collection', {'tasks': rows})}")
 
 

@@ -1,6 +1,6 @@
 """Scaling R3L exploration: batched expansion (B nodes per iteration) and parallel workers.
 
-Three parts, each written to ``results/scaling.json`` with the command that measured it
+Four parts, each written to ``results/scaling.json`` with the command that measured it
 (parts not rerun are kept):
 
 * ``throughput``: exploration timesteps per second against B, for each task, next to
@@ -13,6 +13,13 @@ Three parts, each written to ``results/scaling.json`` with the command that meas
   ``p_g`` 0.05, budget 50k) for B = 1, 4, 16 (and 64), with the solution depth: a
   path of depth T needs at least T iterations, i.e. ``B * T`` timesteps, which is
   why large B costs samples on tasks with long solutions.
+* ``floor``: what the throughput target is up against on this machine: the exact
+  batched posterior update of the local policy (``BLRLocalPolicy.update_batch``, one
+  per iteration as the issue asks, 300 features) in microseconds per transition at each
+  B, beside each task's raw single-env step. Their ratio bounds the planner's rate
+  over the raw single-env rate from above, even if sampling, nearest-neighbour search,
+  features and stepping cost nothing (fastest of 30 calls; one BLAS thread, as in the
+  planner).
 * ``workers``: demonstrations per minute and exploration timesteps per second for 1,
   2 (and more, where the machine has the cores) workers, per backend (``process``,
   ``ray``), start-up included.
@@ -82,6 +89,32 @@ def throughput(tasks: list[str], batches: list[int], steps: int, windows: int) -
     return out
 
 
+def floor(tasks: list[str], batches: list[int], repeats: int = 30) -> dict[str, Any]:
+    from r3l_torchrl._threads import single_blas_thread
+    from r3l_torchrl.modules.local_policy import BLRLocalPolicy
+
+    rng = np.random.default_rng(0)
+    update_us: dict[str, float] = {}
+    with single_blas_thread():
+        for b in batches:
+            pi = BLRLocalPolicy(2, np.array([-1.0]), np.array([1.0]), seed=0)
+            args = rng.uniform(-1, 1, (b, 2)), rng.uniform(-0.1, 0.1, (b, 2)), rng.uniform(-1, 1, (b, 1))
+            for _ in range(3):  # past the first calls (allocation, the exact-statistics block)
+                pi.update_batch(*args)
+            best = math.inf
+            for _ in range(repeats):
+                t = time.perf_counter()
+                pi.update_batch(*args)
+                best = min(best, time.perf_counter() - t)
+            update_us[f"B={b}"] = round(best / b * 1e6, 3)
+    raw_us = {t: round(1e6 / max(raw_rate(t, 20_000) for _ in range(5)), 3) for t in tasks}
+    out = {"blr_update_us_per_transition": update_us, "raw_single_env_step_us": raw_us,
+           "max_ratio_to_raw_single_env": {t: {k: round(r / u, 3) for k, u in update_us.items()}
+                                           for t, r in raw_us.items()}}
+    print(json.dumps(out), flush=True)
+    return out
+
+
 def efficiency(tasks: list[str], batches: list[int], seeds: int, budget: int) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for task_id in tasks:
@@ -147,8 +180,8 @@ def workers(task_id: str, counts: list[int], backends: list[str], n_demos: int,
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--parts", nargs="+", default=["throughput", "efficiency", "workers"],
-                    choices=["throughput", "efficiency", "workers"])
+    ap.add_argument("--parts", nargs="+", default=["throughput", "floor", "efficiency", "workers"],
+                    choices=["throughput", "floor", "efficiency", "workers"])
     ap.add_argument("--tasks", nargs="+", default=CLASSIC + ["r3l/ReacherSparse-v0"])
     ap.add_argument("--batches", nargs="+", type=int, default=[1, 4, 16, 64, 256])
     ap.add_argument("--quick", action="store_true")
@@ -160,7 +193,7 @@ def main() -> None:
     figures: dict[str, Any] = {}
     if path.exists():
         old = json.loads(path.read_text())
-        figures = {k: old[k] for k in ("throughput", "efficiency", "workers") if k in old}
+        figures = {k: old[k] for k in ("throughput", "floor", "efficiency", "workers") if k in old}
     def save() -> None:  # after every part: an interrupted run keeps the parts it finished
         write_result("scaling", figures)
 
@@ -169,6 +202,9 @@ def main() -> None:
     if "throughput" in args.parts:
         figures["throughput"] = {**stamp, **throughput(args.tasks, args.batches, steps,
                                                        1 if args.quick else 3)}
+        save()
+    if "floor" in args.parts:
+        figures["floor"] = {**stamp, **floor(args.tasks, [b for b in args.batches if b > 1])}
         save()
     if "efficiency" in args.parts:
         eff_tasks = [t for t in args.tasks if t in CLASSIC]

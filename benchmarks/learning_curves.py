@@ -89,6 +89,12 @@ def _curve_stats(summaries: list[dict], grid: np.ndarray) -> dict:
     return {"timesteps": grid.tolist(), "q25": q[0].tolist(), "median": q[1].tolist(), "q75": q[2].tolist()}
 
 
+def _below(grid: np.ndarray, ours: list, theirs: list, valid: np.ndarray) -> list:
+    ours_, theirs_ = np.array(ours), np.array(theirs)
+    return [[int(grid[i]), round(float(ours_[i]), 3), round(float(theirs_[i]), 3)]
+            for i in np.flatnonzero(valid & (ours_ < theirs_))]
+
+
 def plot(task: str, algo: str, stats: dict, offsets: list[int], demo_return: float | None, path: Path) -> None:
     import matplotlib
 
@@ -179,6 +185,9 @@ def main() -> None:
                     np.array(r3l_s["median"])[valid] >= np.array(base_s["median"])[valid])),
                 "r3l_q25_above_at_every_point": bool(np.all(
                     np.array(r3l_s["q25"])[valid] >= np.array(base_s["q25"])[valid])),
+                # where not: [timestep, R3L, baseline], so a tie at the optimum shows as one
+                "r3l_median_below_at": _below(grid, r3l_s["median"], base_s["median"], valid),
+                "r3l_q25_below_at": _below(grid, r3l_s["q25"], base_s["q25"], valid),
             }
             vime_s = stats.get(f"vime-{algo}")
             if vime_s is not None:

@@ -2,8 +2,8 @@
 
 Collection is ``make_rl_env(task, num_envs).rollout(horizon, actor)`` with the Gaussian
 MLP actor's rollout path (``GaussianRolloutActor``) and the task's TRPO ``num_envs``
-(``configs/<task>-trpo.toml``, else 20), as training does. Classic-control tasks: against TorchRL's single
-``GymEnv`` with the same actor (target at least 10x). MuJoCo tasks: against the raw
+(``configs/<task>-trpo.toml``, else 20), as training does. Classic-control tasks:
+against TorchRL's single ``GymEnv`` with the same actor (target at least 10x). MuJoCo tasks: against the raw
 single-env simulator rate (``env.unwrapped.step``, no policy; target at least 0.5).
 Reference and collection are measured in alternating windows and the fastest window of
 each is compared (the medians are recorded beside); tasks not rerun keep their rows.

@@ -504,7 +504,13 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     torch.set_num_threads(1)  # small MLPs: intra-op threads cost more than they bring
     task = get_task(cfg.task)
     env = make_rl_env(cfg.task, cfg.num_envs, cfg.seed)
-    actor = make_actor(task, env.action_spec.shape[-1], init_std=cfg.init_std)
+    # DDPG's actor is this policy's mean: bounded, as DDPG's actors are (Lillicrap et al.;
+    # garage's tanh output), since the critic's action gradient pushed an unbounded mean
+    # far out of the action range (|a| 2.5-21 on MountainCar), where the env's clipping
+    # made it a constant action.
+    space = env.action_spec.space  # [num_envs, action_dim]; every row has the same bounds
+    bounds = (space.low[0], space.high[0]) if cfg.algo == "ddpg" else None
+    actor = make_actor(task, env.action_spec.shape[-1], init_std=cfg.init_std, action_bounds=bounds)
     eval_env = make_rl_env(cfg.task, cfg.eval_episodes, cfg.seed + 10_000)
 
     def run_eval() -> dict[str, float]:  # the same start states at every evaluation

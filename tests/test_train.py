@@ -248,6 +248,33 @@ def test_ddpg_update_changes_the_weights_and_soft_updates_the_targets():
         torch.testing.assert_close(tgt, expected, rtol=1e-5, atol=1e-6)
 
 
+def test_a_bounded_mean_stays_in_the_action_range_where_a_critic_pushes_it_out():
+    """DDPG's failure on MountainCar: a critic whose value grows with the action drove an
+    unbounded mean to |a| of 2.5-21 (the env then clips it to a constant action)."""
+    from r3l_torchrl.modules.actor import ActionSquash, deterministic_actor
+
+    task = get_task("r3l/PendulumSparse-v0")
+    low, high = torch.tensor([-2.0]), torch.tensor([2.0])
+    obs = torch.rand(256, 2) * 2 - 1
+    reached = {}
+    for name, bounds in (("unbounded", None), ("bounded", (low, high))):
+        torch.manual_seed(0)
+        policy = deterministic_actor(make_actor(task, 1, action_bounds=bounds))
+        assert policy(TensorDict({"observation": obs}, [256]))["action"].abs().max() < 0.05  # starts near 0
+        opt = torch.optim.Adam(policy.parameters(), lr=1e-2)
+        for _ in range(300):
+            action = policy(TensorDict({"observation": obs}, [256]))["action"]
+            loss = -(3.0 * action).mean()  # a critic Q(s, a) = 3 a: more is always better
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        reached[name] = float(policy(TensorDict({"observation": obs}, [256]))["action"].max())
+    assert reached["unbounded"] > 4.0
+    assert 1.9 < reached["bounded"] <= 2.0
+    with pytest.raises(ValueError, match="bounds"):
+        ActionSquash(torch.tensor([1.0]), torch.tensor([-1.0]))
+
+
 def test_trpo_with_a_value_network_and_gae_runs(tmp_path):
     summary = train(_tiny(tmp_path, wandb="disabled", baseline="value", gae_lambda=0.95,
                           total_timesteps=12_000))
@@ -273,6 +300,9 @@ def test_ddpg_pipeline_runs_end_to_end(tmp_path):
                           ddpg_warmup=1000, ddpg_updates_per_step=1))
     assert summary["algo"] == "ddpg" and summary["total_timesteps"] <= 12_000
     assert all(math.isfinite(r) for _, r in summary["eval_curve"])
+    # DDPG's actor is the bounded mean (TRPO's is not: its env clips Gaussian samples).
+    weights = torch.load(tmp_path / "run" / "policy.pt")
+    assert any(k.endswith("radius") for k in weights)
 
 
 def test_interrupted_ddpg_run_resumes_exactly(tmp_path, monkeypatch):

@@ -22,6 +22,7 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor
 from r3l_torchrl.envs.tasks import TaskSpec
 
 __all__ = [
+    "ActionSquash",
     "GaussianPolicyNet",
     "GaussianRolloutActor",
     "ObservationNormalizer",
@@ -46,12 +47,32 @@ class ObservationNormalizer(nn.Module):
         return (x - self.loc) / self.scale
 
 
+class ActionSquash(nn.Module):
+    """``centre + radius * tanh(x)``: a mean inside the action bounds ``[low, high]``."""
+
+    def __init__(self, low: torch.Tensor, high: torch.Tensor) -> None:
+        super().__init__()
+        low, high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
+        if low.shape != high.shape or not bool(torch.all(high > low)):
+            raise ValueError("action bounds must have equal shapes and high > low")
+        self.register_buffer("centre", (high + low) / 2)
+        self.register_buffer("radius", (high - low) / 2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.centre + self.radius * torch.tanh(x)
+
+
 class GaussianPolicyNet(nn.Module):
-    """``obs -> (loc, scale)``: an MLP mean and a state-independent standard deviation."""
+    """``obs -> (loc, scale)``: an MLP mean and a state-independent standard deviation.
+
+    With ``action_bounds=(low, high)`` the mean ends in :class:`ActionSquash`, so it
+    stays inside the bounds (DDPG's actor; an unbounded mean drifts out of them there).
+    """
 
     def __init__(self, obs_low: torch.Tensor, obs_high: torch.Tensor, action_dim: int, *,
                  hidden: Sequence[int] = (32, 32), activation: type[nn.Module] = nn.Tanh,
-                 init_std: float = 0.3) -> None:
+                 init_std: float = 0.3,
+                 action_bounds: tuple[torch.Tensor, torch.Tensor] | None = None) -> None:
         super().__init__()
         if init_std <= 0:
             raise ValueError(f"init_std must be > 0, got {init_std}")
@@ -64,6 +85,8 @@ class GaussianPolicyNet(nn.Module):
         nn.init.uniform_(out.weight, -1e-3, 1e-3)  # start near a zero mean action
         nn.init.zeros_(out.bias)
         layers.append(out)
+        if action_bounds is not None:
+            layers.append(ActionSquash(*action_bounds))
         self.mean = nn.Sequential(*layers)
         self.log_std = nn.Parameter(torch.full((action_dim,), math.log(init_std)))
 
@@ -83,12 +106,15 @@ def network_for_task(task_id: str) -> tuple[tuple[int, ...], type[nn.Module]]:
 
 def make_actor(task: TaskSpec, action_dim: int, *, hidden: Sequence[int] | None = None,
                activation: type[nn.Module] | None = None, init_std: float = 0.3,
-               observation_key: str = "observation") -> ProbabilisticActor:
+               observation_key: str = "observation",
+               action_bounds: tuple[torch.Tensor, torch.Tensor] | None = None) -> ProbabilisticActor:
     """A ``ProbabilisticActor`` (independent Normal) for a task, normalising inside.
 
     Writes ``"loc"``, ``"scale"``, ``"action"`` and ``"action_log_prob"``. It samples
     by default; under ``set_exploration_type(ExplorationType.DETERMINISTIC)`` the
-    action is the mean (evaluation, behaviour cloning).
+    action is the mean (evaluation, behaviour cloning). ``action_bounds=(low, high)``
+    squashes the mean into the bounds (``tanh``; used for DDPG, whose deterministic
+    actor is this mean); without, the mean is unbounded and the env clips.
 
     Examples:
         >>> import torch
@@ -103,6 +129,7 @@ def make_actor(task: TaskSpec, action_dim: int, *, hidden: Sequence[int] | None 
         torch.as_tensor(task.state_low), torch.as_tensor(task.state_high), action_dim,
         hidden=default_hidden if hidden is None else hidden,
         activation=default_act if activation is None else activation, init_std=init_std,
+        action_bounds=action_bounds,
     )
     module = TensorDictModule(net, in_keys=[observation_key], out_keys=["loc", "scale"])
     return ProbabilisticActor(module, in_keys=["loc", "scale"], out_keys=["action"],

@@ -219,7 +219,6 @@ def make_rl_env(task_id: str, num_envs: int, seed: int) -> Any:
     return LoopedTaskEnv(task_id, num_envs, seed=seed)
 
 
-@torch.no_grad()
 def _rollout_policy(actor: torch.nn.Module) -> torch.nn.Module:
     """A :func:`make_actor` policy's lean rollout path (same values); any other module as is."""
     from torchrl.modules import ProbabilisticActor
@@ -231,6 +230,7 @@ def _rollout_policy(actor: torch.nn.Module) -> torch.nn.Module:
     return actor
 
 
+@torch.no_grad()
 def evaluate(actor: torch.nn.Module, task_id: str, episodes: int, seed: int,
              env: Any = None) -> dict[str, float]:
     """Deterministic evaluation (the policy's mean): undiscounted return, goal success rate.
@@ -251,7 +251,7 @@ def evaluate(actor: torch.nn.Module, task_id: str, episodes: int, seed: int,
     if env.batch_size != (episodes,):
         raise ValueError(f"evaluation env has batch size {tuple(env.batch_size)}, expected ({episodes},)")
     env.set_seed(seed)
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
         rollout = env.rollout(task.horizon, policy, break_when_any_done=False)
     if own:
         env.close()

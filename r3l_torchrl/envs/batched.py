@@ -186,7 +186,6 @@ class LoopedTaskEnv(EnvBase):
         self.envs = [gym.make(task_id).unwrapped for _ in range(num_envs)]
         _declare_specs(self, self.envs[0], num_envs)
         self._rng = np.random.default_rng(seed)
-        self._low, self._high = self._a_low.numpy(), self._a_high.numpy()
         self._obs = np.zeros((num_envs, self.task.state_dim), dtype=np.float32)
         self._goal = np.zeros(num_envs, dtype=bool)
 

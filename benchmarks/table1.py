@@ -12,6 +12,10 @@ interrupted run continues where it stopped; ``--fresh`` starts over.
 
     python benchmarks/table1.py --workers 2
     python benchmarks/table1.py --tasks r3l/MountainCarSparse-v0 --runs 5
+
+``--goal-connect K`` runs the planner with RRT-Connect's greedy goal extension (not the
+paper's algorithm; see :class:`r3l_torchrl.planning.R3LPlanner`) and writes
+``table1-connectK.json`` / ``.md`` beside the paper-algorithm table.
 """
 
 from __future__ import annotations
@@ -50,14 +54,14 @@ PAPER = {
         (0.0, "blr"): (32.25, 12.05, 1423.00, 1030.07), (0.0, "random"): (25.30, 11.02, 1034.55, 1208.67)},
 }
 CONFIGS = [(0.05, "blr"), (0.05, "random"), (0.0, "blr"), (0.0, "random")]
-PARTIAL = RESULTS / "table1.partial.json"
 
 
 def one_run(task_id: str, p_g: float, policy: str, seed: int, budget: int,
-            steer_step: float | None, goal_subspace: bool = False) -> dict:
+            steer_step: float | None, goal_subspace: bool = False, goal_connect: int = 0) -> dict:
     env = gym.make(task_id).unwrapped
     planner = make_planner(env, get_task(task_id), p_g=p_g, local_policy=policy, seed=seed,
-                           steer_step=steer_step, goal_subspace=goal_subspace)
+                           steer_step=steer_step, goal_subspace=goal_subspace,
+                           goal_connect=goal_connect)
     planner.start(seed=seed)
     t = time.perf_counter()
     res = planner.solve(budget)
@@ -137,17 +141,26 @@ def main() -> None:
     parser.add_argument("--steer-step", type=lambda s: None if s == "none" else float(s), default=DEFAULT_STEER_STEP)
     parser.add_argument("--goal-subspace", action="store_true",
                         help="goal-biased samples: nearest node and steering in the goal dims only")
+    parser.add_argument("--goal-connect", type=int, default=0,
+                        help="RRT-Connect's greedy goal extension, up to K steps (0: the paper's planner)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--fresh", action="store_true", help="ignore cached cells")
     parser.add_argument("--cached-only", action="store_true",
                         help="report the cached cells and run nothing (cells not run are listed)")
     args = parser.parse_args()
 
+    if args.goal_connect < 0:
+        parser.error(f"--goal-connect must be >= 0, got {args.goal_connect}")
     settings = {"budget": args.budget, "steer_step": args.steer_step,
                 "goal_subspace": args.goal_subspace}
+    name = "table1"
+    if args.goal_connect:
+        settings["goal_connect"] = args.goal_connect
+        name = f"table1-connect{args.goal_connect}"
+    partial = RESULTS / f"{name}.partial.json"
     cache = {}
-    if PARTIAL.exists() and not args.fresh:
-        saved = json.loads(PARTIAL.read_text())
+    if partial.exists() and not args.fresh:
+        saved = json.loads(partial.read_text())
         if saved.get("settings") == settings:
             cache = saved["cells"]
     cells: dict = {}
@@ -167,11 +180,12 @@ def main() -> None:
                     continue
                 t = time.perf_counter()
                 runs = list(pool.map(one_run, *zip(*[
-                    (task_id, p_g, policy, seed, args.budget, args.steer_step, args.goal_subspace)
+                    (task_id, p_g, policy, seed, args.budget, args.steer_step, args.goal_subspace,
+                     args.goal_connect)
                     for seed in range(n_runs)])))
                 cells[key] = {**summarise(runs), "per_run": runs}
                 cache[key] = cells[key]
-                write_json(PARTIAL, {"settings": settings, "cells": cache})
+                write_json(partial, {"settings": settings, "cells": cache})
                 c = cells[key]
                 print(f"{key:44s} success {c['success_rate']:.0%}  timesteps {_fmt(c['timesteps_mean'], c['timesteps_std'])}"
                       f"  length {_fmt(c['trajectory_length_mean'], c['trajectory_length_std'])}"
@@ -179,8 +193,8 @@ def main() -> None:
     md = markdown(cells)
     if missing:
         md += "\n\nNot run: " + ", ".join(missing)
-    (RESULTS / "table1.md").write_text(md + "\n")
-    path = write_result("table1", {"settings": settings, "cells": cells, "targets": targets(cells),
+    (RESULTS / f"{name}.md").write_text(md + "\n")
+    path = write_result(name, {"settings": settings, "cells": cells, "targets": targets(cells),
                                    "cells_not_run": missing,
                                    "cells_computed_by": ("earlier `python benchmarks/table1.py --workers 2` "
                                                          "runs with these settings (the cache)"

@@ -57,6 +57,9 @@ class ExploreConfig:
         "help": "steering step toward s_rand in normalised space ('none': to s_rand)"})
     goal_subspace: bool = field(default=False, metadata={
         "help": "goal-biased samples: nearest node and steering in the goal dimensions only"})
+    goal_connect: int = field(default=0, metadata={
+        "help": "after a goal-biased extension, up to this many more toward the same sample "
+                "while they get closer (0: the paper's one)"})
     expand_batch: int = field(default=1, metadata={
         "help": "nodes expanded per planner iteration through batched dynamics (1: the paper's)"})
     expand_device: str | None = field(default=None, metadata={
@@ -87,6 +90,10 @@ class ExploreConfig:
             raise ValueError(f"--max-runs ({self.max_runs}) must be >= --n-demos ({self.n_demos})")
         if self.expand_batch < 1:
             raise ValueError(f"--expand-batch must be >= 1, got {self.expand_batch}")
+        if self.goal_connect < 0:
+            raise ValueError(f"--goal-connect must be >= 0, got {self.goal_connect}")
+        if self.goal_connect and self.expand_batch > 1:
+            raise ValueError("--goal-connect needs --expand-batch 1 (one extension at a time)")
         if self.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
         if self.out is None:
@@ -98,6 +105,8 @@ class ExploreConfig:
         d = dataclasses.asdict(self)
         for k in ("out", "progress", "n_demos", "max_runs", "workers", "backend"):
             d.pop(k)
+        if not d["goal_connect"]:
+            d.pop("goal_connect")  # so that folders written before the option still resume
         return d
 
 
@@ -197,8 +206,8 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
             cfg.task, n_demos=cfg.n_demos - solved, run_ids=pending, num_workers=cfg.workers,
             backend=cfg.backend, seed=cfg.seed, budget=cfg.budget, p_g=cfg.p_g,
             local_policy=cfg.local_policy, steer_step=cfg.steer_step,
-            goal_subspace=cfg.goal_subspace, expand_batch=cfg.expand_batch,
-            expand_device=cfg.expand_device, run_hook=RunWriter(out, cfg.progress),
+            goal_subspace=cfg.goal_subspace, goal_connect=cfg.goal_connect,
+            expand_batch=cfg.expand_batch, expand_device=cfg.expand_device, run_hook=RunWriter(out, cfg.progress),
             progress=cfg.progress)
         finished = _load_finished(out)
     # The first n_demos solved runs (workers may finish a few more runs than needed).

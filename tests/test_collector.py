@@ -46,9 +46,11 @@ def test_batches_are_tree_transitions():
     np.testing.assert_array_equal(data["next", "snapshot"].numpy(), tree.snapshot[node])
 
 
-@pytest.mark.parametrize("task_id", [MC, "r3l/PendulumSparse-v0", "r3l/ReacherSparse-v0"])
-def test_every_demonstration_replays_and_reaches_the_goal(task_id):
-    c = R3LCollector(task_id, frames_per_batch=1000, n_demos=3, budget=20_000, seed=0)
+@pytest.mark.parametrize("task_id, goal_connect", [
+    (MC, 0), ("r3l/PendulumSparse-v0", 0), ("r3l/ReacherSparse-v0", 0), ("r3l/ReacherSparse-v0", 3)])
+def test_every_demonstration_replays_and_reaches_the_goal(task_id, goal_connect):
+    c = R3LCollector(task_id, frames_per_batch=1000, n_demos=3, budget=20_000, seed=0,
+                     goal_connect=goal_connect)
     demos = c.collect()
     assert len(demos) == 3
     assert len({int(d["collector", "traj_ids"][0]) for d in demos}) == 3
@@ -111,6 +113,8 @@ def test_built_from_a_torchrl_env():
         ({"budget": 0}, ValueError, "budget must be a positive"),
         ({"frames_per_batch": 0}, ValueError, "frames_per_batch"),
         ({"local_policy": "greedy"}, ValueError, "local_policy"),
+        ({"goal_connect": -2}, ValueError, "goal_connect must be an integer >= 0"),
+        ({"goal_connect": 2, "expand_batch": 8}, ValueError, "goal_connect needs expand_batch = 1"),
     ],
 )
 def test_bad_settings_fail_before_any_step(kwargs, error, match):

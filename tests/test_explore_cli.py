@@ -76,10 +76,13 @@ def test_resuming_with_other_settings_is_refused(tmp_path):
         _explore(out, "--p-g", "0.2")
 
 
-@pytest.mark.parametrize("args", [["--p-g", "2"], ["--budget", "0"], ["--task", "r3l/Nope-v0"]])
-def test_bad_arguments_are_named(tmp_path, args, capsys):
+@pytest.mark.parametrize("args, named", [
+    (["--p-g", "2"], "--p-g"), (["--budget", "0"], "budget"), (["--task", "r3l/Nope-v0"], "unknown task"),
+    (["--goal-connect", "-1"], "--goal-connect must be >= 0"),
+    (["--goal-connect", "2", "--expand-batch", "4"], "--goal-connect needs --expand-batch 1"),
+])
+def test_bad_arguments_are_named(tmp_path, args, named, capsys):
     with pytest.raises(SystemExit):
         main(["explore", "--out", str(tmp_path / "x"), "--no-progress", *args])
-    err = capsys.readouterr().err
-    assert any(word in err for word in ("p-g", "budget", "unknown task"))
+    assert named in capsys.readouterr().err
     assert not (tmp_path / "x").exists()

@@ -128,6 +128,58 @@ def test_state_dict_resume_continues_exactly():
     np.testing.assert_array_equal(a.tree.parent[:n], b.tree.parent[:n])
 
 
+
+def test_goal_connect_extends_the_newest_node_while_it_gets_closer():
+    k = 3
+    p = _planner("r3l/PendulumSparse-v0", seed=1, p_g=0.5, goal_connect=k)
+    p.start(seed=1)
+    calls, step = [], p._connect_step  # calls hold each connect, so their ids stay unique
+
+    def spy():
+        c, node = p._connect, p._env_at
+        gap = float(np.linalg.norm((p._norm[node] - c.s_rand)[p._goal_dims])) if node >= 0 else None
+        best, left = c.best, c.left
+        out = step()
+        calls.append((c, node, gap, best, left, out))
+        return out
+
+    p._connect_step = spy
+    p.run(600)
+    per_connect: dict[int, int] = {}
+    for c, node, gap, best, left, out in calls:
+        if out is None:  # stopped: out of steps, no node to extend, or no closer
+            assert left == 0 or node < 0 or gap >= best or p.tree.terminated[node] or p.tree.truncated[node]
+        else:  # continued: from the newest node, which is closer than the one before
+            assert out[0] == node and gap < best and left >= 1
+            per_connect[id(c)] = per_connect.get(id(c), 0) + 1
+    assert max(per_connect.values()) <= k
+    assert sum(n >= 2 for n in per_connect.values()) >= 5  # chains do form
+
+
+def test_goal_connect_is_unaffected_by_how_run_is_split_and_resumes_exactly():
+    def planner():
+        p = _planner("r3l/PendulumSparse-v0", seed=2, p_g=0.3, goal_connect=5)
+        p.start(seed=2)
+        return p
+
+    whole, pieces = planner(), planner()
+    whole.run(500)
+    for _ in range(500):
+        pieces.run(1)
+        if pieces._connect is not None and len(pieces.tree) > 250 and "state" not in locals():
+            state = pieces.state_dict()  # mid-connect
+            at = pieces.timesteps
+    n = len(whole.tree)
+    assert len(pieces.tree) == n
+    np.testing.assert_array_equal(whole.tree.parent[:n], pieces.tree.parent[:n])
+    np.testing.assert_array_equal(whole.tree.observation[:n], pieces.tree.observation[:n])
+    resumed = _planner("r3l/PendulumSparse-v0", seed=2, p_g=0.3, goal_connect=5)
+    resumed.load_state_dict(state)
+    resumed.run(500 - at)
+    assert len(resumed.tree) == n
+    np.testing.assert_array_equal(whole.tree.parent[:n], resumed.tree.parent[:n])
+    np.testing.assert_array_equal(whole.tree.observation[:n], resumed.tree.observation[:n])
+
 # ----------------------------------------------------------- bad input, before any step
 class _CountingEnv(gym.Wrapper):
     def __init__(self, env):
@@ -178,3 +230,10 @@ def test_task_that_does_not_match_the_env():
     with pytest.raises(ValueError, match="task's state has 2 dimensions"):
         R3LPlanner(gym.make("r3l/AcrobotSparse-v0").unwrapped, get_task("r3l/PendulumSparse-v0"),
                    RandomLocalPolicy([-1.0], [1.0]), GoalBiasedSampler(get_task("r3l/PendulumSparse-v0")))
+
+
+def test_bad_goal_connect():
+    with pytest.raises(ValueError, match="goal_connect must be an integer >= 0, got -1"):
+        _planner("r3l/PendulumSparse-v0", goal_connect=-1)
+    with pytest.raises(ValueError, match="goal_connect needs the serial planner"):
+        _planner("r3l/PendulumSparse-v0", goal_connect=2, expand_batch=4)

@@ -141,6 +141,9 @@ class R3LCollector(BaseCollector):
         steer_step: the planner's steering step (``None``: steer to ``s_rand``).
         goal_subspace: for goal-biased samples, nearest node and steering in the goal
             dimensions only (see :class:`~r3l_torchrl.planning.R3LPlanner`).
+        goal_connect: after a goal-biased extension, up to this many more toward the same
+            sample while they get closer (default 0: the paper's Algorithm 1; see
+            :class:`~r3l_torchrl.planning.R3LPlanner`).
         expand_batch: nodes expanded per planner iteration (``B``; default 1, the
             paper's). ``B > 1`` steps ``B`` snapshots at once through the task's batched
             dynamics (see :mod:`r3l_torchrl.planning.batched`).
@@ -207,6 +210,7 @@ class R3LCollector(BaseCollector):
         local_policy_kwargs: dict[str, Any] | None = None,
         steer_step: float | None = DEFAULT_STEER_STEP,
         goal_subspace: bool = False,
+        goal_connect: int = 0,
         expand_batch: int = 1,
         expand_device: Any = None,
         success: SuccessCriterion | None = None,
@@ -235,6 +239,10 @@ class R3LCollector(BaseCollector):
             raise ValueError(f"n_demos must be > 0, got {n_demos}")
         if expand_batch < 1:
             raise ValueError(f"expand_batch must be >= 1, got {expand_batch}")
+        if int(goal_connect) != goal_connect or goal_connect < 0:
+            raise ValueError(f"goal_connect must be an integer >= 0, got {goal_connect}")
+        if goal_connect and expand_batch > 1:
+            raise ValueError("goal_connect needs expand_batch = 1 (one extension at a time)")
         max_runs = 2 * n_demos if max_runs is None else max_runs
         if max_runs < n_demos and run_ids is None:
             raise ValueError(f"max_runs ({max_runs}) must be >= n_demos ({n_demos})")
@@ -268,7 +276,7 @@ class R3LCollector(BaseCollector):
         self.total_frames = int(total_frames)
         self.n_demos, self.max_runs, self.budget = int(n_demos), len(self.run_ids), int(budget)
         self.p_g, self.steer_step, self.seed = float(p_g), steer_step, int(seed)
-        self.goal_subspace = bool(goal_subspace)
+        self.goal_subspace, self.goal_connect = bool(goal_subspace), int(goal_connect)
         self.expand_batch, self.expand_device = int(expand_batch), expand_device
         self.first_run = self.run_ids[0] if self.run_ids else int(first_run)
         self.run_hook = run_hook
@@ -297,7 +305,8 @@ class R3LCollector(BaseCollector):
         return make_planner(self.env, self.task, p_g=self.p_g, local_policy=self.local_policy_arg,
                             seed=self.seed + self._run, steer_step=self.steer_step,
                             success=self._success, local_policy_kwargs=self.local_policy_kwargs,
-                            goal_subspace=self.goal_subspace, expand_batch=self.expand_batch,
+                            goal_subspace=self.goal_subspace, goal_connect=self.goal_connect,
+                            expand_batch=self.expand_batch,
                             expand_device=self.expand_device)
 
     @property

@@ -160,6 +160,9 @@ class BatchedR3LPlanner(R3LPlanner):
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         kwargs.setdefault("nn_factory", KDForestIndex)
+        if kwargs.get("goal_connect"):
+            raise ValueError("goal_connect needs the serial planner: one extension at a time "
+                             "(expand_batch = 1)")
         super().__init__(env, task, local_policy, sampler, **kwargs)
         self.batch_size = int(batch_size)
         self.propagator = propagator if propagator is not None else make_propagator(self.env, task)

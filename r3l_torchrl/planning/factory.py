@@ -36,7 +36,7 @@ def make_planner(env: Any, task: TaskSpec, *, p_g: float = 0.05,
                  local_policy: LocalPolicyArg = "blr", seed: int = 0,
                  steer_step: float | None = DEFAULT_STEER_STEP, success: SuccessCriterion | None = None,
                  local_policy_kwargs: dict[str, Any] | None = None,
-                 goal_subspace: bool = False, expand_batch: int = 1,
+                 goal_subspace: bool = False, goal_connect: int = 0, expand_batch: int = 1,
                  expand_device: Any = None) -> R3LPlanner:
     """An :class:`R3LPlanner` with a goal-biased sampler and a local policy for ``seed``.
 
@@ -58,7 +58,8 @@ def make_planner(env: Any, task: TaskSpec, *, p_g: float = 0.05,
         raise ValueError(f"expand_batch must be >= 1, got {expand_batch}")
     inner = getattr(env, "unwrapped", env)
     pi = make_local_policy(local_policy, task, inner.action_space, seed, **(local_policy_kwargs or {}))
-    parts = dict(success=success, steer_step=steer_step, goal_subspace=goal_subspace)
+    parts = dict(success=success, steer_step=steer_step, goal_subspace=goal_subspace,
+                 goal_connect=goal_connect)
     if expand_batch > 1 or expand_device is not None:
         from r3l_torchrl.planning.batched import BatchedR3LPlanner, make_propagator
 

@@ -26,6 +26,16 @@ One iteration:
    other becomes a node, and trains the local policy on ``([s, s' - s], a)``;
 6. stop when the success criterion holds for the new node.
 
+``goal_connect=K`` (off by default: Algorithm 1 as published) adds RRT-Connect's greedy
+extension for goal-biased samples: after extending toward one, up to ``K`` more
+iterations extend the newest node toward the same sample, for as long as each new node
+is closer to it in the goal dimensions. Every such step is an iteration of its own (one
+timestep, the local policy updated), so budgets, resumption and batching of ``run``
+calls are unaffected. Screened with the learned pi_l and goal bias 0.05 (mean
+timesteps, seeds 0-19; Reacher 0-199): ``K=10`` gives 825, 552, 6785, 2542, 880 on
+MountainCar, Pendulum, Acrobot, Cartpole, Reacher against 838, 738, 6971, 2979, 1076
+without; ``K=3`` gives 812 on Reacher (``K=5``: 939).
+
 A node where the env ends the episode (terminated, or truncated at the horizon) is in
 the tree but never expanded, so every root-to-node path is a feasible episode.
 """
@@ -87,6 +97,20 @@ class PlannerResult:
         return max(len(self.path) - 1, 0)
 
 
+@dataclass
+class _Connect:
+    """A goal connect in progress: its goal sample, steering subspace, steps left, best gap."""
+
+    s_rand: np.ndarray
+    subspace: np.ndarray | None
+    left: int
+    best: float
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"s_rand": self.s_rand.copy(), "subspace": self.subspace, "left": self.left,
+                "best": self.best}
+
+
 class R3LPlanner:
     """The R3L exploration planner.
 
@@ -107,11 +131,14 @@ class R3LPlanner:
         goal_subspace: for a goal-biased sample, find the nearest node and steer in the
             goal dimensions only (the other dimensions of such a sample are random, and
             would otherwise decide which node is nearest).
+        goal_connect: after an extension toward a goal-biased sample, up to this many
+            more extensions of the newest node toward it while they bring the tree
+            closer in the goal dimensions (see the module docstring); 0 for none.
 
     Raises:
         TypeError: the env lacks the snapshot protocol.
-        ValueError: the task's state size differs from the env's observation, or a
-            non-positive ``steer_step``.
+        ValueError: the task's state size differs from the env's observation, a
+            non-positive ``steer_step`` or a negative ``goal_connect``.
     """
 
     def __init__(
@@ -126,6 +153,7 @@ class R3LPlanner:
         steer_step: float | None = DEFAULT_STEER_STEP,
         min_move: float = 1e-10,
         goal_subspace: bool = False,
+        goal_connect: int = 0,
     ) -> None:
         inner = check_snapshot_env(env)
         obs_shape = getattr(getattr(inner, "observation_space", None), "shape", None)
@@ -136,6 +164,8 @@ class R3LPlanner:
             )
         if steer_step is not None and not steer_step > 0:
             raise ValueError(f"steer_step must be > 0 or None, got {steer_step}")
+        if int(goal_connect) != goal_connect or goal_connect < 0:
+            raise ValueError(f"goal_connect must be an integer >= 0, got {goal_connect}")
         if sampler.dim != task.state_dim:
             raise ValueError(
                 f"sampler draws {sampler.dim}-d states, the task's state has {task.state_dim}"
@@ -145,6 +175,7 @@ class R3LPlanner:
         self.success = success if success is not None else GoalReached()
         self.nn_factory, self.steer_step, self.min_move = nn_factory, steer_step, min_move
         self.goal_subspace = bool(goal_subspace)
+        self.goal_connect = int(goal_connect)
         self._goal_dims = np.asarray(task.goal_dims, dtype=np.int64)
         space = inner.action_space
         self._action_low = np.asarray(space.low, dtype=np.float32)
@@ -180,6 +211,7 @@ class R3LPlanner:
         self._env_at = 0
         self.timesteps = 0
         self.success_nodes: list[int] = []
+        self._connect: _Connect | None = None
         self.status = PlannerStatus.RUNNING
         return obs
 
@@ -238,21 +270,45 @@ class R3LPlanner:
     def _target(self, rng: np.random.Generator) -> tuple[int, np.ndarray, np.ndarray]:
         """Steps 1-3 up to the action: ``s_rand``, the nearest node, the steering delta."""
         s_rand = self.sampler.sample(rng)
-        goal_dims = self.sampler.last_goal_dims if self._goal_index is not None else None
-        if goal_dims is None:
+        goal_dims = self.sampler.last_goal_dims
+        subspace = goal_dims if self._goal_index is not None else None
+        if subspace is None:
             near = self.index.nearest(s_rand)
-            s_near = self._norm[near]
+        else:
+            near = self._goal_index.nearest(s_rand[subspace])
+        if self.goal_connect and goal_dims is not None:
+            self._connect = _Connect(s_rand, subspace, self.goal_connect, np.inf)
+        return near, *self._steer(s_rand, near, subspace)
+
+    def _steer(self, s_rand: np.ndarray, near: int,
+               subspace: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """``s_near`` and the steering delta from it toward ``s_rand`` (in ``subspace`` only)."""
+        s_near = self._norm[near]
+        if subspace is None:
             diff = s_rand - s_near
         else:
-            near = self._goal_index.nearest(s_rand[goal_dims])
-            s_near = self._norm[near]
             diff = np.zeros_like(s_near)
-            diff[goal_dims] = s_rand[goal_dims] - s_near[goal_dims]
+            diff[subspace] = s_rand[subspace] - s_near[subspace]
         if self.steer_step is not None:
             dist = float(np.sqrt(diff @ diff))
             if dist > 0:
                 diff = diff * (self.steer_step / dist)
-        return near, s_near, diff
+        return s_near, diff
+
+    def _connect_step(self) -> tuple[int, np.ndarray, np.ndarray] | None:
+        """The next extension of a goal connect in progress, or ``None`` if it has ended."""
+        c = self._connect
+        node = self._env_at
+        if c is None or c.left == 0 or node < 0 or self.tree.terminated[node] or self.tree.truncated[node]:
+            self._connect = None
+            return None
+        gap = self._norm[node, self._goal_dims] - c.s_rand[self._goal_dims]
+        distance = float(np.sqrt(gap @ gap))
+        if distance >= c.best:
+            self._connect = None
+            return None
+        c.best, c.left = distance, c.left - 1
+        return node, *self._steer(c.s_rand, node, c.subspace)
 
     def _check_actions(self, action: np.ndarray) -> np.ndarray:
         if not np.isfinite(action).all():
@@ -282,7 +338,8 @@ class R3LPlanner:
 
     def _iterate(self, max_timesteps: int = 1) -> None:
         rng, task, tree = self.rng, self.task, self.tree
-        near, s_near, diff = self._target(rng)
+        step = self._connect_step() if self._connect is not None else None
+        near, s_near, diff = self._target(rng) if step is None else step
         action = np.asarray(self.local_policy.act(s_near, diff, rng), dtype=np.float32).reshape(-1)
         action = self._check_actions(action)
         env = self.env
@@ -316,6 +373,7 @@ class R3LPlanner:
             "success_nodes": list(self.success_nodes),
             "rng": self.rng.bit_generator.state,
             "local_policy": self.local_policy.state_dict(),
+            "connect": None if self._connect is None else self._connect.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -340,3 +398,5 @@ class R3LPlanner:
         self.rng = np.random.default_rng()
         self.rng.bit_generator.state = state["rng"]
         self.local_policy.load_state_dict(state["local_policy"])
+        connect = state.get("connect")  # absent in states saved before goal_connect
+        self._connect = None if connect is None else _Connect(**connect)

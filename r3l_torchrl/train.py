@@ -60,6 +60,9 @@ class TrainConfig:
     n_demos: int = field(default=10, metadata={"help": "demonstrations from R3L exploration"})
     explore_budget: int = field(default=50_000, metadata={"help": "timesteps per exploration run"})
     p_g: float = field(default=0.05, metadata={"help": "goal sampling probability"})
+    goal_connect: int = field(default=0, metadata={
+        "help": "exploration: after a goal-biased extension, up to this many more toward the "
+                "same sample while they get closer (0: the paper's planner)"})
     explore_expand_batch: int = field(default=1, metadata={
         "help": "nodes expanded per exploration iteration (batched dynamics; 1: the paper's)"})
     explore_workers: int = field(default=1, metadata={
@@ -128,6 +131,10 @@ class TrainConfig:
                 raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)}")
         if not 0.0 <= self.p_g <= 1.0:
             raise ValueError(f"--p-g must be in [0, 1], got {self.p_g}")
+        if self.goal_connect < 0:
+            raise ValueError(f"--goal-connect must be >= 0, got {self.goal_connect}")
+        if self.goal_connect and self.explore_expand_batch > 1:
+            raise ValueError("--goal-connect needs --explore-expand-batch 1 (one extension at a time)")
         if self.gamma is None:
             self.gamma = 0.999 if ("Acrobot" in self.task or "Cartpole" in self.task) else 0.99
         if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
@@ -531,8 +538,8 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
         found = collect_demonstrations(
             cfg.task, n_demos=cfg.n_demos, num_workers=cfg.explore_workers,
             backend=cfg.explore_backend, frames_per_batch=2000, budget=cfg.explore_budget,
-            p_g=cfg.p_g, expand_batch=cfg.explore_expand_batch, seed=cfg.seed,
-            progress=cfg.progress)
+            p_g=cfg.p_g, goal_connect=cfg.goal_connect, expand_batch=cfg.explore_expand_batch,
+            seed=cfg.seed, progress=cfg.progress)
         used = {int(d["collector", "traj_ids"][0]) for d in found.demonstrations}
         solved = [r for r in found.runs if r.run in used]
         state["explore_timesteps"] = state["timestep"] = found.timesteps

@@ -196,6 +196,8 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path):
     ({"total_timesteps": 0}, "total-timesteps"),
     ({"p_g": 3.0}, "p-g"),
     ({"algo": "ppo"}, "algo"),
+    ({"goal_connect": -1}, "goal-connect must be >= 0"),
+    ({"goal_connect": 3, "explore_expand_batch": 8}, "goal-connect needs --explore-expand-batch 1"),
 ])
 def test_bad_train_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -279,6 +281,20 @@ def test_trpo_with_a_value_network_and_gae_runs(tmp_path):
     summary = train(_tiny(tmp_path, wandb="disabled", baseline="value", gae_lambda=0.95,
                           total_timesteps=12_000))
     assert summary["iterations"] >= 1 and all(math.isfinite(r) for _, r in summary["eval_curve"])
+
+
+def test_goal_connect_reaches_the_exploration(tmp_path, monkeypatch):
+    import r3l_torchrl.collectors as collectors
+
+    seen, collect = [], collectors.collect_demonstrations
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("goal_connect"))
+        return collect(*args, **kwargs)
+
+    monkeypatch.setattr(collectors, "collect_demonstrations", spy)
+    summary = train(_tiny(tmp_path, wandb="disabled", total_timesteps=3000, goal_connect=3))
+    assert seen == [3] and summary["exploration"]["demos"] == 2
 
 
 def test_exploration_workers_give_the_serial_demonstrations(tmp_path):

@@ -1,0 +1,72 @@
+"""The planner's greedy goal extension (``goal_connect=K``) against the paper's planner.
+
+Learned pi_l, goal bias 0.05, budget 50k: the same seeds with each ``K`` in one run, so
+the ratios compare like with like. Table 1's 20-seed cells are dominated by a few long
+runs on Reacher (standard deviation about the mean), so Reacher gets more seeds here.
+Reports mean timesteps with their standard error, the median, and each ``K``'s mean
+over ``K=0``'s. Writes ``benchmarks/results/goal_connect.json``.
+
+    python benchmarks/goal_connect.py
+    python benchmarks/goal_connect.py --tasks r3l/ReacherSparse-v0 --seeds 200 --connect 0 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP
+
+from _common import write_result
+from table1 import one_run
+
+DEFAULT_SEEDS = {"r3l/ReacherSparse-v0": 200}
+TASKS = ["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0", "r3l/AcrobotSparse-v0",
+         "r3l/CartpoleSwingupSparse-v0", "r3l/ReacherSparse-v0"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", nargs="*", default=TASKS)
+    parser.add_argument("--seeds", type=int, default=None,
+                        help="seeds per task (default 20; Reacher 200)")
+    parser.add_argument("--connect", type=int, nargs="*", default=[0, 3, 10])
+    parser.add_argument("--budget", type=int, default=50_000)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    if any(k < 0 for k in args.connect) or 0 not in args.connect:
+        parser.error("--connect takes values >= 0 and must include 0 (the reference)")
+    if args.seeds is not None and args.seeds < 2:
+        parser.error(f"--seeds must be >= 2, got {args.seeds}")
+    out = {}
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        for task_id in args.tasks:
+            n = args.seeds or DEFAULT_SEEDS.get(task_id, 20)
+            rows = {}
+            for k in args.connect:
+                t = time.perf_counter()
+                runs = list(pool.map(one_run, *zip(*[
+                    (task_id, 0.05, "blr", seed, args.budget, DEFAULT_STEER_STEP, False, k) for seed in range(n)])))
+                ts = np.array([r["timesteps"] for r in runs], dtype=float)
+                rows[k] = {"seeds": n, "success_rate": float(np.mean([r["success"] for r in runs])),
+                           "timesteps_mean": round(float(ts.mean()), 1),
+                           "timesteps_sem": round(float(ts.std(ddof=1) / np.sqrt(n)), 1),
+                           "timesteps_median": float(np.median(ts))}
+                print(f"{task_id:32s} K={k:<3d} {rows[k]['timesteps_mean']:8.1f} +- "
+                      f"{rows[k]['timesteps_sem']:6.1f}  median {rows[k]['timesteps_median']:7.0f}  "
+                      f"success {rows[k]['success_rate']:.0%}  ({time.perf_counter() - t:.0f} s)", flush=True)
+            for k in args.connect:
+                rows[k]["mean_over_k0"] = round(rows[k]["timesteps_mean"] / rows[0]["timesteps_mean"], 3)
+            out[task_id] = {str(k): v for k, v in rows.items()}
+    path = write_result("goal_connect", {"settings": {"p_g": 0.05, "local_policy": "blr",
+                                                      "budget": args.budget,
+                                                      "steer_step": DEFAULT_STEER_STEP},
+                                         "tasks": out})
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

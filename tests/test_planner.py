@@ -128,7 +128,6 @@ def test_state_dict_resume_continues_exactly():
     np.testing.assert_array_equal(a.tree.parent[:n], b.tree.parent[:n])
 
 
-
 def test_goal_connect_extends_the_newest_node_while_it_gets_closer():
     k = 3
     p = _planner("r3l/PendulumSparse-v0", seed=1, p_g=0.5, goal_connect=k)
@@ -164,11 +163,12 @@ def test_goal_connect_is_unaffected_by_how_run_is_split_and_resumes_exactly():
 
     whole, pieces = planner(), planner()
     whole.run(500)
+    state, at = None, 0
     for _ in range(500):
         pieces.run(1)
-        if pieces._connect is not None and len(pieces.tree) > 250 and "state" not in locals():
-            state = pieces.state_dict()  # mid-connect
-            at = pieces.timesteps
+        if state is None and pieces._connect is not None and len(pieces.tree) > 250:
+            state, at = pieces.state_dict(), pieces.timesteps  # mid-connect
+    assert state is not None
     n = len(whole.tree)
     assert len(pieces.tree) == n
     np.testing.assert_array_equal(whole.tree.parent[:n], pieces.tree.parent[:n])
@@ -179,6 +179,7 @@ def test_goal_connect_is_unaffected_by_how_run_is_split_and_resumes_exactly():
     assert len(resumed.tree) == n
     np.testing.assert_array_equal(whole.tree.parent[:n], resumed.tree.parent[:n])
     np.testing.assert_array_equal(whole.tree.observation[:n], resumed.tree.observation[:n])
+
 
 # ----------------------------------------------------------- bad input, before any step
 class _CountingEnv(gym.Wrapper):

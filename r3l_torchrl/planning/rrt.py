@@ -31,10 +31,11 @@ extension for goal-biased samples: after extending toward one, up to ``K`` more
 iterations extend the newest node toward the same sample, for as long as each new node
 is closer to it in the goal dimensions. Every such step is an iteration of its own (one
 timestep, the local policy updated), so budgets, resumption and batching of ``run``
-calls are unaffected. Screened with the learned pi_l and goal bias 0.05 (mean
-timesteps, seeds 0-19; Reacher 0-199): ``K=10`` gives 825, 552, 6785, 2542, 880 on
+calls are unaffected. Measured by ``benchmarks/goal_connect.py`` (learned pi_l, goal
+bias 0.05, mean timesteps, seeds 0-19; Reacher 0-199): ``K=10`` gives 825, 552, 6785, 2542, 880 on
 MountainCar, Pendulum, Acrobot, Cartpole, Reacher against 838, 738, 6971, 2979, 1076
-without; ``K=3`` gives 812 on Reacher (``K=5``: 939).
+without; ``K=3`` gives 827, 614, 6808, 2639, 812 (``K=5``, an earlier screen: 939 on
+Reacher).
 
 A node where the env ends the episode (terminated, or truncated at the horizon) is in
 the tree but never expanded, so every root-to-node path is a feasible episode.
@@ -299,7 +300,8 @@ class R3LPlanner:
         """The next extension of a goal connect in progress, or ``None`` if it has ended."""
         c = self._connect
         node = self._env_at
-        if c is None or c.left == 0 or node < 0 or self.tree.terminated[node] or self.tree.truncated[node]:
+        ended = node < 0 or bool(self.tree.terminated[node] or self.tree.truncated[node])
+        if c is None or c.left == 0 or ended:
             self._connect = None
             return None
         gap = self._norm[node, self._goal_dims] - c.s_rand[self._goal_dims]

@@ -180,7 +180,8 @@ def main() -> None:
                 "command": "python " + " ".join(sys.argv),
                 "budget": budget, "seeds": args.seeds, "exploration_offsets": offsets,
                 "demo_return": demo, "curves": stats, "figure": str(png.relative_to(RESULTS)),
-                "paper_medians": PAPER.get(task, {}),
+                # Figure 3's values (the issue's table) are for the TRPO pair only
+                "paper_medians": PAPER.get(task, {}) if algo == "trpo" else None,
                 "r3l_median_above_at_every_point": bool(np.all(
                     np.array(r3l_s["median"])[valid] >= np.array(base_s["median"])[valid])),
                 "r3l_q25_above_at_every_point": bool(np.all(

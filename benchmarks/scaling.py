@@ -147,9 +147,9 @@ def workers(task_id: str, counts: list[int], backends: list[str], n_demos: int,
 
     out: dict[str, Any] = {}
     if "ray" in backends:
+        os.environ.setdefault("RAY_AUTH_MODE", "disabled")  # read when ray is imported (Ray 2.61)
         import ray
 
-        os.environ.setdefault("RAY_AUTH_MODE", "disabled")
         ray.init(num_cpus=max(counts), include_dashboard=False, log_to_driver=False)
     for backend in backends:
         for w in counts:

@@ -1,11 +1,17 @@
 from __future__ import annotations
 
-import numpy as np
-import pytest
-import torch
-from torchrl.envs.utils import step_mdp
+import os
 
-import r3l_torchrl
+# Ray's local test cluster without token authentication. Ray reads this when it is
+# imported (2.61 does), so it is set before anything imports ray.
+os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
+from torchrl.envs.utils import step_mdp  # noqa: E402
+
+import r3l_torchrl  # noqa: E402
 
 ALL_TASKS = list(r3l_torchrl.TASK_IDS)
 CLASSIC_TASKS = ALL_TASKS[:4]

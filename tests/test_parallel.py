@@ -143,8 +143,7 @@ def test_a_failing_process_worker_is_an_error_in_the_parent():
 # ----------------------------------------------------------------------------- Ray
 @pytest.fixture(scope="module")
 def ray_cluster():
-    ray = pytest.importorskip("ray")
-    os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+    ray = pytest.importorskip("ray")  # (conftest.py turned Ray's token authentication off)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
              runtime_env={"env_vars": {"PYTHONPATH": TESTS_DIR}})
     yield ray

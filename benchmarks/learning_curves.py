@@ -11,6 +11,12 @@ rewritten from all finished runs.
     python benchmarks/learning_curves.py --tasks r3l/MountainCarSparse-v0 --seeds 10 --budget 2000000
     python benchmarks/learning_curves.py --algos trpo ddpg --budget 300000 --seeds 5 --workers 2
     python benchmarks/learning_curves.py --tasks r3l/MountainCarSparse-v0 --vime --vime-seeds 4 --vime-updates 500
+    python benchmarks/learning_curves.py --tasks r3l/ReacherSparse-v0 --budget 1000000 \
+        --r3l-config configs/reacher-trpo-hindsight.toml --label hindsight
+
+``--r3l-config`` runs the R3L variant with other settings than the task's config (the
+baseline keeps the task's, so its finished runs are reused); ``--label`` names those
+runs' folders, the figure and the JSON entry.
 
 The paper's medians (read off its plots) are stored beside ours for comparison.
 """
@@ -50,20 +56,22 @@ def _name(algo: str, variant: str) -> str:
     return VARIANTS[variant].format(algo=algo)
 
 
-def _run_dir(task: str, algo: str, variant: str, seed: int, budget: int) -> Path:
-    """A run's folder; a budget other than the paper's is in its name (a finished run is reused)."""
+def _run_dir(task: str, algo: str, variant: str, seed: int, budget: int, label: str = "") -> Path:
+    """A run's folder; a budget other than the paper's is in its name (a finished run is
+    reused), and so is the label of R3L runs with their own config."""
     paper = PAPER.get(task, {}).get("budget")
     tag = "" if budget == paper else f"-{budget // 1000}k"
-    return OUT / task.split("/")[1] / f"{_name(algo, variant)}{tag}-seed{seed}"
+    label = f"-{label}" if label and variant == "r3l" else ""
+    return OUT / task.split("/")[1] / f"{_name(algo, variant)}{label}{tag}-seed{seed}"
 
 
 def one_run(task: str, algo: str, variant: str, seed: int, budget: int, config: str | None,
-            vime_updates: int = 5000) -> dict:
+            vime_updates: int = 5000, label: str = "") -> dict:
     import tomllib
 
     from r3l_torchrl.train import TrainConfig, train
 
-    out = _run_dir(task, algo, variant, seed, budget)
+    out = _run_dir(task, algo, variant, seed, budget, label)
     if (out / "summary.json").exists():
         return json.loads((out / "summary.json").read_text())
     settings = {}
@@ -135,7 +143,16 @@ def main() -> None:
                         help="seeds of the VIME-TRPO runs (default --seeds)")
     parser.add_argument("--vime-updates", type=int, default=5000,
                         help="VIME model updates per batch (the authors' 5000 cost ~7 s a batch here)")
+    parser.add_argument("--r3l-config", type=Path, default=None,
+                        help="config of the R3L runs (default: the task's); needs --label")
+    parser.add_argument("--label", default="", help="names the --r3l-config runs, figure and JSON entry")
     args = parser.parse_args()
+    if bool(args.r3l_config) != bool(args.label):
+        parser.error("--r3l-config and --label go together")
+    if args.r3l_config and not args.r3l_config.is_file():
+        parser.error(f"--r3l-config {args.r3l_config}: no such file")
+    if args.label and not args.label.replace("-", "").isalnum():
+        parser.error(f"--label must be letters, digits and '-', got {args.label!r}")
     jobs = []
     for task in args.tasks:
         budget = args.budget or PAPER[task]["budget"]
@@ -144,9 +161,10 @@ def main() -> None:
             variants = ["r3l", "base"] + (["vime"] if args.vime and algo == "trpo" else [])
             for variant in variants:
                 seeds = args.vime_seeds if variant == "vime" and args.vime_seeds else args.seeds
+                cfg = args.r3l_config if variant == "r3l" and args.r3l_config else config
                 for seed in range(seeds):
                     jobs.append((task, algo, variant, seed, budget,
-                                 str(config) if config.exists() else None, args.vime_updates))
+                                 str(cfg) if cfg.exists() else None, args.vime_updates, args.label))
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         results = list(pool.map(one_run, *zip(*jobs)))
     figures: dict = {}
@@ -172,12 +190,14 @@ def main() -> None:
                     demo_returns = [s["exploration"]["demo_return"] for s in runs if s["exploration"]]
             demo = float(np.mean(demo_returns)) if demo_returns else None
             tag = "" if budget == PAPER.get(task, {}).get("budget") else f"-{budget // 1000}k"
+            tag += f"-{args.label}" if args.label else ""
             png = OUT / f"{task.split('/')[1]}-{algo}{tag}.png"
             plot(task, algo, stats, offsets, demo, png)
             r3l_s, base_s = stats[f"r3l-{algo}"], stats[algo]
             valid = ~np.isnan(np.array(r3l_s["median"])) & ~np.isnan(np.array(base_s["median"]))
             figures[f"{task}|{algo}{tag}"] = {
                 "command": "python " + " ".join(sys.argv),
+                "r3l_config": str(args.r3l_config) if args.r3l_config else None,
                 "budget": budget, "seeds": args.seeds, "exploration_offsets": offsets,
                 "demo_return": demo, "curves": stats, "figure": str(png.relative_to(RESULTS)),
                 # Figure 3's values (the issue's table) are for the TRPO pair only

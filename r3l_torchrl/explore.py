@@ -60,6 +60,9 @@ class ExploreConfig:
     goal_connect: int = field(default=0, metadata={
         "help": "after a goal-biased extension, up to this many more toward the same sample "
                 "while they get closer (0: the paper's one)"})
+    hindsight: int = field(default=0, metadata={
+        "help": "also relabel up to this many demonstrations from each run's tree for goals it "
+                "reached, into DIR/hindsight_demos (tasks that keep the goal in the state: Reacher)"})
     expand_batch: int = field(default=1, metadata={
         "help": "nodes expanded per planner iteration through batched dynamics (1: the paper's)"})
     expand_device: str | None = field(default=None, metadata={
@@ -96,6 +99,11 @@ class ExploreConfig:
             raise ValueError("--goal-connect needs --expand-batch 1 (one extension at a time)")
         if self.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
+        if self.hindsight < 0:
+            raise ValueError(f"--hindsight must be >= 0, got {self.hindsight}")
+        if self.hindsight and get_task(self.task).hindsight is None:
+            raise ValueError(f"--hindsight: {self.task} keeps no goal in its state, so its paths "
+                             "cannot be relabelled")
         if self.out is None:
             name = self.task.split("/")[-1]
             self.out = f"runs/explore/{name}-seed{self.seed}"
@@ -103,7 +111,8 @@ class ExploreConfig:
     def identity(self) -> dict[str, Any]:
         """The settings that make runs what they are (a resumed folder must match them)."""
         d = dataclasses.asdict(self)
-        for k in ("out", "progress", "n_demos", "max_runs", "workers", "backend"):
+        # (hindsight relabels the saved trees afterwards: it does not change the runs)
+        for k in ("out", "progress", "n_demos", "max_runs", "workers", "backend", "hindsight"):
             d.pop(k)
         if not d["goal_connect"]:
             d.pop("goal_connect")  # so that folders written before the option still resume
@@ -179,6 +188,28 @@ class RunWriter:
                   f"trajectory length {summary.trajectory_length}", file=sys.stderr)
 
 
+def _relabel_saved_trees(cfg: ExploreConfig, out: Path, runs: list[int]) -> list[TensorDict]:
+    """The collector's ``hindsight`` demonstrations, from the saved trees (same draws), into
+    ``out/hindsight_demos`` as one flat TensorDict."""
+    import gymnasium as gym
+
+    from r3l_torchrl.collectors.hindsight import hindsight_demonstrations, hindsight_rng
+    from r3l_torchrl.envs import get_task
+    from r3l_torchrl.planning.tree import SearchTree
+
+    task, env = get_task(cfg.task), gym.make(cfg.task).unwrapped
+    relabelled = []
+    for r in runs:
+        tree = SearchTree.from_tensordict(TensorDict.load_memmap(out / "trees" / f"run_{r:03d}" / "tree"))
+        relabelled += hindsight_demonstrations(tree, task, cfg.hindsight, hindsight_rng(cfg.seed + r),
+                                               relabel_snapshot=env.relabel_snapshot, run=r)
+    env.close()
+    if relabelled:
+        flat = torch.cat(relabelled)
+        atomic_dir(out / "hindsight_demos", lambda tmp: flat.memmap(tmp, copy_existing=True))
+    return relabelled
+
+
 def explore(cfg: ExploreConfig) -> dict[str, Any]:
     """Runs ``r3l explore``; returns the summary written to ``summary.json``."""
     from r3l_torchrl.collectors import collect_demonstrations
@@ -218,6 +249,7 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
     if demos:
         flat = torch.cat([demos[k] for k in sorted(demos)])
         atomic_dir(out / "demos", lambda tmp: flat.memmap(tmp, copy_existing=True))
+    relabelled = _relabel_saved_trees(cfg, out, sorted(finished)) if cfg.hindsight else []
     first = min(finished) if finished else None
     if first is not None:
         tree_td = TensorDict.load_memmap(out / "trees" / f"run_{first:03d}" / "tree")
@@ -232,6 +264,7 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
         "runs": runs,
         "demos_found": len(demos),
         "demo_steps": int(sum(d.shape[0] for d in demos.values())),
+        **({"hindsight_demos_found": len(relabelled)} if cfg.hindsight else {}),
         "wall_seconds": round(time.perf_counter() - t0, 3),
     }
     write_json(out / "summary.json", summary)

@@ -63,6 +63,9 @@ class TrainConfig:
     goal_connect: int = field(default=0, metadata={
         "help": "exploration: after a goal-biased extension, up to this many more toward the "
                 "same sample while they get closer (0: the paper's planner)"})
+    hindsight: int = field(default=0, metadata={
+        "help": "exploration: demonstrations relabelled from each run's tree for goals it reached "
+                "(tasks that keep the goal in the state: Reacher; 0: the paper's demonstrations only)"})
     explore_expand_batch: int = field(default=1, metadata={
         "help": "nodes expanded per exploration iteration (batched dynamics; 1: the paper's)"})
     explore_workers: int = field(default=1, metadata={
@@ -133,6 +136,14 @@ class TrainConfig:
             raise ValueError(f"--p-g must be in [0, 1], got {self.p_g}")
         if self.goal_connect < 0:
             raise ValueError(f"--goal-connect must be >= 0, got {self.goal_connect}")
+        if self.hindsight < 0:
+            raise ValueError(f"--hindsight must be >= 0, got {self.hindsight}")
+        if self.hindsight and self.explore:
+            from r3l_torchrl.envs.tasks import get_task
+
+            if get_task(self.task).hindsight is None:
+                raise ValueError(f"--hindsight: {self.task} keeps no goal in its state, so its paths "
+                                 "cannot be relabelled")
         if self.goal_connect and self.explore_expand_batch > 1:
             raise ValueError("--goal-connect needs --explore-expand-batch 1 (one extension at a time)")
         if self.gamma is None:
@@ -538,24 +549,26 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
         found = collect_demonstrations(
             cfg.task, n_demos=cfg.n_demos, num_workers=cfg.explore_workers,
             backend=cfg.explore_backend, frames_per_batch=2000, budget=cfg.explore_budget,
-            p_g=cfg.p_g, goal_connect=cfg.goal_connect, expand_batch=cfg.explore_expand_batch,
-            seed=cfg.seed, progress=cfg.progress)
+            p_g=cfg.p_g, goal_connect=cfg.goal_connect, hindsight=cfg.hindsight,
+            expand_batch=cfg.explore_expand_batch, seed=cfg.seed, progress=cfg.progress)
         used = {int(d["collector", "traj_ids"][0]) for d in found.demonstrations}
         solved = [r for r in found.runs if r.run in used]
         state["explore_timesteps"] = state["timestep"] = found.timesteps
         state["explore"] = {
             "runs": len(found.runs), "demos": len(solved), "timesteps": found.timesteps,
             "demo_return": float(np.mean([r.demo_return for r in solved])) if solved else None,
+            "hindsight_demos": len(found.hindsight),
         }
-        if solved:
-            flat = torch.cat(found.demonstrations)
+        if solved or found.hindsight:
+            flat = torch.cat(found.demonstrations + found.hindsight)
             demos.extend(flat)
             flat.memmap(demo_path)
         tracker.log({"explore/timesteps": found.timesteps, "explore/demos": len(solved),
-                     "explore/runs": len(found.runs),
+                     "explore/runs": len(found.runs), "explore/hindsight_demos": len(found.hindsight),
                      **({"explore/demo_return": state["explore"]["demo_return"]} if solved else {})}, 0)
-        say(f"explore: {len(solved)}/{len(found.runs)} runs solved in {found.timesteps} timesteps")
-        if solved:
+        say(f"explore: {len(solved)}/{len(found.runs)} runs solved in {found.timesteps} timesteps"
+            + (f", {len(found.hindsight)} relabelled demonstrations" if cfg.hindsight else ""))
+        if len(demos):
             history = pretrain_bc(actor, demos, steps=cfg.bc_steps, lr=cfg.bc_lr)
             ev = run_eval()
             state["pretrain"] = {"bc_loss": history[-1][1], "eval_return": ev["return"],

@@ -115,6 +115,8 @@ def test_built_from_a_torchrl_env():
         ({"local_policy": "greedy"}, ValueError, "local_policy"),
         ({"goal_connect": -2}, ValueError, "goal_connect must be an integer >= 0"),
         ({"goal_connect": 2, "expand_batch": 8}, ValueError, "goal_connect needs expand_batch = 1"),
+        ({"hindsight": -1}, ValueError, "hindsight must be an integer >= 0"),
+        ({"hindsight": 5}, ValueError, "MountainCarSparse-v0 keeps no goal in its state"),
     ],
 )
 def test_bad_settings_fail_before_any_step(kwargs, error, match):

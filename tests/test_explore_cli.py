@@ -80,9 +80,31 @@ def test_resuming_with_other_settings_is_refused(tmp_path):
     (["--p-g", "2"], "--p-g"), (["--budget", "0"], "budget"), (["--task", "r3l/Nope-v0"], "unknown task"),
     (["--goal-connect", "-1"], "--goal-connect must be >= 0"),
     (["--goal-connect", "2", "--expand-batch", "4"], "--goal-connect needs --expand-batch 1"),
+    (["--hindsight", "-1"], "--hindsight must be >= 0"),
+    (["--hindsight", "3"], "MountainCarSparse-v0 keeps no goal in its state"),
 ])
 def test_bad_arguments_are_named(tmp_path, args, named, capsys):
     with pytest.raises(SystemExit):
         main(["explore", "--out", str(tmp_path / "x"), "--no-progress", *args])
     assert named in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_hindsight_relabels_the_saved_trees_as_the_collector_does(tmp_path):
+    from r3l_torchrl.collectors import HINDSIGHT_KEY, R3LCollector
+
+    out = tmp_path / "reacher"
+    args = ["explore", "--task", "r3l/ReacherSparse-v0", "--seed", "2", "--out", str(out),
+            "--budget", "20000", "--n-demos", "2", "--no-progress"]
+    assert main([*args, "--hindsight", "4"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    flat = TensorDict.load_memmap(out / "hindsight_demos")
+    assert summary["hindsight_demos_found"] == len(torch.unique(
+        torch.stack([flat["collector", "traj_ids"], flat[HINDSIGHT_KEY]], -1), dim=0)) > 0
+    c = R3LCollector("r3l/ReacherSparse-v0", n_demos=2, budget=20_000, seed=2, hindsight=4,
+                     frames_per_batch=5000)
+    c.collect()
+    assert (torch.cat(c.hindsight_demonstrations) == flat).all()
+    assert main([*args, "--hindsight", "6"]) == 0  # the saved runs, relabelled again
+    assert json.loads((out / "summary.json").read_text())["runs"] == summary["runs"]
+    assert len(TensorDict.load_memmap(out / "hindsight_demos")) > len(flat)

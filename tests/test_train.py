@@ -429,3 +429,16 @@ def test_evaluation_is_the_same_with_a_reused_env():
     assert first == again == fresh
     with pytest.raises(ValueError, match="batch size"):
         evaluate(actor, "r3l/PendulumSparse-v0", 5, seed=3, env=env)
+
+
+def test_hindsight_demonstrations_join_the_pretraining_and_the_saved_demos(tmp_path):
+    from r3l_torchrl.collectors import HINDSIGHT_KEY
+
+    summary = train(_tiny(tmp_path, task="r3l/ReacherSparse-v0", wandb="disabled", hindsight=5,
+                          explore_budget=20_000, total_timesteps=20_000, num_envs=4))
+    explored = summary["exploration"]
+    assert explored["demos"] == 2 and 2 < explored["hindsight_demos"] <= 5 * explored["runs"]
+    saved = TensorDict.load_memmap(tmp_path / "run" / "demos")
+    ids = torch.stack([saved["collector", "traj_ids"], saved[HINDSIGHT_KEY]], -1)
+    assert len(torch.unique(ids, dim=0)) == explored["demos"] + explored["hindsight_demos"]
+    assert summary["pretrain"] is not None and math.isfinite(summary["pretrain"]["bc_loss"])

@@ -1,5 +1,11 @@
 """R3L exploration as TorchRL collectors: one tree at a time, or many across workers."""
 
+from r3l_torchrl.collectors.hindsight import (
+    HINDSIGHT_KEY,
+    hindsight_demonstrations,
+    hindsight_paths,
+    hindsight_rng,
+)
 from r3l_torchrl.collectors.parallel import (
     BACKENDS,
     DemoSet,
@@ -9,5 +15,6 @@ from r3l_torchrl.collectors.parallel import (
 )
 from r3l_torchrl.collectors.r3l import R3LCollector, RunSummary
 
-__all__ = ["BACKENDS", "DemoSet", "R3LCollector", "RunSummary", "collect_demonstrations",
-           "make_demo_buffer", "make_parallel_collector"]
+__all__ = ["BACKENDS", "DemoSet", "HINDSIGHT_KEY", "R3LCollector", "RunSummary",
+           "collect_demonstrations", "hindsight_demonstrations", "hindsight_paths",
+           "hindsight_rng", "make_demo_buffer", "make_parallel_collector"]

@@ -26,13 +26,14 @@ import sys
 import time
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 from tensordict import TensorDict
 from torchrl.collectors import BaseCollector
 
+from r3l_torchrl.collectors.hindsight import HINDSIGHT_KEY
 from r3l_torchrl.collectors.r3l import R3LCollector, RunSummary
 from r3l_torchrl.envs.tasks import get_task
 
@@ -46,11 +47,13 @@ _NO_POLICY_WARNINGS = "(The policy is not an nn.Module|RayCollector iteration st
 
 @dataclass
 class DemoSet:
-    """What a set of runs produced: demonstrations (by run index), runs, timesteps."""
+    """What a set of runs produced: demonstrations (by run index), runs, timesteps, and the
+    relabelled demonstrations of every finished run (``hindsight=``; by run, then index)."""
 
     demonstrations: list[TensorDict]
     runs: list[RunSummary]
     timesteps: int
+    hindsight: list[TensorDict] = field(default_factory=list)
 
 
 def _check_backend(backend: str, num_workers: int) -> None:
@@ -151,10 +154,13 @@ def _default_ray_init(num_workers: int) -> dict[str, Any]:
     return {"address": address} if address else {"num_cpus": num_workers}
 
 
-def _split_by_run(flat: TensorDict) -> dict[int, TensorDict]:
+def _split_by_run(flat: TensorDict) -> dict[tuple[int, int], TensorDict]:
+    """The buffer's demonstrations by ``(run, j)``: ``j = 0`` the planner's, ``j >= 1`` relabelled."""
     flat = flat.exclude("index")  # the buffer's own key
-    ids = flat["collector", "traj_ids"]
-    return {int(r): flat[ids == r] for r in torch.unique(ids)}
+    run = flat["collector", "traj_ids"]
+    j = flat.get(HINDSIGHT_KEY, torch.zeros_like(run))
+    keys = torch.unique(torch.stack([run, j], -1), dim=0).tolist()
+    return {(r, k): flat[(run == r) & (j == k)] for r, k in keys}
 
 
 def collect_demonstrations(
@@ -170,6 +176,7 @@ def collect_demonstrations(
     progress: bool = False,
     poll_seconds: float = 0.5,
     ray_init_config: dict[str, Any] | None = None,
+    hindsight: int = 0,
     **r3l_kwargs: Any,
 ) -> DemoSet:
     """R3L runs until ``n_demos`` demonstrations are found or the runs are spent.
@@ -181,6 +188,8 @@ def collect_demonstrations(
     ``n_demos`` are in. Every run that finished is returned, in run order, with the
     demonstrations of the first ``n_demos`` solved ones (fewer when every run is
     spent); ``timesteps`` counts every step taken, runs cut short included.
+    ``hindsight=k`` relabels up to ``k`` more demonstrations from every finished run's
+    tree (see :class:`R3LCollector`), returned in ``DemoSet.hindsight``.
 
     Raises:
         ValueError, ImportError: bad settings, before any worker starts.
@@ -196,19 +205,21 @@ def collect_demonstrations(
     bar = _Progress(progress, f"explore ({backend} x{num_workers})" if num_workers > 1 else "explore")
     if num_workers == 1:
         collector = R3LCollector(create_env_fn, n_demos=n_demos, run_ids=ids, seed=seed,
-                                 frames_per_batch=frames_per_batch, **r3l_kwargs)
+                                 frames_per_batch=frames_per_batch, hindsight=hindsight, **r3l_kwargs)
         try:
             for _ in collector:
                 bar.show(len(collector.runs), len(collector.demonstrations), collector.timesteps)
         finally:
             collector.shutdown()
             bar.close()
-        return DemoSet(list(collector.demonstrations), list(collector.runs), collector.timesteps)
+        return DemoSet(list(collector.demonstrations), list(collector.runs), collector.timesteps,
+                       list(collector.hindsight_demonstrations))
 
     num_workers = min(num_workers, len(ids))
     task = r3l_kwargs.get("task", create_env_fn if isinstance(create_env_fn, str) else None)
     horizon = get_task(task).horizon if isinstance(task, str) else getattr(task, "horizon", 10_000)
-    buffer = make_demo_buffer(num_workers * n_demos * (horizon + 1), backend)
+    # Room for every worker's n_demos own demonstrations and every run's relabelled ones.
+    buffer = make_demo_buffer((num_workers * n_demos + len(ids) * hindsight) * (horizon + 1), backend)
     # Processes report on a shared-memory board (no messages: TorchRL's worker loop
     # drops the batch it is making when a control message arrives, which hangs an
     # asynchronous parent); Ray actors answer stats() calls in turn.
@@ -217,6 +228,7 @@ def collect_demonstrations(
     collector = make_parallel_collector(
         create_env_fn, num_workers=num_workers, backend=backend, frames_per_batch=frames_per_batch,
         replay_buffer=buffer, ray_init_config=ray_init_config, n_demos=n_demos, seed=seed,
+        hindsight=hindsight,
         run_ids=[ids[w::num_workers] for w in range(num_workers)], **extra, **r3l_kwargs)
 
     def tally() -> tuple[int, int, int, bool]:
@@ -246,8 +258,10 @@ def collect_demonstrations(
         bar.close()
     runs.sort(key=lambda r: r.run)
     by_run = _split_by_run(buffer[:]) if len(buffer) else {}
-    demos = [by_run[r.run] for r in runs if r.success and r.run in by_run][:n_demos]
-    return DemoSet(demos, runs, timesteps)
+    demos = [by_run[r.run, 0] for r in runs if r.success and (r.run, 0) in by_run][:n_demos]
+    finished = {r.run for r in runs}
+    relabelled = [td for (run, j), td in sorted(by_run.items()) if j and run in finished]
+    return DemoSet(demos, runs, timesteps, relabelled)
 
 
 def _worker_stats(collector: BaseCollector, num_workers: int) -> list[dict[str, Any]]:

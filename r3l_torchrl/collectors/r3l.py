@@ -25,6 +25,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import BaseCollector
 from torchrl.data.utils import CloudpickleWrapper
 
+from r3l_torchrl.collectors.hindsight import HINDSIGHT_KEY, hindsight_demonstrations, hindsight_rng
 from r3l_torchrl.envs.snapshot import check_snapshot_env
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
 from r3l_torchrl.planning.factory import LocalPolicyArg, make_planner
@@ -144,6 +145,13 @@ class R3LCollector(BaseCollector):
         goal_connect: after a goal-biased extension, up to this many more toward the same
             sample while they get closer (default 0: the paper's Algorithm 1; see
             :class:`~r3l_torchrl.planning.R3LPlanner`).
+        hindsight: relabelled demonstrations wanted from each run's tree, solved or not
+            (default 0; tasks with ``TaskSpec.hindsight``, i.e. Reacher; see
+            :mod:`r3l_torchrl.collectors.hindsight`). They go to
+            ``hindsight_demonstrations`` and, after the run's own demonstration, into
+            ``replay_buffer``; every demonstration then carries
+            ``("collector", "hindsight")`` (0 for the planner's own, ``j`` for the
+            ``j``-th relabelled one of its run).
         expand_batch: nodes expanded per planner iteration (``B``; default 1, the
             paper's). ``B > 1`` steps ``B`` snapshots at once through the task's batched
             dynamics (see :mod:`r3l_torchrl.planning.batched`).
@@ -175,8 +183,10 @@ class R3LCollector(BaseCollector):
         **kwargs: other TorchRL collector arguments, accepted and ignored.
 
     Raises:
-        ValueError: ``p_g`` outside ``[0, 1]``, a non-positive budget, frames, demos.
-        TypeError: an env without snapshots.
+        ValueError: ``p_g`` outside ``[0, 1]``, a non-positive budget, frames, demos;
+            ``hindsight`` on a task that keeps no goal in its state.
+        TypeError: an env without snapshots (or, with ``hindsight``, without
+            ``relabel_snapshot``).
 
     Examples:
         >>> from r3l_torchrl.collectors import R3LCollector
@@ -211,6 +221,7 @@ class R3LCollector(BaseCollector):
         steer_step: float | None = DEFAULT_STEER_STEP,
         goal_subspace: bool = False,
         goal_connect: int = 0,
+        hindsight: int = 0,
         expand_batch: int = 1,
         expand_device: Any = None,
         success: SuccessCriterion | None = None,
@@ -243,6 +254,8 @@ class R3LCollector(BaseCollector):
             raise ValueError(f"goal_connect must be an integer >= 0, got {goal_connect}")
         if goal_connect and expand_batch > 1:
             raise ValueError("goal_connect needs expand_batch = 1 (one extension at a time)")
+        if int(hindsight) != hindsight or hindsight < 0:
+            raise ValueError(f"hindsight must be an integer >= 0, got {hindsight}")
         max_runs = 2 * n_demos if max_runs is None else max_runs
         if max_runs < n_demos and run_ids is None:
             raise ValueError(f"max_runs ({max_runs}) must be >= n_demos ({n_demos})")
@@ -268,6 +281,12 @@ class R3LCollector(BaseCollector):
         self.task: TaskSpec = task if task is not None else getattr(self.env, "task", None)
         if self.task is None:
             raise ValueError("the env carries no `task`; pass task=TaskSpec(...)")
+        if hindsight and self.task.hindsight is None:
+            raise ValueError(f"hindsight={hindsight}: {self.task.id} keeps no goal in its state "
+                             "(TaskSpec.hindsight is None), so its paths cannot be relabelled")
+        if hindsight and not callable(getattr(self.env, "relabel_snapshot", None)):
+            raise TypeError(f"hindsight={hindsight} needs an env with relabel_snapshot(snapshot, goal); "
+                            f"{type(self.env).__name__} has none")
         # Checks that fail before any step: the goal sampler against the state size.
         obs, _ = self.env.reset(seed=seed)
         GoalBiasedSampler(self.task, p_g).set_root(obs.astype(np.float64))
@@ -277,6 +296,7 @@ class R3LCollector(BaseCollector):
         self.n_demos, self.max_runs, self.budget = int(n_demos), len(self.run_ids), int(budget)
         self.p_g, self.steer_step, self.seed = float(p_g), steer_step, int(seed)
         self.goal_subspace, self.goal_connect = bool(goal_subspace), int(goal_connect)
+        self.hindsight = int(hindsight)
         self.expand_batch, self.expand_device = int(expand_batch), expand_device
         self.first_run = self.run_ids[0] if self.run_ids else int(first_run)
         self.run_hook = run_hook
@@ -293,6 +313,7 @@ class R3LCollector(BaseCollector):
     def _reset_progress(self) -> None:
         self.runs: list[RunSummary] = []
         self.demonstrations: list[TensorDict] = []
+        self.hindsight_demonstrations: list[TensorDict] = []
         self._run_pos = -1  # position of the current run in run_ids
         self._run = -1
         self._emitted_upto = 1  # next node of the current tree to emit (root excluded)
@@ -332,10 +353,20 @@ class R3LCollector(BaseCollector):
         demo_return = None
         if result.solved:
             demo = _transitions(result.tree, result.path[:-1], result.path[1:], self._run)
+            if self.hindsight:
+                demo[HINDSIGHT_KEY] = torch.zeros(len(demo), dtype=torch.int64)
             demo_return = float(result.tree.ret[result.leaf])
             self.demonstrations.append(demo)
             if self.replay_buffer is not None:
                 self.replay_buffer.extend(demo)
+        if self.hindsight:
+            extra = hindsight_demonstrations(result.tree, self.task, self.hindsight,
+                                             hindsight_rng(self.seed + self._run),
+                                             relabel_snapshot=self.env.relabel_snapshot,
+                                             run=self._run)
+            self.hindsight_demonstrations.extend(extra)
+            if self.replay_buffer is not None and extra:
+                self.replay_buffer.extend(torch.cat(extra))
         summary = RunSummary(self._run, self.seed + self._run, result.solved, result.timesteps,
                              result.trajectory_length, demo_return, len(result.tree),
                              round(time.perf_counter() - self._run_t0, 3))
@@ -413,6 +444,7 @@ class R3LCollector(BaseCollector):
     def stats(self) -> dict[str, int | float | bool]:
         """TorchRL's counters plus ``runs``, ``demos``, ``timesteps`` and ``exhausted``."""
         return {**super().stats(), "runs": len(self.runs), "demos": len(self.demonstrations),
+                "hindsight_demos": len(self.hindsight_demonstrations),
                 "timesteps": self.timesteps, "exhausted": self.exhausted}
 
     def set_seed(self, seed: int, static_seed: bool = False) -> int:
@@ -433,6 +465,7 @@ class R3LCollector(BaseCollector):
             seed=self.seed,
             runs=[asdict(r) for r in self.runs],
             demonstrations=[d.to_dict() for d in self.demonstrations],
+            hindsight_demonstrations=[d.to_dict() for d in self.hindsight_demonstrations],
             planner=None if self._planner is None else self._planner.state_dict(),
         )
 
@@ -447,6 +480,9 @@ class R3LCollector(BaseCollector):
         self.runs = [RunSummary(**r) for r in state_dict["runs"]]
         self.demonstrations = [
             TensorDict.from_dict(d, batch_dims=1) for d in state_dict["demonstrations"]
+        ]
+        self.hindsight_demonstrations = [  # (absent from states saved before hindsight existed)
+            TensorDict.from_dict(d, batch_dims=1) for d in state_dict.get("hindsight_demonstrations", [])
         ]
         if state_dict["planner"] is not None:
             self._run_t0 = time.perf_counter()  # a resumed run's wall time restarts

@@ -23,7 +23,7 @@ import numpy as np
 
 from r3l_torchrl.envs.base import SparseTaskEnv
 from r3l_torchrl.envs.classic import wrap_angle
-from r3l_torchrl.envs.tasks import TaskSpec, register_task, sparse_reward
+from r3l_torchrl.envs.tasks import HindsightGoal, TaskSpec, register_task, sparse_reward
 
 __all__ = [
     "FetchReachSparseEnv",
@@ -137,6 +137,16 @@ def _reacher_goal_values(state: np.ndarray, rng: np.random.Generator) -> np.ndar
     return reacher_inverse_kinematics(np.asarray(state[2:4]), elbow=rng.choice([-1.0, 1.0]))
 
 
+REACHER_TARGET_RADIUS = 0.2  # gymnasium draws targets uniformly in this disc
+
+
+def _reacher_targets(rng: np.random.Generator, n: int) -> np.ndarray:
+    """``n`` targets uniform in the disc, as gymnasium's reset draws them."""
+    r = REACHER_TARGET_RADIUS * np.sqrt(rng.uniform(size=n))
+    a = rng.uniform(-PI, PI, size=n)
+    return np.stack([r * np.cos(a), r * np.sin(a)], -1)
+
+
 register_task(
     TaskSpec(
         id="r3l/ReacherSparse-v0",
@@ -154,6 +164,7 @@ register_task(
         reward=sparse_reward,
         goal_text="fingertip (forward kinematics) within 0.01 of the target (terminates)",
         reward_text="-1 per step",
+        hindsight=HindsightGoal(dims=(2, 3), sample=_reacher_targets),
     )
 )
 
@@ -183,6 +194,31 @@ class ReacherSparseEnv(_MujocoTask):
             [wrap_angle(qpos[0]), qpos[1], qpos[2], qpos[3], qvel[0], qvel[1]],
             dtype=np.float32,
         )
+
+    def relabel_snapshot(self, snapshot: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """``snapshot`` with the target at ``goal`` (hindsight relabelling).
+
+        The target is two unactuated slide joints without contacts, so moving it changes
+        nothing else the simulation computes: a path replayed from a relabelled snapshot
+        moves the arm exactly as before. The simulator's current state is kept.
+
+        Raises:
+            ValueError: a snapshot of another task, or a goal outside the target disc.
+        """
+        goal = np.asarray(goal, dtype=np.float64).reshape(-1)
+        if goal.shape != (2,) or not np.hypot(*goal) <= REACHER_TARGET_RADIUS + 1e-9:
+            raise ValueError(f"a Reacher target is 2 numbers within {REACHER_TARGET_RADIUS} of "
+                             f"the origin, got {goal.tolist()}")
+        steps, payload = self._layout.unpack(snapshot)
+        current = self._physics_state()
+        try:
+            self._set_physics_state(payload)
+            self._sim.data.qpos[2:4] = goal
+            self._sim.data.qvel[2:4] = 0.0
+            mujoco.mj_forward(self._sim.model, self._sim.data)
+            return self._layout.pack(steps, self._physics_state())
+        finally:
+            self._set_physics_state(current)
 
 
 # --------------------------------------------------------------------------- Fetch Reach

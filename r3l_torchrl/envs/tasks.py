@@ -16,11 +16,33 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["TaskSpec", "TASKS", "get_task", "register_task"]
+__all__ = ["HindsightGoal", "TaskSpec", "TASKS", "get_task", "register_task"]
 
 GoalPredicate = Callable[[np.ndarray], np.ndarray]
 GoalValues = Callable[[np.ndarray, np.random.Generator], np.ndarray]
 RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+GoalDraw = Callable[[np.random.Generator, int], np.ndarray]
+
+
+@dataclass(frozen=True)
+class HindsightGoal:
+    """Where a task keeps its desired goal in the state, for hindsight relabelling.
+
+    A task whose goal is part of the state (Reacher's target) can take any path of a
+    tree as a demonstration for a goal that path reached without aiming at it: write
+    the goal into every state of the path (Andrychowicz et al.'s hindsight experience
+    replay, applied to the planner's tree; see
+    :func:`r3l_torchrl.collectors.hindsight_demonstrations`).
+
+    Args:
+        dims: the state dimensions holding the desired goal; they must be static (no
+            action moves them) and the task's ``is_goal`` must read them.
+        sample: ``(rng, n) -> goals [n, len(dims)]``, desired goals drawn from the
+            task's start distribution.
+    """
+
+    dims: tuple[int, ...]
+    sample: GoalDraw
 
 
 @dataclass(frozen=True)
@@ -47,6 +69,8 @@ class TaskSpec:
             instead of drawing them, since no action can move them.
         goal_text: the goal set in words, for the task table.
         reward_text: the reward in words, for the task table.
+        hindsight: where the desired goal lives in the state, for tasks that can relabel
+            paths with the goal they reached (``None``: the task cannot).
     """
 
     id: str
@@ -63,6 +87,7 @@ class TaskSpec:
     goal_text: str = ""
     reward_text: str = ""
     extra: dict = field(default_factory=dict)
+    hindsight: HindsightGoal | None = None
 
     def __post_init__(self) -> None:
         d = len(self.state_names)
@@ -81,6 +106,9 @@ class TaskSpec:
             raise ValueError(f"{self.id}: static_dims {self.static_dims} outside 0..{d - 1}")
         if set(self.static_dims) & set(self.goal_dims):
             raise ValueError(f"{self.id}: a dimension cannot be both a goal and a static dimension")
+        if self.hindsight is not None and not set(self.hindsight.dims) <= set(self.static_dims):
+            raise ValueError(f"{self.id}: hindsight.dims {self.hindsight.dims} must be static dimensions "
+                             f"(static_dims {self.static_dims})")
         object.__setattr__(self, "state_low", low)
         object.__setattr__(self, "state_high", high)
         object.__setattr__(self, "_scale", 2.0 / (high - low))

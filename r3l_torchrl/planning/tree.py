@@ -120,6 +120,13 @@ class SearchTree:
             batch_size=[self.n],
         )
 
+    @classmethod
+    def from_tensordict(cls, td: TensorDict) -> SearchTree:
+        """A tree from :meth:`as_tensordict`'s layout (e.g. a saved ``r3l explore`` tree)."""
+        tree = cls(td["observation"].shape[-1], td["snapshot"].shape[-1], td["action"].shape[-1], len(td))
+        tree.load_state_dict({name: td[name].numpy() for name in _FIELDS})
+        return tree
+
     def state_dict(self) -> dict[str, Any]:
         return {name: getattr(self, name)[: self.n].copy() for name in _FIELDS}
 

@@ -103,7 +103,8 @@ def _below(grid: np.ndarray, ours: list, theirs: list, valid: np.ndarray) -> lis
             for i in np.flatnonzero(valid & (ours_ < theirs_))]
 
 
-def plot(task: str, algo: str, stats: dict, offsets: list[int], demo_return: float | None, path: Path) -> None:
+def plot(task: str, algo: str, stats: dict, offsets: list[int], demo_return: float | None, path: Path,
+         label: str = "") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -123,7 +124,7 @@ def plot(task: str, algo: str, stats: dict, offsets: list[int], demo_return: flo
         ax.axhline(demo_return, color="tab:orange", linewidth=1, label="R3L demonstrations")
     ax.set_xlabel("timesteps")
     ax.set_ylabel("undiscounted return")
-    ax.set_title(task)
+    ax.set_title(f"{task} (R3L: {label})" if label else task)
     ax.legend(loc="lower right")
     fig.tight_layout()
     fig.savefig(path)
@@ -192,7 +193,7 @@ def main() -> None:
             tag = "" if budget == PAPER.get(task, {}).get("budget") else f"-{budget // 1000}k"
             tag += f"-{args.label}" if args.label else ""
             png = OUT / f"{task.split('/')[1]}-{algo}{tag}.png"
-            plot(task, algo, stats, offsets, demo, png)
+            plot(task, algo, stats, offsets, demo, png, args.label)
             r3l_s, base_s = stats[f"r3l-{algo}"], stats[algo]
             valid = ~np.isnan(np.array(r3l_s["median"])) & ~np.isnan(np.array(base_s["median"]))
             figures[f"{task}|{algo}{tag}"] = {

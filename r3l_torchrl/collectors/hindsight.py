@@ -96,16 +96,16 @@ def hindsight_demonstrations(tree: SearchTree, task: TaskSpec, n: int, rng: np.r
     """
     from r3l_torchrl.collectors.r3l import _transitions
 
-    dims = list(task.hindsight.dims) if task.hindsight is not None else []
+    paths = hindsight_paths(tree, task, n, rng)  # (raises for a task without a hindsight goal)
+    dims = list(task.hindsight.dims)
     demos = []
-    for j, (path, goal) in enumerate(hindsight_paths(tree, task, n, rng), start=1):
+    for j, (path, goal) in enumerate(paths, start=1):
         td = _transitions(tree, path[:-1], path[1:], run)
         g = torch.as_tensor(goal, dtype=torch.float32)
         td["observation"][:, dims] = g
         td["next", "observation"][:, dims] = g
-        snaps = {int(node): relabel_snapshot(tree.snapshot[node], goal) for node in path}
-        td["snapshot"] = torch.from_numpy(np.stack([snaps[int(i)] for i in path[:-1]]))
-        td["next", "snapshot"] = torch.from_numpy(np.stack([snaps[int(i)] for i in path[1:]]))
+        snapshots = torch.from_numpy(np.stack([relabel_snapshot(tree.snapshot[i], goal) for i in path]))
+        td["snapshot"], td["next", "snapshot"] = snapshots[:-1], snapshots[1:]
         steps = tree.depth[path[1:]]
         in_goal, reward, terminated, truncated = task.outcome(
             td["next", "observation"].double().numpy(), steps)

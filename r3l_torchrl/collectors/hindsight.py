@@ -25,7 +25,8 @@ from r3l_torchrl.planning.tree import SearchTree
 
 __all__ = ["HINDSIGHT_KEY", "hindsight_demonstrations", "hindsight_paths", "hindsight_rng"]
 
-HINDSIGHT_KEY = ("collector", "hindsight")  # 0: the planner's own demonstration; j >= 1: the j-th relabelled one
+# Which demonstration of its run a step belongs to: 0 the planner's own, j >= 1 the j-th relabelled.
+HINDSIGHT_KEY = ("collector", "hindsight")
 _DRAWS_PER_DEMO = 4  # goals drawn per demonstration wanted (most draws miss a small tree)
 
 

@@ -442,7 +442,8 @@ class R3LCollector(BaseCollector):
         return _transitions(tree, none, none, max(self._run, 0))
 
     def stats(self) -> dict[str, int | float | bool]:
-        """TorchRL's counters plus ``runs``, ``demos``, ``timesteps`` and ``exhausted``."""
+        """TorchRL's counters plus ``runs``, ``demos``, ``hindsight_demos``, ``timesteps``
+        and ``exhausted``."""
         return {**super().stats(), "runs": len(self.runs), "demos": len(self.demonstrations),
                 "hindsight_demos": len(self.hindsight_demonstrations),
                 "timesteps": self.timesteps, "exhausted": self.exhausted}

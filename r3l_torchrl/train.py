@@ -136,6 +136,8 @@ class TrainConfig:
             raise ValueError(f"--p-g must be in [0, 1], got {self.p_g}")
         if self.goal_connect < 0:
             raise ValueError(f"--goal-connect must be >= 0, got {self.goal_connect}")
+        if self.goal_connect and self.explore_expand_batch > 1:
+            raise ValueError("--goal-connect needs --explore-expand-batch 1 (one extension at a time)")
         if self.hindsight < 0:
             raise ValueError(f"--hindsight must be >= 0, got {self.hindsight}")
         if self.hindsight and self.explore:
@@ -144,8 +146,6 @@ class TrainConfig:
             if get_task(self.task).hindsight is None:
                 raise ValueError(f"--hindsight: {self.task} keeps no goal in its state, so its paths "
                                  "cannot be relabelled")
-        if self.goal_connect and self.explore_expand_batch > 1:
-            raise ValueError("--goal-connect needs --explore-expand-batch 1 (one extension at a time)")
         if self.gamma is None:
             self.gamma = 0.999 if ("Acrobot" in self.task or "Cartpole" in self.task) else 0.99
         if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:

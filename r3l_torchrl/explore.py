@@ -80,7 +80,7 @@ class ExploreConfig:
     def __post_init__(self) -> None:
         from r3l_torchrl.envs import get_task
 
-        get_task(self.task)
+        task = get_task(self.task)
         if self.budget <= 0:
             raise ValueError(f"--budget must be a positive number of timesteps, got {self.budget}")
         if not 0.0 <= self.p_g <= 1.0:
@@ -101,7 +101,7 @@ class ExploreConfig:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
         if self.hindsight < 0:
             raise ValueError(f"--hindsight must be >= 0, got {self.hindsight}")
-        if self.hindsight and get_task(self.task).hindsight is None:
+        if self.hindsight and task.hindsight is None:
             raise ValueError(f"--hindsight: {self.task} keeps no goal in its state, so its paths "
                              "cannot be relabelled")
         if self.out is None:

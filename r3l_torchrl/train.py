@@ -114,7 +114,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         from r3l_torchrl.envs import get_task
 
-        get_task(self.task)
+        task = get_task(self.task)
         if self.baseline not in ("linear", "value"):
             raise ValueError(f"--baseline must be 'linear' or 'value', got {self.baseline!r}")
         if self.algo not in ALGOS:
@@ -140,12 +140,9 @@ class TrainConfig:
             raise ValueError("--goal-connect needs --explore-expand-batch 1 (one extension at a time)")
         if self.hindsight < 0:
             raise ValueError(f"--hindsight must be >= 0, got {self.hindsight}")
-        if self.hindsight and self.explore:
-            from r3l_torchrl.envs.tasks import get_task
-
-            if get_task(self.task).hindsight is None:
-                raise ValueError(f"--hindsight: {self.task} keeps no goal in its state, so its paths "
-                                 "cannot be relabelled")
+        if self.hindsight and self.explore and task.hindsight is None:
+            raise ValueError(f"--hindsight: {self.task} keeps no goal in its state, so its paths "
+                             "cannot be relabelled")
         if self.gamma is None:
             self.gamma = 0.999 if ("Acrobot" in self.task or "Cartpole" in self.task) else 0.99
         if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:

@@ -16,7 +16,11 @@ rewritten from all finished runs.
 
 ``--r3l-config`` runs the R3L variant with other settings than the task's config (the
 baseline keeps the task's, so its finished runs are reused); ``--label`` names those
-runs' folders, the figure and the JSON entry.
+runs' folders, the figure and the JSON entry. ``--variants r3l`` runs (or aggregates)
+one side only; the comparison flags then stay ``null``.
+
+For the TRPO pair, ``moonshot`` compares R3L's median at half the paper's budget (when
+the run reaches it) with the paper's final R3L-TRPO median: the issue's moonshot.
 
 The paper's medians (read off its plots) are stored beside ours for comparison.
 """
@@ -97,6 +101,40 @@ def _curve_stats(summaries: list[dict], grid: np.ndarray) -> dict:
     return {"timesteps": grid.tolist(), "q25": q[0].tolist(), "median": q[1].tolist(), "q75": q[2].tolist()}
 
 
+def _moonshot(task: str, algo: str, r3l_runs: list[dict], budget: int) -> dict | None:
+    """R3L-TRPO's median return at half the paper's budget against the paper's final median.
+
+    Each run's evaluation curve is interpolated at the half budget (its last evaluation,
+    when that comes a batch or two before it); ``None`` where the paper has no R3L-TRPO
+    value or the runs stop before the half budget.
+    """
+    paper = PAPER.get(task, {})
+    if algo != "trpo" or "r3l-trpo" not in paper or not r3l_runs or budget < paper["budget"] // 2:
+        return None
+    half, final = paper["budget"] // 2, paper["r3l-trpo"][-1][1]
+    returns = [float(np.interp(half, *np.array(s["eval_curve"], dtype=float).T)) for s in r3l_runs]
+    median = float(np.median(returns))
+    return {"timesteps": half, "paper_final_r3l_median": final, "paper_budget": paper["budget"],
+            "r3l_median": round(median, 3), "r3l_returns": [round(r, 3) for r in returns],
+            "reached": median >= final}
+
+
+def _compare(grid: np.ndarray, ours: dict | None, theirs: dict | None) -> dict:
+    """R3L's curve against another's on the shared grid points (``None``s without both)."""
+    keys = ("r3l_median_above_at_every_point", "r3l_q25_above_at_every_point",
+            "r3l_median_below_at", "r3l_q25_below_at")
+    if ours is None or theirs is None:
+        return dict.fromkeys(keys)
+    valid = ~np.isnan(np.array(ours["median"])) & ~np.isnan(np.array(theirs["median"]))
+    return dict(zip(keys, (
+        bool(np.all(np.array(ours["median"])[valid] >= np.array(theirs["median"])[valid])),
+        bool(np.all(np.array(ours["q25"])[valid] >= np.array(theirs["q25"])[valid])),
+        # where not: [timestep, R3L, baseline], so a tie at the optimum shows as one
+        _below(grid, ours["median"], theirs["median"], valid),
+        _below(grid, ours["q25"], theirs["q25"], valid),
+    ), strict=True))
+
+
 def _below(grid: np.ndarray, ours: list, theirs: list, valid: np.ndarray) -> list:
     ours_, theirs_ = np.array(ours), np.array(theirs)
     return [[int(grid[i]), round(float(ours_[i]), 3), round(float(theirs_[i]), 3)]
@@ -147,6 +185,8 @@ def main() -> None:
     parser.add_argument("--r3l-config", type=Path, default=None,
                         help="config of the R3L runs (default: the task's); needs --label")
     parser.add_argument("--label", default="", help="names the --r3l-config runs, figure and JSON entry")
+    parser.add_argument("--variants", nargs="+", choices=["r3l", "base", "vime"], default=None,
+                        help="which sides to run (default: r3l and base, and vime with --vime)")
     args = parser.parse_args()
     if bool(args.r3l_config) != bool(args.label):
         parser.error("--r3l-config and --label go together")
@@ -159,7 +199,8 @@ def main() -> None:
         budget = args.budget or PAPER[task]["budget"]
         for algo in args.algos:
             config = config_path(task, algo)
-            variants = ["r3l", "base"] + (["vime"] if args.vime and algo == "trpo" else [])
+            variants = args.variants or ["r3l", "base"] + (["vime"] if args.vime else [])
+            variants = [v for v in variants if v != "vime" or algo == "trpo"]
             for variant in variants:
                 seeds = args.vime_seeds if variant == "vime" and args.vime_seeds else args.seeds
                 cfg = args.r3l_config if variant == "r3l" and args.r3l_config else config
@@ -173,7 +214,7 @@ def main() -> None:
         budget = args.budget or PAPER[task]["budget"]
         grid = np.linspace(0, budget, args.points)
         for algo in args.algos:
-            stats, offsets, demo_returns = {}, [], []
+            stats, offsets, demo_returns, r3l_runs = {}, [], [], []
             for variant in VARIANTS:
                 name = _name(algo, variant)
                 runs = [s for (t, a, v, *_), s in zip(jobs, results, strict=True)
@@ -187,6 +228,7 @@ def main() -> None:
                     stats[name]["vime_updates_per_batch"] = args.vime_updates
                     stats[name]["seeds"] = len(runs)
                 if variant == "r3l":
+                    r3l_runs = runs
                     offsets = [s["explore_timesteps"] for s in runs]
                     demo_returns = [s["exploration"]["demo_return"] for s in runs if s["exploration"]]
             demo = float(np.mean(demo_returns)) if demo_returns else None
@@ -194,32 +236,23 @@ def main() -> None:
             tag += f"-{args.label}" if args.label else ""
             png = OUT / f"{task.split('/')[1]}-{algo}{tag}.png"
             plot(task, algo, stats, offsets, demo, png, args.label)
-            r3l_s, base_s = stats[f"r3l-{algo}"], stats[algo]
-            valid = ~np.isnan(np.array(r3l_s["median"])) & ~np.isnan(np.array(base_s["median"]))
-            figures[f"{task}|{algo}{tag}"] = {
+            r3l_s, base_s, vime_s = (stats.get(n) for n in (f"r3l-{algo}", algo, f"vime-{algo}"))
+            entry = figures[f"{task}|{algo}{tag}"] = {
                 "command": "python " + " ".join(sys.argv),
                 "r3l_config": str(args.r3l_config) if args.r3l_config else None,
                 "budget": budget, "seeds": args.seeds, "exploration_offsets": offsets,
                 "demo_return": demo, "curves": stats, "figure": str(png.relative_to(RESULTS)),
                 # Figure 3's values (the issue's table) are for the TRPO pair only
                 "paper_medians": PAPER.get(task, {}) if algo == "trpo" else None,
-                "r3l_median_above_at_every_point": bool(np.all(
-                    np.array(r3l_s["median"])[valid] >= np.array(base_s["median"])[valid])),
-                "r3l_q25_above_at_every_point": bool(np.all(
-                    np.array(r3l_s["q25"])[valid] >= np.array(base_s["q25"])[valid])),
-                # where not: [timestep, R3L, baseline], so a tie at the optimum shows as one
-                "r3l_median_below_at": _below(grid, r3l_s["median"], base_s["median"], valid),
-                "r3l_q25_below_at": _below(grid, r3l_s["q25"], base_s["q25"], valid),
+                **_compare(grid, r3l_s, base_s),
+                "moonshot": _moonshot(task, algo, r3l_runs, budget),
             }
-            vime_s = stats.get(f"vime-{algo}")
             if vime_s is not None:
-                ok = ~np.isnan(np.array(r3l_s["median"])) & ~np.isnan(np.array(vime_s["median"]))
-                figures[f"{task}|{algo}{tag}"]["r3l_median_above_vime_at_every_point"] = bool(np.all(
-                    np.array(r3l_s["median"])[ok] >= np.array(vime_s["median"])[ok]))
-            print(f"{task} {algo}: final median R3L {np.median(r3l_s['final_returns']):.1f} "
-                  f"vs {np.median(base_s['final_returns']):.1f}"
-                  + (f" (VIME {np.median(vime_s['final_returns']):.1f})" if vime_s else "")
-                  + f"; offset {np.median(offsets):.0f}")
+                entry["r3l_median_above_vime_at_every_point"] = _compare(
+                    grid, r3l_s, vime_s)["r3l_median_above_at_every_point"]
+            finals = ", ".join(f"{name} {np.median(s['final_returns']):.1f}" for name, s in stats.items())
+            print(f"{task} {algo}: final medians {finals}"
+                  + (f"; offset {np.median(offsets):.0f}" if offsets else ""))
     # Tasks run by earlier invocations stay in the file; this one's replace their own.
     previous = RESULTS / "learning_curves.json"
     if previous.exists():

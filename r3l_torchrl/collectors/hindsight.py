@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from r3l_torchrl.collectors._transitions import tree_transitions
 from r3l_torchrl.envs.tasks import TaskSpec
 from r3l_torchrl.planning.tree import SearchTree
 
@@ -95,13 +96,11 @@ def hindsight_demonstrations(tree: SearchTree, task: TaskSpec, n: int, rng: np.r
             :meth:`r3l_torchrl.envs.ReacherSparseEnv.relabel_snapshot`.
         run: the run's index, for ``("collector", "traj_ids")``.
     """
-    from r3l_torchrl.collectors.r3l import _transitions
-
     paths = hindsight_paths(tree, task, n, rng)  # (raises for a task without a hindsight goal)
     dims = list(task.hindsight.dims)
     demos = []
     for j, (path, goal) in enumerate(paths, start=1):
-        td = _transitions(tree, path[:-1], path[1:], run)
+        td = tree_transitions(tree, path[:-1], path[1:], run)
         g = torch.as_tensor(goal, dtype=torch.float32)
         td["observation"][:, dims] = g
         td["next", "observation"][:, dims] = g

@@ -25,6 +25,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import BaseCollector
 from torchrl.data.utils import CloudpickleWrapper
 
+from r3l_torchrl.collectors._transitions import tree_transitions
 from r3l_torchrl.collectors.hindsight import HINDSIGHT_KEY, hindsight_demonstrations, hindsight_rng
 from r3l_torchrl.envs.snapshot import check_snapshot_env
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
@@ -68,34 +69,7 @@ def _edges_tensordict(tree: SearchTree, start: int, stop: int, run: int) -> Tens
     """Transitions parent -> node for nodes ``start..stop-1`` of a tree."""
     ids = np.arange(start, stop)
     par = tree.parent[ids]
-    return _transitions(tree, par, ids, run)
-
-
-def _transitions(tree: SearchTree, src: np.ndarray, dst: np.ndarray, run: int) -> TensorDict:
-    n = len(dst)
-    term = torch.from_numpy(tree.terminated[dst].copy()).unsqueeze(-1)
-    trunc = torch.from_numpy(tree.truncated[dst].copy()).unsqueeze(-1)
-    t = torch.from_numpy
-    return TensorDict(
-        {
-            "observation": t(tree.observation[src].copy()),
-            "snapshot": t(tree.snapshot[src].copy()),
-            "action": t(tree.action[dst].copy()),
-            "next": {
-                "observation": t(tree.observation[dst].copy()),
-                "snapshot": t(tree.snapshot[dst].copy()),
-                "reward": t(tree.reward[dst].astype(np.float32)).unsqueeze(-1),
-                "terminated": term,
-                "truncated": trunc,
-                "done": term | trunc,
-                "is_goal": t(tree.is_goal[dst].copy()).unsqueeze(-1),
-            },
-            "collector": {"traj_ids": torch.full((n,), run, dtype=torch.int64)},
-            "tree": {"node": t(dst.astype(np.int64)), "parent": t(src.astype(np.int64)),
-                     "depth": t(tree.depth[dst].copy())},
-        },
-        batch_size=[n],
-    )
+    return tree_transitions(tree, par, ids, run)
 
 
 RunHook = Callable[[RunSummary, SearchTree, "TensorDict | None"], None]
@@ -352,7 +326,7 @@ class R3LCollector(BaseCollector):
         result = planner.result()
         demo_return = None
         if result.solved:
-            demo = _transitions(result.tree, result.path[:-1], result.path[1:], self._run)
+            demo = tree_transitions(result.tree, result.path[:-1], result.path[1:], self._run)
             if self.hindsight:
                 demo[HINDSIGHT_KEY] = torch.zeros(len(demo), dtype=torch.int64)
             demo_return = float(result.tree.ret[result.leaf])
@@ -439,7 +413,7 @@ class R3LCollector(BaseCollector):
             obs_dim = self.env.observation_space.shape[0]
             tree = SearchTree(obs_dim, self.env.snapshot_size, self.env.action_space.shape[0], 1)
         none = np.zeros(0, dtype=np.int64)
-        return _transitions(tree, none, none, max(self._run, 0))
+        return tree_transitions(tree, none, none, max(self._run, 0))
 
     def stats(self) -> dict[str, int | float | bool]:
         """TorchRL's counters plus ``runs``, ``demos``, ``hindsight_demos``, ``timesteps``

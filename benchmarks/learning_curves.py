@@ -214,7 +214,7 @@ def main() -> None:
         budget = args.budget or PAPER[task]["budget"]
         grid = np.linspace(0, budget, args.points)
         for algo in args.algos:
-            stats, offsets, demo_returns, r3l_runs = {}, [], [], []
+            stats, r3l_runs = {}, []
             for variant in VARIANTS:
                 name = _name(algo, variant)
                 runs = [s for (t, a, v, *_), s in zip(jobs, results, strict=True)
@@ -229,8 +229,8 @@ def main() -> None:
                     stats[name]["seeds"] = len(runs)
                 if variant == "r3l":
                     r3l_runs = runs
-                    offsets = [s["explore_timesteps"] for s in runs]
-                    demo_returns = [s["exploration"]["demo_return"] for s in runs if s["exploration"]]
+            offsets = [s["explore_timesteps"] for s in r3l_runs]
+            demo_returns = [s["exploration"]["demo_return"] for s in r3l_runs if s["exploration"]]
             demo = float(np.mean(demo_returns)) if demo_returns else None
             tag = "" if budget == PAPER.get(task, {}).get("budget") else f"-{budget // 1000}k"
             tag += f"-{args.label}" if args.label else ""

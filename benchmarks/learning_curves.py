@@ -13,10 +13,14 @@ rewritten from all finished runs.
     python benchmarks/learning_curves.py --tasks r3l/MountainCarSparse-v0 --vime --vime-seeds 4 --vime-updates 500
     python benchmarks/learning_curves.py --tasks r3l/ReacherSparse-v0 --budget 1000000 \
         --r3l-config configs/reacher-trpo-hindsight.toml --label hindsight
+    python benchmarks/learning_curves.py --tasks r3l/ReacherSparse-v0 --budget 5000000 \
+        --r3l-config configs/reacher-trpo-hindsight-value.toml \
+        --base-config configs/reacher-trpo-value.toml --label hindsight-value
 
 ``--r3l-config`` runs the R3L variant with other settings than the task's config (the
-baseline keeps the task's, so its finished runs are reused); ``--label`` names those
-runs' folders, the figure and the JSON entry. ``--variants r3l`` runs (or aggregates)
+baseline keeps the task's, so its finished runs are reused); ``--base-config`` does the
+same for the baseline; ``--label`` names the runs made with either, the figure and the
+JSON entry. ``--variants r3l`` runs (or aggregates)
 one side only; the comparison flags then stay ``null``.
 
 For the TRPO pair, ``moonshot`` compares R3L's median at half the paper's budget (when
@@ -62,10 +66,10 @@ def _name(algo: str, variant: str) -> str:
 
 def _run_dir(task: str, algo: str, variant: str, seed: int, budget: int, label: str = "") -> Path:
     """A run's folder; a budget other than the paper's is in its name (a finished run is
-    reused), and so is the label of R3L runs with their own config."""
+    reused), and so is the label of runs with their own config."""
     paper = PAPER.get(task, {}).get("budget")
     tag = "" if budget == paper else f"-{budget // 1000}k"
-    label = f"-{label}" if label and variant == "r3l" else ""
+    label = f"-{label}" if label else ""
     return OUT / task.split("/")[1] / f"{_name(algo, variant)}{label}{tag}-seed{seed}"
 
 
@@ -184,14 +188,18 @@ def main() -> None:
                         help="VIME model updates per batch (the authors' 5000 cost ~7 s a batch here)")
     parser.add_argument("--r3l-config", type=Path, default=None,
                         help="config of the R3L runs (default: the task's); needs --label")
-    parser.add_argument("--label", default="", help="names the --r3l-config runs, figure and JSON entry")
+    parser.add_argument("--base-config", type=Path, default=None,
+                        help="config of the baseline runs (default: the task's); needs --label")
+    parser.add_argument("--label", default="",
+                        help="names the --r3l-config and --base-config runs, figure and JSON entry")
     parser.add_argument("--variants", nargs="+", choices=["r3l", "base", "vime"], default=None,
                         help="which sides to run (default: r3l and base, and vime with --vime)")
     args = parser.parse_args()
-    if bool(args.r3l_config) != bool(args.label):
-        parser.error("--r3l-config and --label go together")
-    if args.r3l_config and not args.r3l_config.is_file():
-        parser.error(f"--r3l-config {args.r3l_config}: no such file")
+    if bool(args.r3l_config or args.base_config) != bool(args.label):
+        parser.error("--label goes with --r3l-config or --base-config (and they with it)")
+    for flag, path in (("--r3l-config", args.r3l_config), ("--base-config", args.base_config)):
+        if path and not path.is_file():
+            parser.error(f"{flag} {path}: no such file")
     if args.label and not args.label.replace("-", "").isalnum():
         parser.error(f"--label must be letters, digits and '-', got {args.label!r}")
     jobs = []
@@ -203,10 +211,11 @@ def main() -> None:
             variants = [v for v in variants if v != "vime" or algo == "trpo"]
             for variant in variants:
                 seeds = args.vime_seeds if variant == "vime" and args.vime_seeds else args.seeds
-                cfg = args.r3l_config if variant == "r3l" and args.r3l_config else config
+                own = {"r3l": args.r3l_config, "base": args.base_config}.get(variant)
+                cfg = own or config
                 for seed in range(seeds):
-                    jobs.append((task, algo, variant, seed, budget,
-                                 str(cfg) if cfg.exists() else None, args.vime_updates, args.label))
+                    jobs.append((task, algo, variant, seed, budget, str(cfg) if cfg.exists() else None,
+                                 args.vime_updates, args.label if own else ""))
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         results = list(pool.map(one_run, *zip(*jobs)))
     figures: dict = {}
@@ -240,6 +249,7 @@ def main() -> None:
             entry = figures[f"{task}|{algo}{tag}"] = {
                 "command": "python " + " ".join(sys.argv),
                 "r3l_config": str(args.r3l_config) if args.r3l_config else None,
+                "base_config": str(args.base_config) if args.base_config else None,
                 "budget": budget, "seeds": args.seeds, "exploration_offsets": offsets,
                 "demo_return": demo, "curves": stats, "figure": str(png.relative_to(RESULTS)),
                 # Figure 3's values (the issue's table) are for the TRPO pair only

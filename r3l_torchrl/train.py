@@ -85,6 +85,9 @@ class TrainConfig:
         "help": "TRPO baseline: the paper's linear features, or a value network (use with "
                 "--gae-lambda 0.95)", "choices": ["linear", "value"]})
     max_kl: float = field(default=0.01, metadata={"help": "TRPO trust region"})
+    skip_flat_batches: bool = field(default=False, metadata={
+        "help": "TRPO: no policy step on a batch whose rewards are all equal (a sparse task's "
+                "batch that never reached the goal; off: the paper's TRPO steps on it)"})
     cg_iters: int = field(default=10, metadata={"help": "conjugate-gradient iterations"})
     cg_damping: float = field(default=0.1, metadata={"help": "Fisher damping"})
     init_std: float = field(default=0.3, metadata={"help": "initial policy standard deviation"})
@@ -410,10 +413,19 @@ def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
         flat = batch.reshape(-1)
         adv = adv.reshape(-1)
         flat["advantage"] = (adv - adv.mean()) / (adv.std() + 1e-8)
-        info = trpo_step(loss, flat)
+        # With every reward equal the policy gradient is zero, but the advantages
+        # (normalised to unit variance) are the baseline's fitting error, and TRPO would
+        # take a full step on it at the KL bound: a random walk.
+        rewards = batch["next", "reward"]
+        flat_batch = bool((rewards == rewards.reshape(-1)[0]).all())
+        if cfg.skip_flat_batches and flat_batch:
+            info = {"kl": 0.0, "improvement": 0.0, "accepted": False, "backtracks": 0}
+        else:
+            info = trpo_step(loss, flat)
         episodes = max(int(batch["next", "done"].sum()), 1)
         tracker.log({"train/kl": info["kl"], "train/improvement": info["improvement"],
                      "train/accepted": info["accepted"], "train/backtracks": info["backtracks"],
+                     "train/flat_batch": flat_batch,
                      "train/policy_std": float(actor.module[0].module.log_std.detach().exp().mean()),
                      "train/batch_return": extrinsic / episodes,
                      "train/episodes": episodes}, state["timestep"])

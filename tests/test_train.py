@@ -283,6 +283,27 @@ def test_trpo_with_a_value_network_and_gae_runs(tmp_path):
     assert summary["iterations"] >= 1 and all(math.isfinite(r) for _, r in summary["eval_curve"])
 
 
+def _csv(run, name):
+    path = run / "csv" / "run" / "scalars" / "train" / f"{name}.csv"
+    return [float(line.split(",")[-1]) for line in path.read_text().splitlines() if line]
+
+
+@pytest.mark.parametrize("skip", [False, True])
+def test_skip_flat_batches_takes_no_step_where_every_reward_is_equal(tmp_path, monkeypatch, skip):
+    import r3l_torchrl.objectives as objectives
+
+    calls, step = [], objectives.trpo_step
+    monkeypatch.setattr(objectives, "trpo_step", lambda *a: calls.append(1) or step(*a))
+    # Vanilla TRPO on MountainCar: its first batches never reach the goal.
+    train(_tiny(tmp_path, wandb="disabled", explore=False, total_timesteps=8000,
+                skip_flat_batches=skip))
+    flat = _csv(tmp_path / "run", "flat_batch")
+    assert len(flat) == 4 and sum(flat) >= 1
+    assert len(calls) == (len(flat) - sum(flat) if skip else len(flat))
+    kl = _csv(tmp_path / "run", "kl")
+    assert all((k == 0) == (skip and f == 1) for k, f in zip(kl, flat, strict=True))
+
+
 def test_goal_connect_reaches_the_exploration(tmp_path, monkeypatch):
     import r3l_torchrl.collectors as collectors
 

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from r3l_torchrl._io import write_json  # re-exported: the benchmarks write through it
+from r3l_torchrl._io import code_version, write_json  # write_json re-exported for the benchmarks
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -46,6 +46,7 @@ def write_result(name: str, figures: dict[str, Any]) -> Path:
         "benchmark": name,
         "command": " ".join(shlex.quote(a) for a in [sys.executable.rsplit("/", 1)[-1], *sys.argv]),
         "machine": machine(),
+        "code": code_version(),
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         **figures,
     }

@@ -6,12 +6,38 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import subprocess
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_dir", "atomic_file", "write_json"]
+__all__ = ["atomic_dir", "atomic_file", "code_version", "write_json"]
+
+_ROOT = Path(__file__).resolve().parents[1]  # the checkout, for an editable install
+
+
+def code_version() -> dict[str, Any]:
+    """The package version and, from a git checkout, its commit and whether the code
+    (``r3l_torchrl/``, ``configs/``, ``benchmarks/*.py``) differs from it; ``None`` for
+    both outside a checkout (an installed wheel)."""
+    from r3l_torchrl import __version__
+
+    commit = dirty = None
+    if (_ROOT / "pyproject.toml").is_file() and (_ROOT / ".git").exists():
+        def git(*args: str) -> str | None:
+            try:
+                done = subprocess.run(["git", "-C", str(_ROOT), *args], capture_output=True,
+                                      text=True, timeout=10)
+            except (OSError, subprocess.SubprocessError):
+                return None
+            return done.stdout.strip() if done.returncode == 0 else None
+
+        commit = git("rev-parse", "HEAD")
+        status = git("status", "--porcelain", "--untracked-files=no", "--",
+                     "r3l_torchrl", "configs", "benchmarks/*.py") if commit else None
+        dirty = None if status is None else bool(status)
+    return {"version": __version__, "git_commit": commit, "git_dirty": dirty}
 
 
 def atomic_file(path: Path, write: Callable[[str], Any]) -> Path:

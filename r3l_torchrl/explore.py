@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from r3l_torchrl._io import atomic_dir, write_json
+from r3l_torchrl._io import atomic_dir, code_version, write_json
 from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP
 
 __all__ = ["ExploreConfig", "RunWriter", "explore", "plot_tree"]
@@ -261,6 +261,7 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
     summary = {
         "task": cfg.task,
         "config": dataclasses.asdict(cfg),
+        "code": code_version(),
         "runs": runs,
         "demos_found": len(demos),
         "demo_steps": int(sum(d.shape[0] for d in demos.values())),

@@ -36,7 +36,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from r3l_torchrl._io import atomic_file, write_json
+from r3l_torchrl._io import atomic_file, code_version, write_json
 
 __all__ = ["TrainConfig", "ddpg_update", "evaluate", "make_rl_env", "refine_ddpg", "refine_trpo",
            "train"]
@@ -549,6 +549,11 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
                              "explore": None, "pretrain": None}
     if resume:
         checkpoint.load(state)
+    # The code each stretch of the run ran (a resumed run may run newer code).
+    version = code_version()
+    codes = state.setdefault("code", [])
+    if not codes or {k: v for k, v in codes[-1].items() if k != "from_timestep"} != version:
+        codes.append({"from_timestep": state["timestep"], **version})
     say = (lambda msg: print(msg, file=sys.stderr)) if cfg.progress else (lambda msg: None)
 
     # 1-2. explore and pretrain (skipped by --no-explore; resumed runs keep their demos)
@@ -610,7 +615,7 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
         "final_eval_return": final["return"], "final_eval_success_rate": final["success_rate"],
         "eval_curve": [[t, r] for t, r, _ in state["curve"]],
         "eval_success_curve": [[t, s] for t, _, s in state["curve"]],
-        "exploration": state["explore"], "pretrain": state["pretrain"],
+        "exploration": state["explore"], "pretrain": state["pretrain"], "code": state["code"],
         "wandb_mode": tracker.wandb_mode, "wall_seconds": round(time.perf_counter() - t0, 2),
     }
     write_json(out / "summary.json", summary)

@@ -22,6 +22,7 @@ def test_explore_writes_demos_tree_figure_and_summary(tmp_path):
     assert _explore(out) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["wall_seconds"] > 0
+    assert set(summary["code"]) == {"version", "git_commit", "git_dirty"}
     runs = summary["runs"]
     assert [r["seed"] for r in runs] == [0, 1]
     for r in runs:

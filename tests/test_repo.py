@@ -32,3 +32,21 @@ def test_cli_demo_runs(capsys):
     assert main(["demo", "--task", "r3l/PendulumSparse-v0"]) == 0
     out = capsys.readouterr().out
     assert "identical: True" in out and "exactly: True" in out
+
+
+def test_code_version_names_this_checkout(tmp_path, monkeypatch):
+    import shutil
+    import subprocess
+
+    import r3l_torchrl
+    from r3l_torchrl import _io
+
+    version = _io.code_version()
+    assert version["version"] == r3l_torchrl.__version__
+    if shutil.which("git") and (ROOT / ".git").exists():
+        head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+        assert version["git_commit"] == head and isinstance(version["git_dirty"], bool)
+    monkeypatch.setattr(_io, "_ROOT", tmp_path)  # an installed package: no checkout
+    assert _io.code_version() == {"version": r3l_torchrl.__version__, "git_commit": None,
+                                  "git_dirty": None}

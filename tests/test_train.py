@@ -12,6 +12,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
+import r3l_torchrl
 from r3l_torchrl.collectors import R3LCollector
 from r3l_torchrl.envs import get_task
 from r3l_torchrl.envs.batched import BatchedClassicEnv
@@ -176,18 +177,26 @@ def test_end_to_end_tiny_run_writes_summary_metrics_and_an_offline_wandb_run(tmp
             assert values and all(math.isfinite(v) for v in values), f
     assert list((out / "wandb").glob("offline-run-*")), "no offline wandb run"
     assert json.loads((out / "config.json").read_text())["task"] == MC
+    [code] = saved["code"]  # the code the run ran, from its first timestep
+    assert code["from_timestep"] == 0 and code["version"] == r3l_torchrl.__version__
 
 
-def test_resumed_run_equals_the_uninterrupted_one(tmp_path):
+def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
     cfg = _tiny(tmp_path, wandb="disabled", total_timesteps=32_000)
     whole = train(dataclasses.replace(cfg, out=str(tmp_path / "whole")))
     first = train(dataclasses.replace(cfg, total_timesteps=20_000))  # "interrupted" at 20k
     with pytest.raises(SystemExit, match="already holds a run"):
         train(cfg)
+    newer = {**first["code"][0], "git_commit": "newer"}
+    del newer["from_timestep"]
+    monkeypatch.setattr(r3l_torchrl.train, "code_version", lambda: newer)
     resumed = train(cfg, resume=True)
     assert resumed["explore_timesteps"] == first["explore_timesteps"]  # no second exploration
     assert resumed["eval_curve"] == whole["eval_curve"]
     assert resumed["final_eval_return"] == whole["final_eval_return"]
+    # the summary names the code of each stretch: the first run's, then the resumed one's
+    assert resumed["code"][0] == first["code"][0] and resumed["code"][1]["git_commit"] == "newer"
+    assert 0 < resumed["code"][1]["from_timestep"] <= first["total_timesteps"]
 
 
 @pytest.mark.parametrize("kwargs, match", [

@@ -66,6 +66,9 @@ class TrainConfig:
     hindsight: int = field(default=0, metadata={
         "help": "exploration: demonstrations relabelled from each run's tree for goals it reached "
                 "(tasks that keep the goal in the state: Reacher; 0: the paper's demonstrations only)"})
+    explore_seed_stride: int = field(default=1, metadata={
+        "help": "exploration run r of training seed s is seeded s * STRIDE + r (1: consecutive "
+                "seeds share most runs, as every committed learning curve did; e.g. 1000: none)"})
     explore_expand_batch: int = field(default=1, metadata={
         "help": "nodes expanded per exploration iteration (batched dynamics; 1: the paper's)"})
     explore_workers: int = field(default=1, metadata={
@@ -131,7 +134,7 @@ class TrainConfig:
         if self.vime_eta < 0 or self.vime_updates < 0:
             raise ValueError("--vime-eta and --vime-updates must be >= 0")
         for name in ("total_timesteps", "n_demos", "explore_budget", "explore_workers",
-                     "explore_expand_batch", "bc_steps", "num_envs", "eval_every", "eval_episodes",
+                     "explore_expand_batch", "explore_seed_stride", "bc_steps", "num_envs", "eval_every", "eval_episodes",
                      "cg_iters", "ddpg_batch_size", "ddpg_buffer_size", "ddpg_updates_per_step"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)}")
@@ -564,7 +567,8 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
             cfg.task, n_demos=cfg.n_demos, num_workers=cfg.explore_workers,
             backend=cfg.explore_backend, frames_per_batch=2000, budget=cfg.explore_budget,
             p_g=cfg.p_g, goal_connect=cfg.goal_connect, hindsight=cfg.hindsight,
-            expand_batch=cfg.explore_expand_batch, seed=cfg.seed, progress=cfg.progress)
+            expand_batch=cfg.explore_expand_batch, seed=cfg.seed * cfg.explore_seed_stride,
+            progress=cfg.progress)
         used = {int(d["collector", "traj_ids"][0]) for d in found.demonstrations}
         solved = [r for r in found.runs if r.run in used]
         state["explore_timesteps"] = state["timestep"] = found.timesteps

@@ -20,8 +20,8 @@ rewritten from all finished runs.
 ``--r3l-config`` runs the R3L variant with other settings than the task's config (the
 baseline keeps the task's, so its finished runs are reused); ``--base-config`` does the
 same for the baseline; ``--label`` names the runs made with either, the figure and the
-JSON entry. ``--variants r3l`` runs (or aggregates)
-one side only; the comparison flags then stay ``null``.
+JSON entry. ``--variants r3l`` runs (or aggregates) one side only; the comparison flags
+then stay ``null``.
 
 For the TRPO pair, ``moonshot`` compares R3L's median at half the paper's budget (when
 the run reaches it) with the paper's final R3L-TRPO median: the issue's moonshot.

@@ -18,9 +18,9 @@ _ROOT = Path(__file__).resolve().parents[1]  # the checkout, for an editable ins
 
 
 def code_version() -> dict[str, Any]:
-    """The package version and, from a git checkout, its commit and whether the code
-    (``r3l_torchrl/``, ``configs/``, ``benchmarks/*.py``) differs from it; ``None`` for
-    both outside a checkout (an installed wheel)."""
+    """The package version and, from a git checkout, its commit and whether the tracked
+    code (``r3l_torchrl/``, ``configs/``, ``benchmarks/*.py``) differs from it; ``None``
+    for both outside a checkout (an installed wheel)."""
     from r3l_torchrl import __version__
 
     commit = dirty = None

@@ -134,8 +134,9 @@ class TrainConfig:
         if self.vime_eta < 0 or self.vime_updates < 0:
             raise ValueError("--vime-eta and --vime-updates must be >= 0")
         for name in ("total_timesteps", "n_demos", "explore_budget", "explore_workers",
-                     "explore_expand_batch", "explore_seed_stride", "bc_steps", "num_envs", "eval_every", "eval_episodes",
-                     "cg_iters", "ddpg_batch_size", "ddpg_buffer_size", "ddpg_updates_per_step"):
+                     "explore_expand_batch", "explore_seed_stride", "bc_steps", "num_envs",
+                     "eval_every", "eval_episodes", "cg_iters", "ddpg_batch_size",
+                     "ddpg_buffer_size", "ddpg_updates_per_step"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)}")
         if not 0.0 <= self.p_g <= 1.0:

@@ -25,19 +25,21 @@ def code_version() -> dict[str, Any]:
 
     commit = dirty = None
     if (_ROOT / "pyproject.toml").is_file() and (_ROOT / ".git").exists():
-        def git(*args: str) -> str | None:
-            try:
-                done = subprocess.run(["git", "-C", str(_ROOT), *args], capture_output=True,
-                                      text=True, timeout=10)
-            except (OSError, subprocess.SubprocessError):
-                return None
-            return done.stdout.strip() if done.returncode == 0 else None
-
-        commit = git("rev-parse", "HEAD")
-        status = git("status", "--porcelain", "--untracked-files=no", "--",
-                     "r3l_torchrl", "configs", "benchmarks/*.py") if commit else None
+        commit = _git("rev-parse", "HEAD")
+        status = _git("status", "--porcelain", "--untracked-files=no", "--",
+                      "r3l_torchrl", "configs", "benchmarks/*.py") if commit else None
         dirty = None if status is None else bool(status)
     return {"version": __version__, "git_commit": commit, "git_dirty": dirty}
+
+
+def _git(*args: str) -> str | None:
+    """``git -C <checkout> ARGS``'s output, or ``None`` when git fails or is missing."""
+    try:
+        done = subprocess.run(["git", "-C", str(_ROOT), *args], capture_output=True, text=True,
+                              timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return done.stdout.strip() if done.returncode == 0 else None
 
 
 def atomic_file(path: Path, write: Callable[[str], Any]) -> Path:

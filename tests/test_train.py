@@ -150,6 +150,11 @@ def test_looped_env_rows_are_the_task_env_and_resume_from_their_snapshots():
     np.testing.assert_array_equal(again.sim_state_dict()["snapshots"], end)
 
 
+def _csv_values(path):
+    """The values column of a CSV metric file."""
+    return [float(line.split(",")[-1]) for line in path.read_text().splitlines() if line]
+
+
 def _tiny(tmp_path, **kw):
     settings = dict(out=str(tmp_path / "run"), total_timesteps=20_000, n_demos=2, bc_steps=50,
                     num_envs=10, eval_every=2, eval_episodes=5, wandb="offline", progress=False)
@@ -173,7 +178,7 @@ def test_end_to_end_tiny_run_writes_summary_metrics_and_an_offline_wandb_run(tmp
         files = list((scalars / group).glob("*.csv"))
         assert files, group
         for f in files:
-            values = [float(line.split(",")[-1]) for line in f.read_text().splitlines() if line]
+            values = _csv_values(f)
             assert values and all(math.isfinite(v) for v in values), f
     assert list((out / "wandb").glob("offline-run-*")), "no offline wandb run"
     assert json.loads((out / "config.json").read_text())["task"] == MC
@@ -294,8 +299,7 @@ def test_trpo_with_a_value_network_and_gae_runs(tmp_path):
 
 
 def _csv(run, name):
-    path = run / "csv" / "run" / "scalars" / "train" / f"{name}.csv"
-    return [float(line.split(",")[-1]) for line in path.read_text().splitlines() if line]
+    return _csv_values(run / "csv" / "run" / "scalars" / "train" / f"{name}.csv")
 
 
 @pytest.mark.parametrize("skip", [False, True])

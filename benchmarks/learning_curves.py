@@ -23,8 +23,9 @@ same for the baseline; ``--label`` names the runs made with either, the figure a
 JSON entry. ``--variants r3l`` runs (or aggregates) one side only; the comparison flags
 then stay ``null``.
 
-For the TRPO pair, ``moonshot`` compares R3L's median at half the paper's budget (when
-the run reaches it) with the paper's final R3L-TRPO median: the issue's moonshot.
+For the TRPO pair, ``moonshot`` compares R3L's median at half the paper's budget (or at
+the runs' own budget, when that is smaller) with the paper's final R3L-TRPO median: the
+issue's moonshot.
 
 The paper's medians (read off its plots) are stored beside ours for comparison.
 """
@@ -109,18 +110,20 @@ def _moonshot(task: str, algo: str, r3l_runs: list[dict], budget: int) -> dict |
     """R3L-TRPO's median return at half the paper's budget against the paper's final median.
 
     Each run's evaluation curve is interpolated at the half budget (its last evaluation,
-    when that comes a batch or two before it); ``None`` where the paper has no R3L-TRPO
-    value or the runs stop before the half budget.
+    when that comes a batch or two before it). Runs that stop before the half budget are
+    read at their budget: ``reached`` is then ``True`` if the median is already there,
+    else ``None`` (not decided). ``None`` where the paper has no R3L-TRPO value.
     """
     paper = PAPER.get(task, {})
-    if algo != "trpo" or "r3l-trpo" not in paper or not r3l_runs or budget < paper["budget"] // 2:
+    if algo != "trpo" or "r3l-trpo" not in paper or not r3l_runs:
         return None
-    half, final = paper["budget"] // 2, paper["r3l-trpo"][-1][1]
-    returns = [float(np.interp(half, *np.array(s["eval_curve"], dtype=float).T)) for s in r3l_runs]
+    at, final = min(paper["budget"] // 2, budget), paper["r3l-trpo"][-1][1]
+    returns = [float(np.interp(at, *np.array(s["eval_curve"], dtype=float).T)) for s in r3l_runs]
     median = float(np.median(returns))
-    return {"timesteps": half, "paper_final_r3l_median": final, "paper_budget": paper["budget"],
+    reached = median >= final if median >= final or at == paper["budget"] // 2 else None
+    return {"timesteps": at, "paper_final_r3l_median": final, "paper_budget": paper["budget"],
             "r3l_median": round(median, 3), "r3l_returns": [round(r, 3) for r in returns],
-            "reached": median >= final}
+            "reached": reached}
 
 
 def _compare(grid: np.ndarray, ours: dict | None, theirs: dict | None) -> dict:

@@ -60,6 +60,10 @@ class ExploreConfig:
     goal_connect: int = field(default=0, metadata={
         "help": "after a goal-biased extension, up to this many more toward the same sample "
                 "while they get closer (0: the paper's one)"})
+    goal_at_rest: float = field(default=0.0, metadata={
+        "help": "success only at a goal state whose velocities are all within this of zero, in "
+                "the env's units (for goals that must be held: Pendulum, Cartpole Swingup; "
+                "0: the task's goal set, the paper's)"})
     hindsight: int = field(default=0, metadata={
         "help": "also relabel up to this many demonstrations from each run's tree for goals it "
                 "reached, into DIR/hindsight_demos (tasks that keep the goal in the state: Reacher)"})
@@ -79,6 +83,7 @@ class ExploreConfig:
 
     def __post_init__(self) -> None:
         from r3l_torchrl.envs import get_task
+        from r3l_torchrl.planning import task_success
 
         task = get_task(self.task)
         if self.budget <= 0:
@@ -101,6 +106,10 @@ class ExploreConfig:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
         if self.hindsight < 0:
             raise ValueError(f"--hindsight must be >= 0, got {self.hindsight}")
+        try:
+            task_success(task, self.goal_at_rest)
+        except ValueError as e:
+            raise ValueError(f"--goal-at-rest: {e}") from None
         if self.hindsight and task.hindsight is None:
             raise ValueError(f"--hindsight: {self.task} keeps no goal in its state, so its paths "
                              "cannot be relabelled")
@@ -114,8 +123,9 @@ class ExploreConfig:
         # (hindsight relabels the saved trees afterwards: it does not change the runs)
         for k in ("out", "progress", "n_demos", "max_runs", "workers", "backend", "hindsight"):
             d.pop(k)
-        if not d["goal_connect"]:
-            d.pop("goal_connect")  # so that folders written before the option still resume
+        for k in ("goal_connect", "goal_at_rest"):
+            if not d[k]:
+                d.pop(k)  # so that folders written before the option still resume
         return d
 
 
@@ -214,6 +224,7 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
     """Runs ``r3l explore``; returns the summary written to ``summary.json``."""
     from r3l_torchrl.collectors import collect_demonstrations
     from r3l_torchrl.envs import get_task
+    from r3l_torchrl.planning import task_success
 
     t0 = time.perf_counter()
     out = Path(cfg.out)
@@ -238,7 +249,7 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
             backend=cfg.backend, seed=cfg.seed, budget=cfg.budget, p_g=cfg.p_g,
             local_policy=cfg.local_policy, steer_step=cfg.steer_step,
             goal_subspace=cfg.goal_subspace, goal_connect=cfg.goal_connect,
-            expand_batch=cfg.expand_batch, expand_device=cfg.expand_device,
+            success=task_success(task, cfg.goal_at_rest), expand_batch=cfg.expand_batch, expand_device=cfg.expand_device,
             run_hook=RunWriter(out, cfg.progress), progress=cfg.progress)
         finished = _load_finished(out)
     # The first n_demos solved runs (workers may finish a few more runs than needed).

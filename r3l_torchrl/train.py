@@ -66,6 +66,10 @@ class TrainConfig:
     hindsight: int = field(default=0, metadata={
         "help": "exploration: demonstrations relabelled from each run's tree for goals it reached "
                 "(tasks that keep the goal in the state: Reacher; 0: the paper's demonstrations only)"})
+    goal_at_rest: float = field(default=0.0, metadata={
+        "help": "exploration: success only at a goal state whose velocities are all within "
+                "this of zero, in the env's units (for goals that must be held: Pendulum, "
+                "Cartpole Swingup; 0: the task's goal set, the paper's)"})
     explore_seed_stride: int = field(default=1, metadata={
         "help": "exploration run r of training seed s is seeded s * STRIDE + r (1: consecutive "
                 "seeds share most runs, as every committed learning curve did; e.g. 1000: none)"})
@@ -119,6 +123,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         from r3l_torchrl.envs import get_task
+        from r3l_torchrl.planning import task_success
 
         task = get_task(self.task)
         if self.baseline not in ("linear", "value"):
@@ -147,6 +152,10 @@ class TrainConfig:
             raise ValueError("--goal-connect needs --explore-expand-batch 1 (one extension at a time)")
         if self.hindsight < 0:
             raise ValueError(f"--hindsight must be >= 0, got {self.hindsight}")
+        try:
+            task_success(task, self.goal_at_rest)
+        except ValueError as e:
+            raise ValueError(f"--goal-at-rest: {e}") from None
         if self.hindsight and self.explore and task.hindsight is None:
             raise ValueError(f"--hindsight: {self.task} keeps no goal in its state, so its paths "
                              "cannot be relabelled")
@@ -523,6 +532,7 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     from r3l_torchrl.collectors import collect_demonstrations
     from r3l_torchrl.envs.tasks import get_task
     from r3l_torchrl.modules.actor import make_actor
+    from r3l_torchrl.planning import task_success
     from r3l_torchrl.pretrain import pretrain_bc
 
     t0 = time.perf_counter()
@@ -568,6 +578,7 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
             cfg.task, n_demos=cfg.n_demos, num_workers=cfg.explore_workers,
             backend=cfg.explore_backend, frames_per_batch=2000, budget=cfg.explore_budget,
             p_g=cfg.p_g, goal_connect=cfg.goal_connect, hindsight=cfg.hindsight,
+            success=task_success(task, cfg.goal_at_rest),
             expand_batch=cfg.explore_expand_batch, seed=cfg.seed * cfg.explore_seed_stride,
             progress=cfg.progress)
         used = {int(d["collector", "traj_ids"][0]) for d in found.demonstrations}

@@ -70,6 +70,21 @@ def test_workers_give_the_serial_runs_and_resume_them(tmp_path):
     assert (TensorDict.load_memmap(parallel / "demos") == TensorDict.load_memmap(serial / "demos")).all()
 
 
+def test_goal_at_rest_demonstrations_end_in_the_goal_set_at_rest(tmp_path):
+    from r3l_torchrl.envs import get_task
+
+    out = tmp_path / "pendulum"
+    assert main(["explore", "--task", "r3l/PendulumSparse-v0", "--out", str(out), "--budget", "20000",
+                 "--n-demos", "3", "--goal-at-rest", "0.5", "--no-progress"]) == 0
+    demos = TensorDict.load_memmap(out / "demos")
+    ids = demos["collector", "traj_ids"]
+    task = get_task("r3l/PendulumSparse-v0")
+    for r in ids.unique():
+        last = demos["next", "observation"][ids == r][-1].double().numpy()
+        assert task.is_goal(last) and abs(last[1]) <= 0.5
+    assert json.loads((out / "config.json").read_text())["goal_at_rest"] == 0.5
+
+
 def test_resuming_with_other_settings_is_refused(tmp_path):
     out = tmp_path / "run"
     assert _explore(out) == 0
@@ -82,6 +97,7 @@ def test_resuming_with_other_settings_is_refused(tmp_path):
     (["--goal-connect", "-1"], "--goal-connect must be >= 0"),
     (["--goal-connect", "2", "--expand-batch", "4"], "--goal-connect needs --expand-batch 1"),
     (["--hindsight", "-1"], "--hindsight must be >= 0"),
+    (["--goal-at-rest", "-1"], "--goal-at-rest: goal_at_rest must be >= 0"),
     (["--hindsight", "3"], "MountainCarSparse-v0 keeps no goal in its state"),
 ])
 def test_bad_arguments_are_named(tmp_path, args, named, capsys):

@@ -10,12 +10,14 @@ from r3l_torchrl.envs import get_task
 from r3l_torchrl.modules import RandomLocalPolicy
 from r3l_torchrl.planning import (
     BruteForceIndex,
+    GoalAtRest,
     GoalBiasedSampler,
     KDTreeIndex,
     MinReturn,
     PlannerStatus,
     R3LPlanner,
     make_planner,
+    task_success,
 )
 
 
@@ -111,6 +113,49 @@ def test_min_return_criterion_without_a_goal_set():
     assert res.solved
     leaf = res.leaf
     assert res.tree.ret[leaf] >= -150 and (res.tree.terminated[leaf] or res.tree.truncated[leaf])
+
+
+@pytest.mark.parametrize("expand_batch", [1, 8])
+def test_goal_at_rest_paths_end_in_the_goal_set_at_rest(expand_batch):
+    # The paper's planner reaches Pendulum's goal set swinging through it; at rest is a
+    # stricter goal, found in 9 of 10 seeded runs within 20k timesteps (measured: 10 of
+    # 10, 0.6k-5.5k serially), each path's last state in the goal set with |theta_dot| <= 0.5.
+    task = get_task("r3l/PendulumSparse-v0")
+    success = task_success(task, 0.5)
+    assert success == GoalAtRest((1,), 0.5)
+    solved, speeds = 0, []
+    for seed in range(10):
+        p = _planner("r3l/PendulumSparse-v0", seed=seed, success=success, expand_batch=expand_batch)
+        p.start(seed=seed)
+        res = p.solve(20_000)
+        if res.solved:
+            solved += 1
+            last = res.tree.observation[res.leaf].astype(np.float64)
+            assert task.is_goal(last) and abs(last[1]) <= 0.5
+            # every goal state on the way that was not at rest did not end the search
+            speeds += [abs(res.tree.observation[n][1]) for n in res.path[:-1] if res.tree.is_goal[n]]
+    assert solved >= 9
+    assert speeds and all(v > 0.5 for v in speeds)
+
+
+def test_goal_at_rest_criterion_and_bad_input():
+    import dataclasses
+
+    rest = GoalAtRest((2, 3), 0.5)
+    fast = np.array([0.0, 0.1, 0.2, -0.7])
+    assert rest(is_goal=True, ret=0.0, episode_end=False, state=fast * [1, 1, 1, 0.5])
+    assert not rest(is_goal=True, ret=0.0, episode_end=False, state=fast)
+    assert not rest(is_goal=False, ret=0.0, episode_end=False, state=np.zeros(4))
+    pendulum = get_task("r3l/PendulumSparse-v0")
+    assert task_success(pendulum, 0.0) == task_success(pendulum)  # GoalReached, the paper's
+    with pytest.raises(ValueError, match="goal_at_rest must be >= 0, got -1"):
+        task_success(pendulum, -1)
+    with pytest.raises(ValueError, match="names no velocity dimensions"):
+        task_success(dataclasses.replace(pendulum, velocity_dims=()), 0.5)
+    with pytest.raises(ValueError, match="max_speed must be > 0"):
+        GoalAtRest((1,), 0.0)
+    with pytest.raises(ValueError, match=r"velocity_dims \(2,\) outside 0..1"):
+        dataclasses.replace(pendulum, velocity_dims=(2,))
 
 
 def test_state_dict_resume_continues_exactly():

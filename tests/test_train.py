@@ -212,6 +212,7 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
     ({"algo": "ppo"}, "algo"),
     ({"goal_connect": -1}, "goal-connect must be >= 0"),
     ({"explore_seed_stride": 0}, "explore-seed-stride must be > 0"),
+    ({"goal_at_rest": -0.5}, "goal-at-rest: goal_at_rest must be >= 0, got -0.5"),
     ({"goal_connect": 3, "explore_expand_batch": 8}, "goal-connect needs --explore-expand-batch 1"),
 ])
 def test_bad_train_settings(kwargs, match):
@@ -318,20 +319,22 @@ def test_skip_flat_batches_takes_no_step_where_every_reward_is_equal(tmp_path, m
     assert all((k == 0) == (skip and f == 1) for k, f in zip(kl, flat, strict=True))
 
 
-def test_goal_connect_and_the_seed_stride_reach_the_exploration(tmp_path, monkeypatch):
+def test_goal_connect_goal_at_rest_and_the_seed_stride_reach_the_exploration(tmp_path, monkeypatch):
     import r3l_torchrl.collectors as collectors
+    from r3l_torchrl.planning import GoalAtRest
 
     seen, collect = [], collectors.collect_demonstrations
 
     def spy(*args, **kwargs):
-        seen.append((kwargs.get("goal_connect"), kwargs.get("seed")))
+        seen.append((kwargs.get("goal_connect"), kwargs.get("seed"), kwargs.get("success")))
         return collect(*args, **kwargs)
 
     monkeypatch.setattr(collectors, "collect_demonstrations", spy)
+    # (MountainCar's velocity never exceeds 0.07: at rest within 0.07 is its goal set)
     summary = train(_tiny(tmp_path, wandb="disabled", total_timesteps=3000, goal_connect=3, seed=2,
-                          explore_seed_stride=1000))
+                          explore_seed_stride=1000, goal_at_rest=0.07))
     # run r of training seed 2 is exploration seed 2000 + r: no run shared with seed 1 or 3
-    assert seen == [(3, 2000)] and summary["exploration"]["demos"] == 2
+    assert seen == [(3, 2000, GoalAtRest((1,), 0.07))] and summary["exploration"]["demos"] == 2
 
 
 def test_exploration_workers_give_the_serial_demonstrations(tmp_path):

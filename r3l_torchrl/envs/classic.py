@@ -117,6 +117,7 @@ register_task(
         reward=sparse_reward,
         goal_text="position >= 0.45 (terminates)",
         reward_text="-1 per step",
+        velocity_dims=(1,),
     )
 )
 
@@ -158,6 +159,7 @@ register_task(
         reward=_pendulum_reward,
         goal_text="cos(theta) > 0.99 (no termination)",
         reward_text="cos(theta) in the goal set, else -1",
+        velocity_dims=(1,),
     )
 )
 
@@ -246,6 +248,7 @@ register_task(
         reward=sparse_reward,
         goal_text="tip height -cos(th0) - cos(th0 + th1) > 1.9 (terminates)",
         reward_text="-1 per step",
+        velocity_dims=(2, 3),
     )
 )
 
@@ -317,6 +320,7 @@ register_task(
         reward=_cartpole_reward,
         goal_text="cos(theta) > 0.9 (no termination)",
         reward_text="cos(theta) in the goal set, else -1",
+        velocity_dims=(2, 3),
     )
 )
 

@@ -164,6 +164,7 @@ register_task(
         reward=sparse_reward,
         goal_text="fingertip (forward kinematics) within 0.01 of the target (terminates)",
         reward_text="-1 per step",
+        velocity_dims=(4, 5),
         hindsight=HindsightGoal(dims=(2, 3), sample=_reacher_targets),
     )
 )
@@ -267,6 +268,7 @@ register_task(
             "per axis, random sign (terminates)"
         ),
         reward_text="-1 per step",
+        velocity_dims=(5, 6, 7, 8, 9),
     )
 )
 
@@ -356,6 +358,7 @@ register_task(
         reward=sparse_reward,
         goal_text="every fingertip within 0.02 of its target (terminates)",
         reward_text="-1 per step",
+        velocity_dims=tuple(range(24, 48)),
     )
 )
 

@@ -71,6 +71,8 @@ class TaskSpec:
         reward_text: the reward in words, for the task table.
         hindsight: where the desired goal lives in the state, for tasks that can relabel
             paths with the goal they reached (``None``: the task cannot).
+        velocity_dims: the dimensions that are velocities (for
+            :class:`~r3l_torchrl.planning.GoalAtRest`; empty: none named).
     """
 
     id: str
@@ -88,6 +90,7 @@ class TaskSpec:
     reward_text: str = ""
     extra: dict = field(default_factory=dict)
     hindsight: HindsightGoal | None = None
+    velocity_dims: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         d = len(self.state_names)
@@ -104,6 +107,8 @@ class TaskSpec:
             raise ValueError(f"{self.id}: goal_dims {self.goal_dims} outside 0..{d - 1}")
         if any(not 0 <= i < d for i in self.static_dims):
             raise ValueError(f"{self.id}: static_dims {self.static_dims} outside 0..{d - 1}")
+        if any(not 0 <= i < d for i in self.velocity_dims):
+            raise ValueError(f"{self.id}: velocity_dims {self.velocity_dims} outside 0..{d - 1}")
         if set(self.static_dims) & set(self.goal_dims):
             raise ValueError(f"{self.id}: a dimension cannot be both a goal and a static dimension")
         if self.hindsight is not None and not set(self.hindsight.dims) <= set(self.static_dims):

@@ -13,12 +13,14 @@ from r3l_torchrl.planning.factory import make_local_policy, make_planner
 from r3l_torchrl.planning.nearest import BruteForceIndex, KDForestIndex, KDTreeIndex, NearestNeighbors
 from r3l_torchrl.planning.rrt import PlannerResult, PlannerStatus, R3LPlanner
 from r3l_torchrl.planning.samplers import (
+    GoalAtRest,
     GoalBiasedSampler,
     GoalReached,
     MinReturn,
     StateSampler,
     SuccessCriterion,
     UniformSampler,
+    task_success,
 )
 from r3l_torchrl.planning.tree import SearchTree
 
@@ -28,6 +30,7 @@ __all__ = [
     "BruteForceIndex",
     "ClassicBatchPropagator",
     "EnvPropagator",
+    "GoalAtRest",
     "GoalBiasedSampler",
     "GoalReached",
     "KDForestIndex",
@@ -43,5 +46,6 @@ __all__ = [
     "UniformSampler",
     "make_local_policy",
     "make_planner",
+    "task_success",
     "make_propagator",
 ]

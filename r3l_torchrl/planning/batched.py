@@ -211,7 +211,9 @@ class BatchedR3LPlanner(R3LPlanner):
         self.index.add_batch(s_new[keep][~ends], nodes[~ends])
         if self._goal_index is not None:
             self._goal_index.add_batch(s_new[keep][~ends][:, self._goal_dims], nodes[~ends])
-        for node, is_goal, end in zip(nodes, step.is_goal[keep], ends, strict=True):
-            if self.success(is_goal=bool(is_goal), ret=float(tree.ret[node]), episode_end=bool(end)):
+        for node, is_goal, end, state in zip(nodes, step.is_goal[keep], ends, step.observation[keep],
+                                             strict=True):
+            if self.success(is_goal=bool(is_goal), ret=float(tree.ret[node]), episode_end=bool(end),
+                            state=state):
                 self.success_nodes.append(int(node))
                 self.status = PlannerStatus.EXACT_SOLUTION

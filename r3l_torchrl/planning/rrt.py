@@ -333,7 +333,7 @@ class R3LPlanner:
             self.index.add(s_new, node)
             if self._goal_index is not None:
                 self._goal_index.add(s_new[self._goal_dims], node)
-        if self.success(is_goal=is_goal, ret=float(tree.ret[node]), episode_end=episode_end):
+        if self.success(is_goal=is_goal, ret=float(tree.ret[node]), episode_end=episode_end, state=obs):
             self.success_nodes.append(node)
             self.status = PlannerStatus.EXACT_SOLUTION
         return node

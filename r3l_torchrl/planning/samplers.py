@@ -9,12 +9,14 @@ import numpy as np
 from r3l_torchrl.envs.tasks import TaskSpec
 
 __all__ = [
+    "GoalAtRest",
     "GoalBiasedSampler",
     "GoalReached",
     "MinReturn",
     "StateSampler",
     "SuccessCriterion",
     "UniformSampler",
+    "task_success",
 ]
 
 
@@ -118,9 +120,15 @@ class GoalBiasedSampler(StateSampler):
 
 
 class SuccessCriterion:
-    """Decides whether a new node solves the problem."""
+    """Decides whether a new node solves the problem.
 
-    def __call__(self, *, is_goal: bool, ret: float, episode_end: bool) -> bool:
+    Called for every node added, with keywords: ``is_goal`` (the new state is in the
+    task's goal set), ``ret`` (the return from the root to it), ``episode_end`` (the
+    episode ends there: terminated or at the horizon) and ``state`` (the new state, an
+    array ``[d]`` in the env's own observation space).
+    """
+
+    def __call__(self, *, is_goal: bool, ret: float, episode_end: bool, state: np.ndarray) -> bool:
         raise NotImplementedError
 
 
@@ -128,7 +136,7 @@ class SuccessCriterion:
 class GoalReached(SuccessCriterion):
     """Success when the new state is in the task's goal set."""
 
-    def __call__(self, *, is_goal: bool, ret: float, episode_end: bool) -> bool:
+    def __call__(self, *, is_goal: bool, ret: float, episode_end: bool, state: np.ndarray) -> bool:
         return bool(is_goal)
 
 
@@ -146,5 +154,51 @@ class MinReturn(SuccessCriterion):
     threshold: float
     at_episode_end: bool = True
 
-    def __call__(self, *, is_goal: bool, ret: float, episode_end: bool) -> bool:
+    def __call__(self, *, is_goal: bool, ret: float, episode_end: bool, state: np.ndarray) -> bool:
         return ret >= self.threshold and (episode_end or not self.at_episode_end)
+
+
+@dataclass(frozen=True)
+class GoalAtRest(SuccessCriterion):
+    """Success at a goal state whose velocities are all within ``max_speed`` of zero.
+
+    A stricter goal for the planner than the task's own (not in the paper): on tasks
+    whose goal set must be held, not just touched (Pendulum, Cartpole Swingup, whose
+    reward is paid for every step in the goal set), the paper's planner stops at the
+    first goal state, which its paths reach at speed (Pendulum: 2.3-3.8 rad/s past the
+    top), so behaviour cloning learns to swing through the goal. Arriving at rest is
+    where holding it starts. The reward and the task's goal set are unchanged.
+
+    Args:
+        dims: the velocity dimensions of the state (``TaskSpec.velocity_dims``).
+        max_speed: the bound on ``|state[dims]|``, in the env's own units.
+    """
+
+    dims: tuple[int, ...]
+    max_speed: float
+
+    def __post_init__(self) -> None:
+        if not self.dims:
+            raise ValueError("GoalAtRest needs at least one velocity dimension")
+        if not self.max_speed > 0:
+            raise ValueError(f"GoalAtRest max_speed must be > 0, got {self.max_speed}")
+
+    def __call__(self, *, is_goal: bool, ret: float, episode_end: bool, state: np.ndarray) -> bool:
+        return bool(is_goal) and bool(np.all(np.abs(state[list(self.dims)]) <= self.max_speed))
+
+
+def task_success(task: TaskSpec, goal_at_rest: float = 0.0) -> SuccessCriterion:
+    """The planner's success criterion for ``task``: reaching its goal set
+    (:class:`GoalReached`, the paper's), or with ``goal_at_rest > 0`` reaching it with
+    every velocity within that bound (:class:`GoalAtRest` on ``task.velocity_dims``).
+
+    Raises:
+        ValueError: ``goal_at_rest < 0``, or ``> 0`` on a task that names no velocities.
+    """
+    if not goal_at_rest >= 0:
+        raise ValueError(f"goal_at_rest must be >= 0, got {goal_at_rest}")
+    if not goal_at_rest:
+        return GoalReached()
+    if not task.velocity_dims:
+        raise ValueError(f"{task.id} names no velocity dimensions (TaskSpec.velocity_dims)")
+    return GoalAtRest(task.velocity_dims, float(goal_at_rest))

@@ -15,7 +15,11 @@ interrupted run continues where it stopped; ``--fresh`` starts over.
 
 ``--goal-connect K`` runs the planner with RRT-Connect's greedy goal extension (not the
 paper's algorithm; see :class:`r3l_torchrl.planning.R3LPlanner`) and writes
-``table1-connectK.json`` / ``.md`` beside the paper-algorithm table.
+``table1-connectK.json`` / ``.md`` beside the paper-algorithm table. ``--goal-at-rest V``
+counts success only at a goal state whose velocities are all within ``V`` of zero (see
+:class:`r3l_torchrl.planning.GoalAtRest`; for the tasks whose goal must be held:
+``--tasks r3l/PendulumSparse-v0 r3l/CartpoleSwingupSparse-v0``) and writes
+``table1-restV.json`` / ``.md``.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ import numpy as np
 
 import r3l_torchrl
 from r3l_torchrl.envs import get_task
-from r3l_torchrl.planning import make_planner
+from r3l_torchrl.planning import make_planner, task_success
 from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP
 
 from _common import RESULTS, write_json, write_result
@@ -57,11 +61,13 @@ CONFIGS = [(0.05, "blr"), (0.05, "random"), (0.0, "blr"), (0.0, "random")]
 
 
 def one_run(task_id: str, p_g: float, policy: str, seed: int, budget: int,
-            steer_step: float | None, goal_subspace: bool = False, goal_connect: int = 0) -> dict:
+            steer_step: float | None, goal_subspace: bool = False, goal_connect: int = 0,
+            goal_at_rest: float = 0.0) -> dict:
     env = gym.make(task_id).unwrapped
-    planner = make_planner(env, get_task(task_id), p_g=p_g, local_policy=policy, seed=seed,
+    task = get_task(task_id)
+    planner = make_planner(env, task, p_g=p_g, local_policy=policy, seed=seed,
                            steer_step=steer_step, goal_subspace=goal_subspace,
-                           goal_connect=goal_connect)
+                           goal_connect=goal_connect, success=task_success(task, goal_at_rest))
     planner.start(seed=seed)
     t = time.perf_counter()
     res = planner.solve(budget)
@@ -143,6 +149,9 @@ def main() -> None:
                         help="goal-biased samples: nearest node and steering in the goal dims only")
     parser.add_argument("--goal-connect", type=int, default=0,
                         help="RRT-Connect's greedy goal extension, up to K steps (0: the paper's planner)")
+    parser.add_argument("--goal-at-rest", type=float, default=0.0,
+                        help="success only at a goal state with every velocity within this of "
+                             "zero (0: the task's goal set, the paper's)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--fresh", action="store_true", help="ignore cached cells")
     parser.add_argument("--cached-only", action="store_true",
@@ -151,12 +160,20 @@ def main() -> None:
 
     if args.goal_connect < 0:
         parser.error(f"--goal-connect must be >= 0, got {args.goal_connect}")
+    for task_id in args.tasks:
+        try:
+            task_success(get_task(task_id), args.goal_at_rest)
+        except ValueError as e:
+            parser.error(f"--goal-at-rest with {task_id}: {e}")
     settings = {"budget": args.budget, "steer_step": args.steer_step,
                 "goal_subspace": args.goal_subspace}
     name = "table1"
     if args.goal_connect:
         settings["goal_connect"] = args.goal_connect
         name = f"table1-connect{args.goal_connect}"
+    if args.goal_at_rest:
+        settings["goal_at_rest"] = args.goal_at_rest
+        name = f"{name}-rest{args.goal_at_rest:g}"
     partial = RESULTS / f"{name}.partial.json"
     cache = {}
     if partial.exists() and not args.fresh:
@@ -181,7 +198,7 @@ def main() -> None:
                 t = time.perf_counter()
                 runs = list(pool.map(one_run, *zip(*[
                     (task_id, p_g, policy, seed, args.budget, args.steer_step, args.goal_subspace,
-                     args.goal_connect)
+                     args.goal_connect, args.goal_at_rest)
                     for seed in range(n_runs)])))
                 cells[key] = {**summarise(runs), "per_run": runs}
                 cache[key] = cells[key]
@@ -191,6 +208,9 @@ def main() -> None:
                       f"  length {_fmt(c['trajectory_length_mean'], c['trajectory_length_std'])}"
                       f"  ({time.perf_counter() - t:.0f} s)", flush=True)
     md = markdown(cells)
+    if args.goal_at_rest:
+        md = (f"Success only at rest in the goal set (every velocity within {args.goal_at_rest:g}); "
+              "the paper's columns are for its goal set alone.\n\n" + md)
     if missing:
         md += "\n\nNot run: " + ", ".join(missing)
     (RESULTS / f"{name}.md").write_text(md + "\n")

@@ -131,7 +131,9 @@ class R3LCollector(BaseCollector):
             dynamics (see :mod:`r3l_torchrl.planning.batched`).
         expand_device: where batched classic-control dynamics run (``None``: NumPy;
             else a PyTorch device such as ``"cuda"``).
-        success: a success criterion (default: the goal set is reached).
+        success: a success criterion (default: the goal set is reached; see
+            :func:`~r3l_torchrl.planning.task_success` for
+            :class:`~r3l_torchrl.planning.GoalAtRest`, goals that must be held).
         task: the :class:`TaskSpec`, for an env that does not carry ``env.task``.
         seed: the base seed; run ``r`` uses ``seed + r``.
         first_run: the index of the first run (to continue a set of runs elsewhere).

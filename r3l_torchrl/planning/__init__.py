@@ -46,6 +46,6 @@ __all__ = [
     "UniformSampler",
     "make_local_policy",
     "make_planner",
-    "task_success",
     "make_propagator",
+    "task_success",
 ]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -176,15 +176,17 @@ class GoalAtRest(SuccessCriterion):
 
     dims: tuple[int, ...]
     max_speed: float
+    _index: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not self.dims:
             raise ValueError("GoalAtRest needs at least one velocity dimension")
         if not self.max_speed > 0:
             raise ValueError(f"GoalAtRest max_speed must be > 0, got {self.max_speed}")
+        object.__setattr__(self, "_index", np.asarray(self.dims, dtype=np.int64))
 
     def __call__(self, *, is_goal: bool, ret: float, episode_end: bool, state: np.ndarray) -> bool:
-        return bool(is_goal) and bool(np.all(np.abs(state[list(self.dims)]) <= self.max_speed))
+        return bool(is_goal) and bool(np.abs(state[self._index]).max() <= self.max_speed)
 
 
 def task_success(task: TaskSpec, goal_at_rest: float = 0.0) -> SuccessCriterion:

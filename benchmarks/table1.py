@@ -214,14 +214,16 @@ def main() -> None:
     if missing:
         md += "\n\nNot run: " + ", ".join(missing)
     (RESULTS / f"{name}.md").write_text(md + "\n")
-    path = write_result(name, {"settings": settings, "cells": cells, "targets": targets(cells),
+    # (the targets are the paper's goal set's: not set for a stricter success)
+    goals = None if args.goal_at_rest else targets(cells)
+    path = write_result(name, {"settings": settings, "cells": cells, "targets": goals,
                                    "cells_not_run": missing,
                                    "cells_computed_by": ("earlier `python benchmarks/table1.py --workers 2` "
                                                          "runs with these settings (the cache)"
                                                          if args.cached_only else "this command"),
                                    "paper": {k: {f"{p}|{q}": v for (p, q), v in d.items()} for k, d in PAPER.items()}})
     print(md)
-    print(json.dumps(targets(cells), indent=1))
+    print(json.dumps(goals, indent=1))
     print(f"wrote {path}")
 
 

@@ -117,10 +117,11 @@ def _moonshot(task: str, algo: str, r3l_runs: list[dict], budget: int) -> dict |
     paper = PAPER.get(task, {})
     if algo != "trpo" or "r3l-trpo" not in paper or not r3l_runs:
         return None
-    at, final = min(paper["budget"] // 2, budget), paper["r3l-trpo"][-1][1]
+    half, final = paper["budget"] // 2, paper["r3l-trpo"][-1][1]
+    at = min(half, budget)
     returns = [float(np.interp(at, *np.array(s["eval_curve"], dtype=float).T)) for s in r3l_runs]
     median = float(np.median(returns))
-    reached = median >= final if median >= final or at == paper["budget"] // 2 else None
+    reached = True if median >= final else (False if at == half else None)
     return {"timesteps": at, "paper_final_r3l_median": final, "paper_budget": paper["budget"],
             "r3l_median": round(median, 3), "r3l_returns": [round(r, 3) for r in returns],
             "reached": reached}

@@ -10,7 +10,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from r3l_torchrl._io import code_version, write_json  # write_json re-exported for the benchmarks
+from r3l_torchrl._io import atomic_file, code_version, write_json  # re-exported for the benchmarks
+
+__all__ = ["CONFIGS", "RESULTS", "atomic_file", "config_path", "machine", "write_json",
+           "write_result"]
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"

@@ -6,7 +6,8 @@ evaluation return against timesteps (exploration timesteps included, the dashed
 offset), with the mean return of the R3L demonstrations (orange). Every run is its own
 folder under ``benchmarks/results/learning_curves/`` and is skipped when already done,
 so an interrupted benchmark resumes; the figures and ``learning_curves.json`` are
-rewritten from all finished runs.
+rewritten from all finished runs, and ``learning_curves.md`` tabulates every stored
+entry (``--markdown-only`` rewrites it from the JSON alone).
 
     python benchmarks/learning_curves.py --tasks r3l/MountainCarSparse-v0 --seeds 10 --budget 2000000
     python benchmarks/learning_curves.py --algos trpo ddpg --budget 300000 --seeds 5 --workers 2
@@ -40,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _common import RESULTS, config_path, write_result
+from _common import RESULTS, atomic_file, config_path, write_result
 
 OUT = RESULTS / "learning_curves"
 PAPER = {  # (timestep, median return) points read off the authors' Figure 3
@@ -177,6 +178,61 @@ def plot(task: str, algo: str, stats: dict, offsets: list[int], demo_return: flo
     plt.close(fig)
 
 
+def _end(stats: dict | None) -> str:
+    """A curve's median at its last grid point (the budget), with its quartiles."""
+    if stats is None:
+        return "-"
+    return f"{stats['median'][-1]:.1f} ({stats['q25'][-1]:.1f}, {stats['q75'][-1]:.1f})"
+
+
+def _flag(value: bool | None) -> str:
+    return {True: "yes", False: "no", None: "-"}[value]
+
+
+def markdown(figures: dict) -> str:
+    """``learning_curves.json``'s entries as one Markdown table, one row per entry.
+
+    Each row: the entry's key, budget and seeds, both sides' median (quartiles) at the
+    budget, the paper's final medians (at the paper's budget, which may be longer), the
+    two comparison flags and the moonshot (R3L's median at half the paper's budget
+    against the paper's final R3L-TRPO median).
+    """
+    rows = ["| entry | budget | seeds | R3L median (q25, q75) at budget | baseline | "
+            "paper final: R3L / baseline | R3L median above everywhere | "
+            "R3L q25 above everywhere | moonshot |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    for key, entry in sorted(figures.items()):
+        name = key.split("|")[1]
+        algo = name.split("-")[0]
+        curves = entry["curves"]
+        paper = entry.get("paper_medians") or {}
+        finals = (f"{paper['r3l-trpo'][-1][1]} / {paper['trpo'][-1][1]} at {paper['budget'] / 1e6:g}M"
+                  if "r3l-trpo" in paper else "-")
+        moon = entry.get("moonshot")
+        if moon is None:
+            shot = "-"
+        else:
+            verdict = {True: "reached", False: "not reached", None: "undecided"}[moon["reached"]]
+            shot = (f"{verdict}: {moon['r3l_median']:.1f} at {moon['timesteps'] / 1e6:g}M "
+                    f"vs {moon['paper_final_r3l_median']}")
+        configs = " / ".join(Path(c).stem for c in (entry.get("r3l_config"), entry.get("base_config")) if c)
+        label = f"`{key.replace('|', chr(92) + '|')}`" + (f" ({configs})" if configs else "")
+        rows.append(f"| {label} | {entry['budget'] / 1e6:g}M | {entry['seeds']} | "
+                    f"{_end(curves.get(f'r3l-{algo}'))} | {_end(curves.get(algo))} | {finals} | "
+                    f"{_flag(entry['r3l_median_above_at_every_point'])} | "
+                    f"{_flag(entry['r3l_q25_above_at_every_point'])} | {shot} |")
+    return ("Figure 3, every stored pair (`learning_curves.json`; rewritten by each run of "
+            "`learning_curves.py`). Medians over seeds of the deterministic evaluation "
+            "return; the baseline is the same algorithm without exploration.\n\n"
+            + "\n".join(rows) + "\n")
+
+
+def write_markdown(figures: dict) -> Path:
+    """Writes ``results/learning_curves.md`` (atomically) from ``figures``."""
+    text = markdown(figures)
+    return atomic_file(RESULTS / "learning_curves.md", lambda tmp: Path(tmp).write_text(text))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="*", default=["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0"])
@@ -198,7 +254,13 @@ def main() -> None:
                         help="names the --r3l-config and --base-config runs, figure and JSON entry")
     parser.add_argument("--variants", nargs="+", choices=["r3l", "base", "vime"], default=None,
                         help="which sides to run (default: r3l and base, and vime with --vime)")
+    parser.add_argument("--markdown-only", action="store_true",
+                        help="rewrite results/learning_curves.md from the stored JSON; run nothing")
     args = parser.parse_args()
+    if args.markdown_only:
+        stored = json.loads((RESULTS / "learning_curves.json").read_text())["runs"]
+        print(f"wrote {write_markdown(stored)}")
+        return
     if bool(args.r3l_config or args.base_config) != bool(args.label):
         parser.error("--label goes with --r3l-config or --base-config (and they with it)")
     for flag, path in (("--r3l-config", args.r3l_config), ("--base-config", args.base_config)):
@@ -272,7 +334,7 @@ def main() -> None:
     if previous.exists():
         figures = {**json.loads(previous.read_text()).get("runs", {}), **figures}
     path = write_result("learning_curves", {"runs": figures})
-    print(f"wrote {path}")
+    print(f"wrote {path} and {write_markdown(figures)}")
 
 
 if __name__ == "__main__":

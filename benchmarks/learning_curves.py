@@ -21,8 +21,10 @@ entry (``--markdown-only`` rewrites it from the JSON alone).
 ``--r3l-config`` runs the R3L variant with other settings than the task's config (the
 baseline keeps the task's, so its finished runs are reused); ``--base-config`` does the
 same for the baseline; ``--label`` names the runs made with either, the figure and the
-JSON entry. ``--variants r3l`` runs (or aggregates) one side only; the comparison flags
-then stay ``null``.
+JSON entry; ``--base-label`` names the baseline's runs instead, so that a new R3L config
+is compared with an earlier label's baseline runs (reused when finished, made with
+``--base-config`` when not). ``--variants r3l`` runs (or aggregates) one side only; the
+comparison flags then stay ``null``.
 
 For the TRPO pair, ``moonshot`` compares R3L's median at half the paper's budget (or at
 the runs' own budget, when that is smaller) with the paper's final R3L-TRPO median: the
@@ -233,6 +235,11 @@ def write_markdown(figures: dict) -> Path:
     return atomic_file(RESULTS / "learning_curves.md", lambda tmp: Path(tmp).write_text(text))
 
 
+def _label(args: argparse.Namespace, variant: str) -> str:
+    """The label in the folder names of a side's runs (``--base-label`` for the baseline)."""
+    return args.base_label if variant == "base" and args.base_label else args.label
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="*", default=["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0"])
@@ -252,6 +259,9 @@ def main() -> None:
                         help="config of the baseline runs (default: the task's); needs --label")
     parser.add_argument("--label", default="",
                         help="names the --r3l-config and --base-config runs, figure and JSON entry")
+    parser.add_argument("--base-label", default=None,
+                        help="names the baseline's runs (default --label): an earlier label's "
+                             "finished runs are reused; needs --base-config, their config")
     parser.add_argument("--variants", nargs="+", choices=["r3l", "base", "vime"], default=None,
                         help="which sides to run (default: r3l and base, and vime with --vime)")
     parser.add_argument("--markdown-only", action="store_true",
@@ -266,8 +276,11 @@ def main() -> None:
     for flag, path in (("--r3l-config", args.r3l_config), ("--base-config", args.base_config)):
         if path and not path.is_file():
             parser.error(f"{flag} {path}: no such file")
-    if args.label and not args.label.replace("-", "").isalnum():
-        parser.error(f"--label must be letters, digits and '-', got {args.label!r}")
+    if args.base_label is not None and not args.base_config:
+        parser.error("--base-label needs --base-config (the config its runs were made with)")
+    for flag, label in (("--label", args.label), ("--base-label", args.base_label)):
+        if label and not label.replace("-", "").isalnum():
+            parser.error(f"{flag} must be letters, digits and '-', got {label!r}")
     jobs = []
     for task in args.tasks:
         budget = args.budget or PAPER[task]["budget"]
@@ -281,7 +294,7 @@ def main() -> None:
                 cfg = own or config
                 for seed in range(seeds):
                     jobs.append((task, algo, variant, seed, budget, str(cfg) if cfg.exists() else None,
-                                 args.vime_updates, args.label if own else ""))
+                                 args.vime_updates, _label(args, variant) if own else ""))
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         results = list(pool.map(one_run, *zip(*jobs)))
     figures: dict = {}
@@ -316,6 +329,7 @@ def main() -> None:
                 "command": "python " + " ".join(sys.argv),
                 "r3l_config": str(args.r3l_config) if args.r3l_config else None,
                 "base_config": str(args.base_config) if args.base_config else None,
+                "base_label": args.base_label,
                 "budget": budget, "seeds": args.seeds, "exploration_offsets": offsets,
                 "demo_return": demo, "curves": stats, "figure": str(png.relative_to(RESULTS)),
                 # Figure 3's values (the issue's table) are for the TRPO pair only

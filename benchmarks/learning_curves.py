@@ -171,6 +171,8 @@ def plot(task: str, algo: str, stats: dict, offsets: list[int], demo_return: flo
         ax.axvline(float(np.median(offsets)), color="k", linestyle="--", linewidth=1)
     if demo_return is not None and "Cartpole" not in task:
         ax.axhline(demo_return, color="tab:orange", linewidth=1, label="R3L demonstrations")
+        low, high = ax.get_ylim()  # axhline does not widen the limits: keep the line inside
+        ax.set_ylim(min(low, demo_return - 0.05 * (high - low)), max(high, demo_return + 0.05 * (high - low)))
     ax.set_xlabel("timesteps")
     ax.set_ylabel("undiscounted return")
     ax.set_title(f"{task} (R3L: {label})" if label else task)

@@ -172,7 +172,8 @@ def plot(task: str, algo: str, stats: dict, offsets: list[int], demo_return: flo
     if demo_return is not None and "Cartpole" not in task:
         ax.axhline(demo_return, color="tab:orange", linewidth=1, label="R3L demonstrations")
         low, high = ax.get_ylim()  # axhline does not widen the limits: keep the line inside
-        ax.set_ylim(min(low, demo_return - 0.05 * (high - low)), max(high, demo_return + 0.05 * (high - low)))
+        pad = 0.05 * (high - low)
+        ax.set_ylim(min(low, demo_return - pad), max(high, demo_return + pad))
     ax.set_xlabel("timesteps")
     ax.set_ylabel("undiscounted return")
     ax.set_title(f"{task} (R3L: {label})" if label else task)
@@ -270,6 +271,8 @@ def main() -> None:
                         help="rewrite results/learning_curves.md from the stored JSON; run nothing")
     args = parser.parse_args()
     if args.markdown_only:
+        if not (RESULTS / "learning_curves.json").is_file():
+            parser.error(f"--markdown-only: no {RESULTS / 'learning_curves.json'} to tabulate")
         stored = json.loads((RESULTS / "learning_curves.json").read_text())["runs"]
         print(f"wrote {write_markdown(stored)}")
         return

@@ -38,8 +38,8 @@ from tensordict import TensorDict
 
 from r3l_torchrl._io import atomic_file, code_version, write_json
 
-__all__ = ["TrainConfig", "ddpg_update", "evaluate", "make_rl_env", "refine_ddpg", "refine_trpo",
-           "train"]
+__all__ = ["TrainConfig", "ddpg_update", "evaluate", "is_flat_batch", "make_rl_env", "refine_ddpg",
+           "refine_trpo", "train"]
 
 ALGOS = ("trpo", "ddpg", "vime-trpo")  # vime-trpo: TRPO with --intrinsic vime
 
@@ -93,8 +93,9 @@ class TrainConfig:
                 "--gae-lambda 0.95)", "choices": ["linear", "value"]})
     max_kl: float = field(default=0.01, metadata={"help": "TRPO trust region"})
     skip_flat_batches: bool = field(default=False, metadata={
-        "help": "TRPO: no policy step on a batch whose rewards are all equal (a sparse task's "
-                "batch that never reached the goal; off: the paper's TRPO steps on it)"})
+        "help": "TRPO: no policy step on a batch whose rewards are all equal and whose episodes "
+                "all ran to the horizon (a sparse task's batch that never reached the goal; off: "
+                "the paper's TRPO steps on it)"})
     cg_iters: int = field(default=10, metadata={"help": "conjugate-gradient iterations"})
     cg_damping: float = field(default=0.1, metadata={"help": "Fisher damping"})
     init_std: float = field(default=0.3, metadata={"help": "initial policy standard deviation"})
@@ -295,6 +296,19 @@ def evaluate(actor: torch.nn.Module, task_id: str, episodes: int, seed: int,
             "episode_length": float(alive.sum(1).float().mean())}
 
 
+def is_flat_batch(batch: TensorDict) -> bool:
+    """Whether a rollout batch carries no policy gradient: every reward equal, no episode ended early.
+
+    Then every episode's return depends only on when it started, the policy gradient is
+    zero, and the advantages (normalised to unit variance) are the baseline's fitting
+    error, on which TRPO would take a full step at the KL bound: a random walk. A task
+    whose goal ends the episode (MountainCar, Acrobot, Reacher) pays -1 at every step,
+    goal or not, so there a ``("next", "terminated")`` step is what tells a success apart.
+    """
+    rewards = batch["next", "reward"]
+    return bool((rewards == rewards.reshape(-1)[0]).all() and not batch["next", "terminated"].any())
+
+
 def _advantages(batch: TensorDict, baseline, gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
     from torchrl.objectives.value.functional import generalized_advantage_estimate
 
@@ -426,11 +440,7 @@ def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
         flat = batch.reshape(-1)
         adv = adv.reshape(-1)
         flat["advantage"] = (adv - adv.mean()) / (adv.std() + 1e-8)
-        # With every reward equal the policy gradient is zero, but the advantages
-        # (normalised to unit variance) are the baseline's fitting error, and TRPO would
-        # take a full step on it at the KL bound: a random walk.
-        rewards = batch["next", "reward"]
-        flat_batch = bool((rewards == rewards.reshape(-1)[0]).all())
+        flat_batch = is_flat_batch(batch)
         if cfg.skip_flat_batches and flat_batch:
             info = {"kl": 0.0, "improvement": 0.0, "accepted": False, "backtracks": 0}
         else:

@@ -18,7 +18,7 @@ from r3l_torchrl.envs import get_task
 from r3l_torchrl.envs.batched import BatchedClassicEnv
 from r3l_torchrl.modules.actor import make_actor
 from r3l_torchrl.pretrain import pretrain_bc
-from r3l_torchrl.train import TrainConfig, evaluate, train
+from r3l_torchrl.train import TrainConfig, evaluate, is_flat_batch, train
 
 MC = "r3l/MountainCarSparse-v0"
 
@@ -301,6 +301,21 @@ def test_trpo_with_a_value_network_and_gae_runs(tmp_path):
 
 def _csv(run, name):
     return _csv_values(run / "csv" / "run" / "scalars" / "train" / f"{name}.csv")
+
+
+def test_a_flat_batch_has_equal_rewards_and_no_episode_that_ended_early():
+    def batch(rewards, terminated):
+        r = torch.tensor(rewards)[..., None]
+        return TensorDict({"next": {"reward": r, "terminated": torch.tensor(terminated)[..., None]}},
+                          batch_size=r.shape[:2])
+
+    miss, running = [[-1.0] * 4] * 2, [[False] * 4] * 2
+    assert is_flat_batch(batch(miss, running))
+    # MountainCar's goal pays -1 too and ends the episode: an early end is a success.
+    state = np.zeros(get_task("r3l/MountainCarSparse-v0").state_dim)
+    assert get_task("r3l/MountainCarSparse-v0").reward(state, np.bool_(True)) == -1.0
+    assert not is_flat_batch(batch(miss, [[False, True, False, False], [False] * 4]))
+    assert not is_flat_batch(batch([[-1.0, 0.0, -1.0, -1.0], [-1.0] * 4], running))
 
 
 @pytest.mark.parametrize("skip", [False, True])

@@ -312,14 +312,13 @@ def test_a_flat_batch_has_equal_rewards_and_no_episode_that_ended_early():
     miss, running = [[-1.0] * 4] * 2, [[False] * 4] * 2
     assert is_flat_batch(batch(miss, running))
     # MountainCar's goal pays -1 too and ends the episode: an early end is a success.
-    state = np.zeros(get_task("r3l/MountainCarSparse-v0").state_dim)
-    assert get_task("r3l/MountainCarSparse-v0").reward(state, np.bool_(True)) == -1.0
+    assert get_task(MC).reward(np.zeros(get_task(MC).state_dim), np.bool_(True)) == -1.0
     assert not is_flat_batch(batch(miss, [[False, True, False, False], [False] * 4]))
     assert not is_flat_batch(batch([[-1.0, 0.0, -1.0, -1.0], [-1.0] * 4], running))
 
 
 @pytest.mark.parametrize("skip", [False, True])
-def test_skip_flat_batches_takes_no_step_where_every_reward_is_equal(tmp_path, monkeypatch, skip):
+def test_skip_flat_batches_takes_no_step_on_a_flat_batch(tmp_path, monkeypatch, skip):
     import r3l_torchrl.objectives as objectives
 
     calls, step = [], objectives.trpo_step

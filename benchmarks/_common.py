@@ -10,10 +10,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from r3l_torchrl._io import atomic_file, code_version, write_json  # re-exported for the benchmarks
+from r3l_torchrl._io import atomic_file, code_version, write_json  # write_json re-exported
 
-__all__ = ["CONFIGS", "RESULTS", "atomic_file", "config_path", "machine", "write_json",
-           "write_result"]
+__all__ = ["CONFIGS", "RESULTS", "config_path", "machine", "write_json", "write_result",
+           "write_text"]
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -54,3 +54,8 @@ def write_result(name: str, figures: dict[str, Any]) -> Path:
         **figures,
     }
     return write_json(RESULTS / f"{name}.json", payload)
+
+
+def write_text(path: Path, text: str) -> Path:
+    """Writes a text result (a Markdown table) atomically: whole, or not at all."""
+    return atomic_file(path, lambda tmp: Path(tmp).write_text(text))

@@ -43,9 +43,10 @@ from pathlib import Path
 
 import numpy as np
 
-from _common import RESULTS, atomic_file, config_path, write_result
+from _common import RESULTS, config_path, write_result, write_text
 
 OUT = RESULTS / "learning_curves"
+STORED = RESULTS / "learning_curves.json"  # every entry so far (write_result's file)
 PAPER = {  # (timestep, median return) points read off the authors' Figure 3
     "r3l/MountainCarSparse-v0": {"budget": 2_000_000, "r3l-trpo": [[300_000, -70], [2_000_000, -65]],
                                  "trpo": [[1_650_000, -200], [2_000_000, -105]],
@@ -234,8 +235,12 @@ def markdown(figures: dict) -> str:
 
 def write_markdown(figures: dict) -> Path:
     """Writes ``results/learning_curves.md`` (atomically) from ``figures``."""
-    text = markdown(figures)
-    return atomic_file(RESULTS / "learning_curves.md", lambda tmp: Path(tmp).write_text(text))
+    return write_text(RESULTS / "learning_curves.md", markdown(figures))
+
+
+def _stored_entries() -> dict:
+    """The entries of ``learning_curves.json`` (none before the first run)."""
+    return json.loads(STORED.read_text()).get("runs", {}) if STORED.exists() else {}
 
 
 def _label(args: argparse.Namespace, variant: str) -> str:
@@ -271,10 +276,9 @@ def main() -> None:
                         help="rewrite results/learning_curves.md from the stored JSON; run nothing")
     args = parser.parse_args()
     if args.markdown_only:
-        if not (RESULTS / "learning_curves.json").is_file():
-            parser.error(f"--markdown-only: no {RESULTS / 'learning_curves.json'} to tabulate")
-        stored = json.loads((RESULTS / "learning_curves.json").read_text())["runs"]
-        print(f"wrote {write_markdown(stored)}")
+        if not STORED.is_file():
+            parser.error(f"--markdown-only: no {STORED} to tabulate")
+        print(f"wrote {write_markdown(_stored_entries())}")
         return
     if bool(args.r3l_config or args.base_config) != bool(args.label):
         parser.error("--label goes with --r3l-config or --base-config (and they with it)")
@@ -349,9 +353,7 @@ def main() -> None:
             print(f"{task} {algo}: final medians {finals}"
                   + (f"; offset {np.median(offsets):.0f}" if offsets else ""))
     # Tasks run by earlier invocations stay in the file; this one's replace their own.
-    previous = RESULTS / "learning_curves.json"
-    if previous.exists():
-        figures = {**json.loads(previous.read_text()).get("runs", {}), **figures}
+    figures = {**_stored_entries(), **figures}
     path = write_result("learning_curves", {"runs": figures})
     print(f"wrote {path} and {write_markdown(figures)}")
 

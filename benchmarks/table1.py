@@ -37,7 +37,7 @@ from r3l_torchrl.envs import get_task
 from r3l_torchrl.planning import make_planner, task_success
 from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP
 
-from _common import RESULTS, write_json, write_result
+from _common import RESULTS, write_json, write_result, write_text
 
 # (|tau| mean, std, timesteps mean, std) per (p_g, pi_l), from the paper's Table 1.
 PAPER = {
@@ -213,7 +213,7 @@ def main() -> None:
               "the paper's columns are for its goal set alone.\n\n" + md)
     if missing:
         md += "\n\nNot run: " + ", ".join(missing)
-    (RESULTS / f"{name}.md").write_text(md + "\n")
+    write_text(RESULTS / f"{name}.md", md + "\n")
     # (the targets are the paper's goal set's: not set for a stricter success)
     goals = None if args.goal_at_rest else targets(cells)
     path = write_result(name, {"settings": settings, "cells": cells, "targets": goals,

@@ -7,7 +7,8 @@ offset), with the mean return of the R3L demonstrations (orange). Every run is i
 folder under ``benchmarks/results/learning_curves/`` and is skipped when already done,
 so an interrupted benchmark resumes; the figures and ``learning_curves.json`` are
 rewritten from all finished runs, and ``learning_curves.md`` tabulates every stored
-entry (``--markdown-only`` rewrites it from the JSON alone).
+entry (``--markdown-only`` rewrites it from the JSON alone; ``--refresh`` also derives
+the stored entries' comparisons again from their curves, as every run does).
 
     python benchmarks/learning_curves.py --tasks r3l/MountainCarSparse-v0 --seeds 10 --budget 2000000
     python benchmarks/learning_curves.py --algos trpo ddpg --budget 300000 --seeds 5 --workers 2
@@ -131,26 +132,45 @@ def _moonshot(task: str, algo: str, r3l_runs: list[dict], budget: int) -> dict |
             "reached": reached}
 
 
+COMPARISON_KEYS = ("r3l_median_above_at_every_point", "r3l_q25_above_at_every_point",
+                   "r3l_median_below_at", "r3l_q25_below_at", "r3l_median_tied_at", "r3l_q25_tied_at")
+
+
 def _compare(grid: np.ndarray, ours: dict | None, theirs: dict | None) -> dict:
-    """R3L's curve against another's on the shared grid points (``None``s without both)."""
-    keys = ("r3l_median_above_at_every_point", "r3l_q25_above_at_every_point",
-            "r3l_median_below_at", "r3l_q25_below_at")
+    """R3L's curve against another's on the shared grid points (``None``s without both).
+
+    "Above" is strict: R3L beats the baseline at a point only where its value is higher,
+    so two curves that both sit at a task's floor (Acrobot's -500) are tied there, not
+    "above". The points where R3L is not above are listed, below and tied apart, as
+    ``[timestep, R3L, baseline]``.
+    """
     if ours is None or theirs is None:
-        return dict.fromkeys(keys)
-    valid = ~np.isnan(np.array(ours["median"])) & ~np.isnan(np.array(theirs["median"]))
-    return dict(zip(keys, (
-        bool(np.all(np.array(ours["median"])[valid] >= np.array(theirs["median"])[valid])),
-        bool(np.all(np.array(ours["q25"])[valid] >= np.array(theirs["q25"])[valid])),
-        # where not: [timestep, R3L, baseline], so a tie at the optimum shows as one
-        _below(grid, ours["median"], theirs["median"], valid),
-        _below(grid, ours["q25"], theirs["q25"], valid),
-    ), strict=True))
+        return dict.fromkeys(COMPARISON_KEYS)
+    valid = ~np.isnan(np.array(ours["median"], float)) & ~np.isnan(np.array(theirs["median"], float))
+    median = [_points(grid, ours["median"], theirs["median"], valid, op) for op in (np.less, np.equal)]
+    q25 = [_points(grid, ours["q25"], theirs["q25"], valid, op) for op in (np.less, np.equal)]
+    return dict(zip(COMPARISON_KEYS, (not (median[0] or median[1]), not (q25[0] or q25[1]),
+                                      median[0], q25[0], median[1], q25[1]), strict=True))
 
 
-def _below(grid: np.ndarray, ours: list, theirs: list, valid: np.ndarray) -> list:
-    ours_, theirs_ = np.array(ours), np.array(theirs)
+def _points(grid: np.ndarray, ours: list, theirs: list, valid: np.ndarray, op: np.ufunc) -> list:
+    ours_, theirs_ = np.array(ours, float), np.array(theirs, float)
     return [[int(grid[i]), round(float(ours_[i]), 3), round(float(theirs_[i]), 3)]
-            for i in np.flatnonzero(valid & (ours_ < theirs_))]
+            for i in np.flatnonzero(valid & op(ours_, theirs_))]
+
+
+def _refresh(key: str, entry: dict) -> dict:
+    """``entry`` with its comparisons derived again from its stored curves (so that
+    entries written by earlier versions of this script follow today's definition)."""
+    algo = key.split("|")[1].split("-")[0]
+    curves = entry["curves"]
+    ours = curves.get(f"r3l-{algo}")
+    grid = np.array(ours["timesteps"]) if ours else None
+    entry = {**entry, **_compare(grid, ours, curves.get(algo))}
+    if f"vime-{algo}" in curves:
+        entry["r3l_median_above_vime_at_every_point"] = _compare(
+            grid, ours, curves[f"vime-{algo}"])["r3l_median_above_at_every_point"]
+    return entry
 
 
 def plot(task: str, algo: str, stats: dict, offsets: list[int], demo_return: float | None, path: Path,
@@ -191,8 +211,15 @@ def _end(stats: dict | None) -> str:
     return f"{stats['median'][-1]:.1f} ({stats['q25'][-1]:.1f}, {stats['q75'][-1]:.1f})"
 
 
-def _flag(value: bool | None) -> str:
-    return {True: "yes", False: "no", None: "-"}[value]
+def _flag(entry: dict, stat: str) -> str:
+    """A comparison cell (``stat``: median or q25): yes / no, and where not, at how many
+    points R3L is below and tied."""
+    value = entry.get(f"r3l_{stat}_above_at_every_point")
+    if value is not False:
+        return {True: "yes", None: "-"}[value]
+    where = [f"{what} at {len(entry[f'r3l_{stat}_{what}_at'])}" for what in ("below", "tied")
+             if entry.get(f"r3l_{stat}_{what}_at")]
+    return f"no ({', '.join(where)})" if where else "no"
 
 
 def markdown(figures: dict) -> str:
@@ -225,11 +252,12 @@ def markdown(figures: dict) -> str:
         label = f"`{key.replace('|', chr(92) + '|')}`" + (f" ({configs})" if configs else "")
         rows.append(f"| {label} | {entry['budget'] / 1e6:g}M | {entry['seeds']} | "
                     f"{_end(curves.get(f'r3l-{algo}'))} | {_end(curves.get(algo))} | {finals} | "
-                    f"{_flag(entry['r3l_median_above_at_every_point'])} | "
-                    f"{_flag(entry['r3l_q25_above_at_every_point'])} | {shot} |")
+                    f"{_flag(entry, 'median')} | {_flag(entry, 'q25')} | {shot} |")
     return ("Figure 3, every stored pair (`learning_curves.json`; rewritten by each run of "
             "`learning_curves.py`). Medians over seeds of the deterministic evaluation "
-            "return; the baseline is the same algorithm without exploration.\n\n"
+            "return; the baseline is the same algorithm without exploration. \"Above "
+            "everywhere\": strictly higher at every grid point from R3L's first evaluation "
+            "on; where not, the points below and tied are counted.\n\n"
             + "\n".join(rows) + "\n")
 
 
@@ -239,8 +267,10 @@ def write_markdown(figures: dict) -> Path:
 
 
 def _stored_entries() -> dict:
-    """The entries of ``learning_curves.json`` (none before the first run)."""
-    return json.loads(STORED.read_text()).get("runs", {}) if STORED.exists() else {}
+    """The entries of ``learning_curves.json`` (none before the first run), their
+    comparisons derived again from their curves."""
+    runs = json.loads(STORED.read_text()).get("runs", {}) if STORED.exists() else {}
+    return {key: _refresh(key, entry) for key, entry in runs.items()}
 
 
 def _label(args: argparse.Namespace, variant: str) -> str:
@@ -274,11 +304,18 @@ def main() -> None:
                         help="which sides to run (default: r3l and base, and vime with --vime)")
     parser.add_argument("--markdown-only", action="store_true",
                         help="rewrite results/learning_curves.md from the stored JSON; run nothing")
+    parser.add_argument("--refresh", action="store_true",
+                        help="derive every stored entry's comparisons again from its curves and "
+                             "rewrite the JSON and the table; run nothing")
     args = parser.parse_args()
-    if args.markdown_only:
+    if args.markdown_only or args.refresh:
+        flag = "--refresh" if args.refresh else "--markdown-only"
         if not STORED.is_file():
-            parser.error(f"--markdown-only: no {STORED} to tabulate")
-        print(f"wrote {write_markdown(_stored_entries())}")
+            parser.error(f"{flag}: no {STORED} to tabulate")
+        entries = _stored_entries()
+        if args.refresh:
+            print(f"wrote {write_result('learning_curves', {'runs': entries})}")
+        print(f"wrote {write_markdown(entries)}")
         return
     if bool(args.r3l_config or args.base_config) != bool(args.label):
         parser.error("--label goes with --r3l-config or --base-config (and they with it)")

@@ -10,8 +10,9 @@
 3. Refine: TRPO (:class:`~r3l_torchrl.objectives.TRPOLoss`, :func:`~r3l_torchrl.objectives.trpo_step`)
    with the linear feature baseline and GAE, or DDPG (TorchRL's ``DDPGLoss`` and
    ``SoftUpdate``, the demonstrations mixed into the replay buffer, Gaussian action
-   noise decaying from 0.3 to 0.05, the actor's mean network BC-pretrained), on
-   batched environments.
+   noise decaying from 0.3 to 0.05, the actor's mean network BC-pretrained; with
+   ``--ddpg-bc-weight``, a Q-filtered behaviour-cloning term on the demonstrations in
+   the actor's loss, not the paper's), on batched environments.
 
 Tracking: wandb (``--wandb auto``: online when an account is configured, offline
 otherwise; ``wandb sync`` uploads later) and CSV beside it; the whole config is logged;
@@ -107,6 +108,12 @@ class TrainConfig:
     ddpg_warmup: int = field(default=10_000, metadata={"help": "transitions before DDPG updates start"})
     ddpg_updates_per_step: int = field(default=4, metadata={
         "help": "DDPG updates per vectorised step (of num_envs transitions)"})
+    ddpg_bc_weight: float = field(default=0.0, metadata={
+        "help": "DDPG: weight of a behaviour-cloning term on a minibatch of demonstrations in "
+                "the actor's loss, each update (Nair et al., 2018; 0: the paper's DDPG)"})
+    ddpg_q_filter: bool = field(default=True, metadata={
+        "help": "DDPG's behaviour-cloning term counts a demonstration step only where the "
+                "critic rates its action above the actor's (Nair et al.'s Q-filter)"})
     noise_start: float = field(default=0.3, metadata={
         "help": "DDPG Gaussian action noise at the start (times half the action range)"})
     noise_end: float = field(default=0.05, metadata={"help": "DDPG action noise at the end"})
@@ -168,6 +175,8 @@ class TrainConfig:
             raise ValueError("--max-kl and --init-std must be > 0")
         if not 0 < self.ddpg_tau <= 1 or self.noise_start < 0 or self.noise_end < 0:
             raise ValueError("--ddpg-tau must be in (0, 1] and the noise levels >= 0")
+        if self.ddpg_bc_weight < 0:
+            raise ValueError(f"--ddpg-bc-weight must be >= 0, got {self.ddpg_bc_weight}")
         if self.out is None:
             name = self.task.split("/")[-1]
             prefix = "r3l-" if self.explore else ""
@@ -457,16 +466,32 @@ def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
 
 
 def ddpg_update(loss: Any, batch: TensorDict, opt_actor: torch.optim.Optimizer,
-                opt_critic: torch.optim.Optimizer, target_update: Any) -> dict[str, float]:
-    """One DDPG step: critic and actor gradients from ``DDPGLoss``, then the soft target update."""
+                opt_critic: torch.optim.Optimizer, target_update: Any, *,
+                demos: TensorDict | None = None, bc_weight: float = 0.0,
+                q_filter: bool = True) -> dict[str, float]:
+    """One DDPG step: critic and actor gradients from ``DDPGLoss``, then the soft target update.
+
+    With ``demos`` and ``bc_weight > 0``, the actor's loss gains ``bc_weight`` times the
+    behaviour-cloning term on those demonstration steps
+    (:func:`~r3l_torchrl.objectives.demo_bc_loss`, Q-filtered unless ``q_filter`` is off).
+    """
+    from r3l_torchrl.objectives import demo_bc_loss
+
     out = loss(batch)
+    total = out["loss_value"] + out["loss_actor"]
+    logs = {}
+    if demos is not None and bc_weight > 0:
+        bc = demo_bc_loss(loss, demos, q_filter=q_filter)
+        total = total + bc_weight * bc["loss_bc"]
+        logs = {"loss_bc": float(bc["loss_bc"].detach()), "bc_kept": float(bc["bc_kept"])}
     opt_critic.zero_grad()
     opt_actor.zero_grad()
-    (out["loss_value"] + out["loss_actor"]).backward()
+    total.backward()
     opt_critic.step()
     opt_actor.step()
     target_update.step()
-    return {"loss_actor": float(out["loss_actor"].detach()), "loss_value": float(out["loss_value"].detach())}
+    return {"loss_actor": float(out["loss_actor"].detach()), "loss_value": float(out["loss_value"].detach()),
+            **logs}
 
 
 _TRANSITION_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"),
@@ -503,7 +528,8 @@ def refine_ddpg(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
     td = state.pop("ddpg_root", None)
     if td is None or getattr(env, "sim_state_dict", None) is None:
         td = env.reset()
-    losses = {"loss_actor": 0.0, "loss_value": 0.0}
+    with_bc = cfg.ddpg_bc_weight > 0 and demos is not None and len(demos) > 0
+    losses = {"loss_actor": 0.0, "loss_value": 0.0, **({"loss_bc": 0.0, "bc_kept": 0.0} if with_bc else {})}
 
     def save() -> None:
         checkpoint.save(objects, {**state, "ddpg_root": td})
@@ -522,10 +548,12 @@ def refine_ddpg(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
         bar.update(n)
         if len(buffer) >= cfg.ddpg_warmup:
             for _ in range(cfg.ddpg_updates_per_step):
-                losses = ddpg_update(loss, buffer.sample(), opt_actor, opt_critic, target_update)
+                bc = demos.sample(cfg.ddpg_batch_size).select(*_TRANSITION_KEYS[:2]) if with_bc else None
+                losses = ddpg_update(loss, buffer.sample(), opt_actor, opt_critic, target_update,
+                                     demos=bc, bc_weight=cfg.ddpg_bc_weight, q_filter=cfg.ddpg_q_filter)
         if state["timestep"] // per_iteration > state["iteration"]:
             state["iteration"] += 1
-            tracker.log({"train/loss_actor": losses["loss_actor"], "train/loss_value": losses["loss_value"],
+            tracker.log({**{f"train/{k}": v for k, v in losses.items()},
                          "train/noise_std": sigma, "train/buffer": len(buffer)}, state["timestep"])
             _maybe_evaluate(cfg, run_eval, state, tracker, save)
 

@@ -214,6 +214,7 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
     ({"explore_seed_stride": 0}, "explore-seed-stride must be > 0"),
     ({"goal_at_rest": -0.5}, "goal-at-rest: goal_at_rest must be >= 0, got -0.5"),
     ({"goal_connect": 3, "explore_expand_batch": 8}, "goal-connect needs --explore-expand-batch 1"),
+    ({"ddpg_bc_weight": -1.0}, "ddpg-bc-weight must be >= 0, got -1.0"),
 ])
 def test_bad_train_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -264,6 +265,88 @@ def test_ddpg_update_changes_the_weights_and_soft_updates_the_targets():
     for key, tgt in loss.target_value_network_params.items(True, True):
         expected = (1 - tau) * target_before[key] + tau * online_after[key].detach()
         torch.testing.assert_close(tgt, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_q_filtered_bc_is_the_mean_squared_error_over_the_rows_the_critic_prefers():
+    from r3l_torchrl.objectives import q_filtered_bc
+
+    action = torch.tensor([[0.0, 0.0], [1.0, 1.0], [0.5, -0.5], [2.0, 0.0]])
+    demo = torch.tensor([[1.0, 0.0], [1.0, -1.0], [0.0, 0.0], [0.0, 0.0]])
+    sq = torch.tensor([1.0, 4.0, 0.5, 4.0])  # ||action - demo||^2 row by row
+    loss, kept = q_filtered_bc(action, demo)
+    assert float(loss) == pytest.approx(float(sq.mean())) and float(kept) == 1.0
+    q_action = torch.tensor([0.0, 0.0, 0.0, 0.0])
+    q_demo = torch.tensor([[1.0], [-1.0], [2.0], [0.0]])  # rows 0 and 2 (a tie does not count)
+    loss, kept = q_filtered_bc(action, demo, q_action, q_demo)
+    assert float(loss) == pytest.approx((1.0 + 0.5) / 4) and float(kept) == 0.5
+    with pytest.raises(ValueError, match="both q_action and q_demo"):
+        q_filtered_bc(action, demo, q_action)
+    with pytest.raises(ValueError, match=r"action \(4, 2\) and demo_action \(4, 1\) differ"):
+        q_filtered_bc(action, demo[:, :1])
+
+
+def _ddpg_loss(task, seed=0):
+    from torchrl.objectives import DDPGLoss, ValueEstimators
+
+    from r3l_torchrl.modules.actor import deterministic_actor, make_critic
+
+    torch.manual_seed(seed)
+    actor = make_actor(task, 1)
+    loss = DDPGLoss(deterministic_actor(actor), make_critic(task, 1), delay_actor=True, delay_value=True)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=0.99)
+    return actor, loss
+
+
+@pytest.fixture
+def one_thread():
+    """One intra-op thread, as ``train`` runs (small MLPs: 60x slower with threads fighting
+    over a busy machine's cores)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_the_demonstration_term_pulls_the_actor_to_the_demonstrations_and_leaves_the_critic(one_thread):
+    from torchrl.objectives import SoftUpdate
+
+    from r3l_torchrl.objectives import demo_bc_loss
+    from r3l_torchrl.train import ddpg_update
+
+    task = get_task(MC)
+    n = 256
+    obs = torch.rand(n, 2) * torch.tensor([1.8, 0.14]) - torch.tensor([1.2, 0.07])
+    demos = TensorDict({"observation": obs, "action": torch.sign(obs[:, 1:2])}, [n])  # push along v
+    # the critic gets no gradient from the term; the actor does
+    _, loss = _ddpg_loss(task)
+    demo_bc_loss(loss, demos, q_filter=False)["loss_bc"].backward()
+    assert all(p.grad is None or not p.grad.any() for p in loss.value_network_params.values(True, True))
+    assert any(p.grad is not None and p.grad.abs().sum() > 0
+               for p in loss.actor_network_params.values(True, True))
+    # a critic that rates every action alike keeps no demonstration step
+    with torch.no_grad():
+        for key, p in loss.value_network_params.items(True, True):
+            if p.requires_grad:
+                p.zero_()
+    out = demo_bc_loss(loss, demos)
+    assert float(out["bc_kept"]) == 0.0 and float(out["loss_bc"]) == 0.0
+    # DDPG updates on one replay batch: with the term the actor ends nearer the demonstrations
+    batch = TensorDict({"observation": obs, "action": torch.rand(n, 1) * 2 - 1,
+                        "next": {"observation": obs, "reward": -torch.ones(n, 1),
+                                 "done": torch.zeros(n, 1, dtype=torch.bool),
+                                 "terminated": torch.zeros(n, 1, dtype=torch.bool)}}, [n])
+    errors = {}
+    for weight in (0.0, 10.0):
+        actor, loss = _ddpg_loss(task)
+        opt_a = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=1e-2)
+        opt_c = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=1e-2)
+        update = SoftUpdate(loss, tau=0.1)
+        for _ in range(50):
+            logs = ddpg_update(loss, batch, opt_a, opt_c, update, demos=demos, bc_weight=weight,
+                               q_filter=False)
+        assert ("loss_bc" in logs) == (weight > 0)
+        errors[weight] = float(demo_bc_loss(loss, demos, q_filter=False)["loss_bc"])
+    assert errors[10.0] < 0.5 * errors[0.0]
 
 
 def test_a_bounded_mean_stays_in_the_action_range_where_a_critic_pushes_it_out():
@@ -380,7 +463,7 @@ def test_interrupted_ddpg_run_resumes_exactly(tmp_path, monkeypatch):
     import r3l_torchrl.train as train_module
 
     cfg = _tiny(tmp_path, algo="ddpg", wandb="disabled", total_timesteps=14_000, eval_every=1,
-                ddpg_warmup=1000, ddpg_updates_per_step=1)
+                ddpg_warmup=1000, ddpg_updates_per_step=1, ddpg_bc_weight=1.0)  # demos drawn too
     whole = train(dataclasses.replace(cfg, out=str(tmp_path / "whole")))
     real, calls = train_module.evaluate, []
 

@@ -285,16 +285,17 @@ def test_q_filtered_bc_is_the_mean_squared_error_over_the_rows_the_critic_prefer
         q_filtered_bc(action, demo[:, :1])
 
 
-def _ddpg_loss(task, seed=0):
+def _ddpg_loss(task):
+    """A DDPGLoss on a freshly seeded actor and critic (the same weights at every call)."""
     from torchrl.objectives import DDPGLoss, ValueEstimators
 
     from r3l_torchrl.modules.actor import deterministic_actor, make_critic
 
-    torch.manual_seed(seed)
-    actor = make_actor(task, 1)
-    loss = DDPGLoss(deterministic_actor(actor), make_critic(task, 1), delay_actor=True, delay_value=True)
+    torch.manual_seed(0)
+    loss = DDPGLoss(deterministic_actor(make_actor(task, 1)), make_critic(task, 1),
+                    delay_actor=True, delay_value=True)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=0.99)
-    return actor, loss
+    return loss
 
 
 @pytest.fixture
@@ -318,14 +319,14 @@ def test_the_demonstration_term_pulls_the_actor_to_the_demonstrations_and_leaves
     obs = torch.rand(n, 2) * torch.tensor([1.8, 0.14]) - torch.tensor([1.2, 0.07])
     demos = TensorDict({"observation": obs, "action": torch.sign(obs[:, 1:2])}, [n])  # push along v
     # the critic gets no gradient from the term; the actor does
-    _, loss = _ddpg_loss(task)
+    loss = _ddpg_loss(task)
     demo_bc_loss(loss, demos, q_filter=False)["loss_bc"].backward()
     assert all(p.grad is None or not p.grad.any() for p in loss.value_network_params.values(True, True))
     assert any(p.grad is not None and p.grad.abs().sum() > 0
                for p in loss.actor_network_params.values(True, True))
     # a critic that rates every action alike keeps no demonstration step
     with torch.no_grad():
-        for key, p in loss.value_network_params.items(True, True):
+        for p in loss.value_network_params.values(True, True):
             if p.requires_grad:
                 p.zero_()
     out = demo_bc_loss(loss, demos)
@@ -337,7 +338,7 @@ def test_the_demonstration_term_pulls_the_actor_to_the_demonstrations_and_leaves
                                  "terminated": torch.zeros(n, 1, dtype=torch.bool)}}, [n])
     errors = {}
     for weight in (0.0, 10.0):
-        actor, loss = _ddpg_loss(task)
+        loss = _ddpg_loss(task)
         opt_a = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=1e-2)
         opt_c = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=1e-2)
         update = SoftUpdate(loss, tau=0.1)

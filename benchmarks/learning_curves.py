@@ -160,8 +160,9 @@ def _points(grid: np.ndarray, ours: list, theirs: list, valid: np.ndarray, op: n
 
 
 def _refresh(key: str, entry: dict) -> dict:
-    """``entry`` with its comparisons derived again from its stored curves (so that
-    entries written by earlier versions of this script follow today's definition)."""
+    """``entry`` with its comparisons derived from its curves: a new entry gets them
+    this way, and a stored one again, so entries written by earlier versions of this
+    script follow today's definition."""
     algo = key.split("|")[1].split("-")[0]
     curves = entry["curves"]
     ours = curves.get(f"r3l-{algo}")
@@ -370,8 +371,8 @@ def main() -> None:
             tag += f"-{args.label}" if args.label else ""
             png = OUT / f"{task.split('/')[1]}-{algo}{tag}.png"
             plot(task, algo, stats, offsets, demo, png, args.label)
-            r3l_s, base_s, vime_s = (stats.get(n) for n in (f"r3l-{algo}", algo, f"vime-{algo}"))
-            entry = figures[f"{task}|{algo}{tag}"] = {
+            key = f"{task}|{algo}{tag}"
+            figures[key] = _refresh(key, {  # + the comparisons, derived from the curves
                 "command": "python " + " ".join(sys.argv),
                 "r3l_config": str(args.r3l_config) if args.r3l_config else None,
                 "base_config": str(args.base_config) if args.base_config else None,
@@ -380,12 +381,8 @@ def main() -> None:
                 "demo_return": demo, "curves": stats, "figure": str(png.relative_to(RESULTS)),
                 # Figure 3's values (the issue's table) are for the TRPO pair only
                 "paper_medians": PAPER.get(task, {}) if algo == "trpo" else None,
-                **_compare(grid, r3l_s, base_s),
                 "moonshot": _moonshot(task, algo, r3l_runs, budget),
-            }
-            if vime_s is not None:
-                entry["r3l_median_above_vime_at_every_point"] = _compare(
-                    grid, r3l_s, vime_s)["r3l_median_above_at_every_point"]
+            })
             finals = ", ".join(f"{name} {np.median(s['final_returns']):.1f}" for name, s in stats.items())
             print(f"{task} {algo}: final medians {finals}"
                   + (f"; offset {np.median(offsets):.0f}" if offsets else ""))

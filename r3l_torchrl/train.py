@@ -548,7 +548,7 @@ def refine_ddpg(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
         bar.update(n)
         if len(buffer) >= cfg.ddpg_warmup:
             for _ in range(cfg.ddpg_updates_per_step):
-                bc = demos.sample(cfg.ddpg_batch_size).select(*_TRANSITION_KEYS[:2]) if with_bc else None
+                bc = demos.sample(cfg.ddpg_batch_size) if with_bc else None
                 losses = ddpg_update(loss, buffer.sample(), opt_actor, opt_critic, target_update,
                                      demos=bc, bc_weight=cfg.ddpg_bc_weight, q_filter=cfg.ddpg_q_filter)
         if state["timestep"] // per_iteration > state["iteration"]:

@@ -302,10 +302,10 @@ def _ddpg_loss(task):
 def one_thread():
     """One intra-op thread, as ``train`` runs (small MLPs: 60x slower with threads fighting
     over a busy machine's cores)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+    from r3l_torchrl._threads import single_blas_thread
+
+    with single_blas_thread():
+        yield
 
 
 def test_the_demonstration_term_pulls_the_actor_to_the_demonstrations_and_leaves_the_critic(one_thread):

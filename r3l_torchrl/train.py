@@ -12,7 +12,8 @@
    ``SoftUpdate``, the demonstrations mixed into the replay buffer, Gaussian action
    noise decaying from 0.3 to 0.05, the actor's mean network BC-pretrained; with
    ``--ddpg-bc-weight``, a Q-filtered behaviour-cloning term on the demonstrations in
-   the actor's loss, not the paper's), on batched environments.
+   the actor's loss, not the paper's), on batched environments. ``--trpo-bc-weight``
+   gives TRPO DAPG's augmented gradient on the demonstrations (not the paper's either).
 
 Tracking: wandb (``--wandb auto``: online when an account is configured, offline
 otherwise; ``wandb sync`` uploads later) and CSV beside it; the whole config is logged;
@@ -97,6 +98,12 @@ class TrainConfig:
         "help": "TRPO: no policy step on a batch whose rewards are all equal and whose episodes "
                 "all ran to the horizon (a sparse task's batch that never reached the goal; off: "
                 "the paper's TRPO steps on it)"})
+    trpo_bc_weight: float = field(default=0.0, metadata={
+        "help": "TRPO: every demonstrated step joins each batch as a sample with advantage "
+                "W x DECAY^k x the batch's largest advantage at TRPO iteration k (DAPG, "
+                "Rajeswaran et al., 2018; 0: the paper's TRPO)"})
+    trpo_bc_decay: float = field(default=0.95, metadata={
+        "help": "TRPO: DECAY, the per-iteration decay of --trpo-bc-weight (DAPG's lambda_1)"})
     cg_iters: int = field(default=10, metadata={"help": "conjugate-gradient iterations"})
     cg_damping: float = field(default=0.1, metadata={"help": "Fisher damping"})
     init_std: float = field(default=0.3, metadata={"help": "initial policy standard deviation"})
@@ -177,6 +184,9 @@ class TrainConfig:
             raise ValueError("--ddpg-tau must be in (0, 1] and the noise levels >= 0")
         if self.ddpg_bc_weight < 0:
             raise ValueError(f"--ddpg-bc-weight must be >= 0, got {self.ddpg_bc_weight}")
+        if self.trpo_bc_weight < 0 or not 0 < self.trpo_bc_decay <= 1:
+            raise ValueError(f"--trpo-bc-weight must be >= 0 and --trpo-bc-decay in (0, 1], got "
+                             f"{self.trpo_bc_weight} and {self.trpo_bc_decay}")
         if self.out is None:
             name = self.task.split("/")[-1]
             prefix = "r3l-" if self.explore else ""
@@ -417,7 +427,13 @@ def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
     """TRPO iterations of ``num_envs x horizon`` steps until the budget is spent."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from r3l_torchrl.objectives import LinearFeatureBaseline, TRPOLoss, ValueNetworkBaseline, trpo_step
+    from r3l_torchrl.objectives import (
+        LinearFeatureBaseline,
+        TRPOLoss,
+        ValueNetworkBaseline,
+        dapg_demo_advantage,
+        trpo_step,
+    )
 
     baseline = (LinearFeatureBaseline() if cfg.baseline == "linear"
                 else ValueNetworkBaseline(task.state_low, task.state_high))
@@ -432,6 +448,9 @@ def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
     checkpoint.restore(objects)
     batch_steps = cfg.num_envs * task.horizon
     policy = _rollout_policy(actor)
+    dapg = None  # every demonstrated step, for DAPG's term
+    if cfg.trpo_bc_weight > 0 and demos is not None and len(demos) > 0:
+        dapg = demos[:].select("observation", "action")
     while state["timestep"] + batch_steps <= cfg.total_timesteps:
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
             batch = env.rollout(task.horizon, policy, break_when_any_done=False)
@@ -452,6 +471,10 @@ def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
         flat_batch = is_flat_batch(batch)
         if cfg.skip_flat_batches and flat_batch:
             info = {"kl": 0.0, "improvement": 0.0, "accepted": False, "backtracks": 0}
+        elif dapg is not None:
+            w = dapg_demo_advantage(flat["advantage"], cfg.trpo_bc_weight, cfg.trpo_bc_decay,
+                                    state["iteration"] - 1)
+            info = {**trpo_step(loss, flat, demos=dapg, demo_advantage=w).to_dict(), "demo_advantage": w}
         else:
             info = trpo_step(loss, flat)
         episodes = max(int(batch["next", "done"].sum()), 1)
@@ -460,7 +483,9 @@ def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
                      "train/flat_batch": flat_batch,
                      "train/policy_std": float(actor.module[0].module.log_std.detach().exp().mean()),
                      "train/batch_return": extrinsic / episodes,
-                     "train/episodes": episodes}, state["timestep"])
+                     "train/episodes": episodes,
+                     **{f"train/{k}": info[k] for k in ("demo_advantage", "demo_log_prob") if k in info}},
+                    state["timestep"])
         bar.update(batch_steps)
         _maybe_evaluate(cfg, run_eval, state, tracker, lambda: checkpoint.save(objects, state))
 

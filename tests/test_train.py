@@ -187,7 +187,8 @@ def test_end_to_end_tiny_run_writes_summary_metrics_and_an_offline_wandb_run(tmp
 
 
 def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
-    cfg = _tiny(tmp_path, wandb="disabled", total_timesteps=32_000)
+    # with DAPG's term, whose weight decays with the TRPO iteration: it comes back too
+    cfg = _tiny(tmp_path, wandb="disabled", total_timesteps=32_000, trpo_bc_weight=0.1)
     whole = train(dataclasses.replace(cfg, out=str(tmp_path / "whole")))
     first = train(dataclasses.replace(cfg, total_timesteps=20_000))  # "interrupted" at 20k
     with pytest.raises(SystemExit, match="already holds a run"):
@@ -202,6 +203,8 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
     # the summary names the code of each stretch: the first run's, then the resumed one's
     assert resumed["code"][0] == first["code"][0] and resumed["code"][1]["git_commit"] == "newer"
     assert 0 < resumed["code"][1]["from_timestep"] <= first["total_timesteps"]
+    weights = _csv_values(tmp_path / "whole" / "csv" / "whole" / "scalars" / "train" / "demo_advantage.csv")
+    assert len(weights) == whole["iterations"] and all(w >= 0 for w in weights) and max(weights) > 0
 
 
 @pytest.mark.parametrize("kwargs, match", [
@@ -215,6 +218,8 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
     ({"goal_at_rest": -0.5}, "goal-at-rest: goal_at_rest must be >= 0, got -0.5"),
     ({"goal_connect": 3, "explore_expand_batch": 8}, "goal-connect needs --explore-expand-batch 1"),
     ({"ddpg_bc_weight": -1.0}, "ddpg-bc-weight must be >= 0, got -1.0"),
+    ({"trpo_bc_weight": -1.0}, "trpo-bc-weight must be >= 0 and --trpo-bc-decay in"),
+    ({"trpo_bc_decay": 0.0}, r"trpo-bc-decay in \(0, 1\], got 0.0 and 0.0"),
 ])
 def test_bad_train_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):

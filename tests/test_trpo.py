@@ -15,6 +15,7 @@ from r3l_torchrl.objectives import (
     TRPOLoss,
     backtracking_line_search,
     conjugate_gradient,
+    dapg_demo_advantage,
     fisher_vector_product,
     trpo_step,
 )
@@ -90,6 +91,52 @@ def test_trpo_update_improves_the_surrogate_within_the_kl_bound():
     with torch.no_grad():
         mean = actor.module[0](TensorDict({"observation": td["observation"]}, [512]))["loc"]
     assert mean.mean() > 0  # the policy moved toward the rewarded actions
+
+
+def test_dapg_demo_advantage_is_the_decayed_weight_times_the_largest_advantage():
+    adv = torch.tensor([-1.0, 0.5, 2.0])
+    assert dapg_demo_advantage(adv, 0.1, 0.95, 0) == pytest.approx(0.2)
+    assert dapg_demo_advantage(adv, 0.1, 0.95, 3) == pytest.approx(0.1 * 0.95**3 * 2.0)
+    assert dapg_demo_advantage(adv, 0.1, 1.0, 500) == pytest.approx(0.2)  # no decay
+    assert dapg_demo_advantage(torch.tensor([-1.0, -0.5]), 0.1, 0.95, 0) == 0.0  # nothing to copy
+    for bad in ((-0.1, 0.95, 0), (0.1, 0.0, 0), (0.1, 1.5, 0), (0.1, 0.95, -1)):
+        with pytest.raises(ValueError, match="decay in"):
+            dapg_demo_advantage(adv, *bad)
+
+
+def test_dapg_step_raises_the_demonstrations_likelihood_within_the_kl_bound():
+    torch.manual_seed(0)
+    actor = make_actor(get_task("r3l/MountainCarSparse-v0"), 1)
+    loss = TRPOLoss(actor, max_kl=0.01)
+    td = _batch(actor)
+    td["advantage"] = torch.zeros(512)  # the batch alone carries no gradient
+    g = torch.Generator().manual_seed(1)
+    obs = torch.rand(256, 2, generator=g) * torch.tensor([1.8, 0.14]) - torch.tensor([1.2, 0.07])
+    demos = TensorDict({"observation": obs, "action": torch.full((256, 1), 0.8)}, [256])
+    with torch.no_grad():
+        before = loss.demo_log_prob(demos).mean()
+    info = trpo_step(loss, td, demos=demos, demo_advantage=1.0)
+    assert bool(info["accepted"]) and float(info["improvement"]) > 0
+    assert float(info["demo_log_prob"]) > float(before)
+    assert 0 < float(loss(td)["kl"]) <= 0.01 * 1.0001  # the trust region is the batch's
+    # The objective's value before the step: (N x 0 + w x N_D x ratio 1) / (N + N_D)
+    assert float(info["surrogate_before"]) == pytest.approx(256 / (512 + 256))
+    with torch.no_grad():
+        mean = actor.module[0](TensorDict({"observation": obs}, [256]))["loc"]
+    assert mean.mean() > 0  # toward the demonstrated 0.8
+    with pytest.raises(ValueError, match="demo_advantage"):
+        trpo_step(loss, td, demos=demos, demo_advantage=-1.0)
+
+
+def test_a_zero_demo_advantage_is_the_plain_trpo_step():
+    steps = []
+    for demos in (None, TensorDict({"observation": torch.zeros(8, 2), "action": torch.ones(8, 1)}, [8])):
+        torch.manual_seed(0)
+        actor = make_actor(get_task("r3l/MountainCarSparse-v0"), 1)
+        info = trpo_step(TRPOLoss(actor), _batch(actor), demos=demos, demo_advantage=0.0)
+        assert "demo_log_prob" not in info.keys()
+        steps.append(torch.cat([p.detach().reshape(-1) for p in actor.parameters()]))
+    assert torch.equal(*steps)
 
 
 def test_trpo_loss_keys_can_be_renamed():

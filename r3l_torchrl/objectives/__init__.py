@@ -1,10 +1,10 @@
 """Losses: TRPO (TorchRL has none), its pure maths, the linear baseline, and the
-Q-filtered behaviour-cloning term for DDPG."""
+demonstration terms: Q-filtered behaviour cloning for DDPG, DAPG's weight for TRPO."""
 
 from __future__ import annotations
 
 from r3l_torchrl.objectives.baselines import LinearFeatureBaseline, ValueNetworkBaseline
-from r3l_torchrl.objectives.demo_bc import demo_bc_loss, q_filtered_bc
+from r3l_torchrl.objectives.demo_bc import dapg_demo_advantage, demo_bc_loss, q_filtered_bc
 from r3l_torchrl.objectives.functional import (
     backtracking_line_search,
     conjugate_gradient,
@@ -19,6 +19,7 @@ __all__ = [
     "ValueNetworkBaseline",
     "backtracking_line_search",
     "conjugate_gradient",
+    "dapg_demo_advantage",
     "demo_bc_loss",
     "fisher_vector_product",
     "flat_grad",

@@ -1,4 +1,4 @@
-"""Behaviour cloning on demonstrations beside DDPG, with the Q-filter of Nair et al. (2018).
+"""Demonstrations beside RL: a Q-filtered behaviour-cloning term for DDPG, DAPG's weight for TRPO.
 
 Not the paper's DDPG (its R3L-DDPG uses the demonstrations only to pretrain the actor and
 as replay data). ``Overcoming Exploration in Reinforcement Learning with Demonstrations``
@@ -7,6 +7,12 @@ demonstrations, kept only where the critic rates the demonstrated action above t
 actor's own (the Q-filter), so that the actor leaves a demonstration once it has found
 better. It holds the pretrained actor where the critic does not yet know better, which is
 most of the early run on a sparse task.
+
+For TRPO, DAPG (``Learning Complex Dexterous Manipulation with Deep Reinforcement Learning
+and Demonstrations``, Rajeswaran et al., 2018) lets every demonstrated step join each
+batch as a sample with advantage ``lambda_0 lambda_1^k max A`` at iteration ``k`` (``max A``
+the batch's largest advantage): :func:`dapg_demo_advantage` computes it and
+:func:`~r3l_torchrl.objectives.trpo_step` takes the step.
 """
 
 from __future__ import annotations
@@ -14,7 +20,17 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-__all__ = ["demo_bc_loss", "q_filtered_bc"]
+__all__ = ["dapg_demo_advantage", "demo_bc_loss", "q_filtered_bc"]
+
+
+def dapg_demo_advantage(advantage: torch.Tensor, weight: float, decay: float, iteration: int) -> float:
+    """DAPG's advantage of a demonstrated step at iteration ``iteration`` (from 0):
+    ``weight x decay^iteration x max(advantage)``, and 0 where no advantage is positive.
+    """
+    if weight < 0 or not 0 < decay <= 1 or iteration < 0:
+        raise ValueError(f"need weight >= 0, decay in (0, 1] and iteration >= 0, got "
+                         f"{weight}, {decay}, {iteration}")
+    return weight * decay**iteration * max(float(advantage.max()), 0.0)
 
 
 def q_filtered_bc(action: torch.Tensor, demo_action: torch.Tensor, q_action: torch.Tensor | None = None,

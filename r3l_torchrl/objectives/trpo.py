@@ -7,6 +7,10 @@ so :func:`trpo_step` performs it from the loss: natural gradient by conjugate gr
 on Fisher-vector products, scaled to the KL trust region, then a backtracking line
 search that accepts only a step that improves the surrogate and keeps the KL within
 ``max_kl`` (the pure functions are in :mod:`r3l_torchrl.objectives.functional`).
+
+With ``demos``, :func:`trpo_step` takes DAPG's augmented step (Rajeswaran et al., 2018;
+not the paper's TRPO): every demonstrated step joins the batch as one more sample, with a
+fixed advantage (:func:`~r3l_torchrl.objectives.dapg_demo_advantage` sets it).
 """
 
 from __future__ import annotations
@@ -48,7 +52,8 @@ class TRPOLoss(LossModule):
     Reads ``observation`` (the actor's in_keys), ``action``, ``advantage``,
     ``action_log_prob`` and the old distribution's parameters (``loc``, ``scale``),
     all renamable with ``set_keys``. Writes ``loss_objective`` (minus the surrogate),
-    and diagnostics ``kl`` and ``entropy``.
+    and diagnostics ``kl`` and ``entropy``. :meth:`demo_log_prob` reads a
+    demonstration's ``observation`` and ``action`` only.
     """
 
     @dataclass
@@ -100,20 +105,51 @@ class TRPOLoss(LossModule):
         kl = kl_divergence(self.old_distribution(tensordict), dist).mean()
         return surrogate, kl, dist.entropy().mean()
 
+    def demo_log_prob(self, demos: TensorDictBase) -> torch.Tensor:
+        """``[N]``: the log-likelihood of each demonstrated action under the current policy."""
+        dist = self.actor_network.get_dist(demos.select(*self.actor_network.in_keys))
+        return dist.log_prob(demos.get(self.tensor_keys.action))
+
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         surrogate, kl, entropy = self.surrogate_and_kl(tensordict)
         return TensorDict({"loss_objective": -surrogate, "kl": kl.detach(),
                            "entropy": entropy.detach()}, batch_size=[])
 
 
-def trpo_step(loss: TRPOLoss, tensordict: TensorDictBase) -> TensorDict:
+def trpo_step(loss: TRPOLoss, tensordict: TensorDictBase, *, demos: TensorDictBase | None = None,
+              demo_advantage: float = 0.0) -> TensorDict:
     """One TRPO update of ``loss.actor_network`` on a batch; returns diagnostics.
 
-    Diagnostics: ``surrogate_before``, ``improvement`` (of the surrogate), ``kl`` (of the
-    accepted step), ``accepted``, ``backtracks``, ``step_fraction``, ``grad_norm``.
+    With ``demos`` (``observation``, ``action``: ``[N_D]``) and a positive
+    ``demo_advantage`` ``w``, the objective is DAPG's: the mean over the batch and the
+    demonstrations together of ``ratio x advantage``, each demonstrated step with
+    advantage ``w``, i.e. ``(N surrogate + w sum_D ratio_D) / (N + N_D)``, whose gradient
+    adds ``w sum_D grad log pi(a_D | s_D)`` to the policy gradient. The trust region is
+    the batch's KL, as without them; the line search accepts only a step that improves
+    this objective.
+
+    Diagnostics: ``surrogate_before`` (the objective's value before the step),
+    ``improvement`` (of the objective), ``kl`` (of the accepted step), ``accepted``,
+    ``backtracks``, ``step_fraction``, ``grad_norm``; with demonstrations also
+    ``demo_log_prob``, their mean log-likelihood after the step.
     """
+    if demo_advantage < 0:
+        raise ValueError(f"demo_advantage must be >= 0, got {demo_advantage}")
     params = loss.policy_params
     surrogate, kl, _ = loss.surrogate_and_kl(tensordict)
+    with_demos = demos is not None and demos.numel() > 0 and demo_advantage > 0
+    if with_demos:
+        n, n_demo = tensordict.numel(), demos.numel()
+        demo_before = loss.demo_log_prob(demos).detach()
+
+        def objective(batch_surrogate: torch.Tensor) -> torch.Tensor:
+            demo_ratio = torch.exp(loss.demo_log_prob(demos) - demo_before)
+            return (n * batch_surrogate + demo_advantage * demo_ratio.sum()) / (n + n_demo)
+    else:
+        def objective(batch_surrogate: torch.Tensor) -> torch.Tensor:
+            return batch_surrogate
+
+    surrogate = objective(surrogate)
     g = flat_grad(surrogate, params, retain_graph=True)
     grad_kl = flat_grad(kl, params, create_graph=True)
 
@@ -133,6 +169,7 @@ def trpo_step(loss: TRPOLoss, tensordict: TensorDictBase) -> TensorDict:
             set_flat_params(params, candidate)
             with torch.no_grad():
                 s, k, _ = loss.surrogate_and_kl(tensordict)
+                s = objective(s)
             return float(s) - base, float(k)
 
         result = backtracking_line_search(evaluate, x0, full_step, max_kl=loss.max_kl,
@@ -141,9 +178,13 @@ def trpo_step(loss: TRPOLoss, tensordict: TensorDictBase) -> TensorDict:
         set_flat_params(params, result.params)
         accepted, improvement, step_kl = result.accepted, result.improvement, result.kl
         backtracks, fraction = result.backtracks, result.step_fraction
-    return TensorDict({
+    info = TensorDict({
         "surrogate_before": torch.tensor(base), "improvement": torch.tensor(improvement),
         "kl": torch.tensor(step_kl), "accepted": torch.tensor(accepted),
         "backtracks": torch.tensor(backtracks), "step_fraction": torch.tensor(fraction),
         "grad_norm": g.norm().detach(),
     }, batch_size=[])
+    if with_demos:
+        with torch.no_grad():
+            info["demo_log_prob"] = loss.demo_log_prob(demos).mean()
+    return info

@@ -113,9 +113,12 @@ def test_dapg_step_raises_the_demonstrations_likelihood_within_the_kl_bound():
     g = torch.Generator().manual_seed(1)
     obs = torch.rand(256, 2, generator=g) * torch.tensor([1.8, 0.14]) - torch.tensor([1.2, 0.07])
     demos = TensorDict({"observation": obs, "action": torch.full((256, 1), 0.8)}, [256])
+    log_std = actor.module[0].module.log_std
     with torch.no_grad():
-        before = loss.demo_log_prob(demos).mean()
+        before, std_before = loss.demo_log_prob(demos).mean(), log_std.clone()
     info = trpo_step(loss, td, demos=demos, demo_advantage=1.0)
+    # The demonstrations move the mean only: their spread does not set the policy's noise.
+    torch.testing.assert_close(log_std.detach(), std_before, atol=1e-6, rtol=0)
     assert bool(info["accepted"]) and float(info["improvement"]) > 0
     assert float(info["demo_log_prob"]) > float(before)
     assert 0 < float(loss(td)["kl"]) <= 0.01 * 1.0001  # the trust region is the batch's

@@ -106,9 +106,19 @@ class TRPOLoss(LossModule):
         return surrogate, kl, dist.entropy().mean()
 
     def demo_log_prob(self, demos: TensorDictBase) -> torch.Tensor:
-        """``[N]``: the log-likelihood of each demonstrated action under the current policy."""
-        dist = self.actor_network.get_dist(demos.select(*self.actor_network.in_keys))
-        return dist.log_prob(demos.get(self.tensor_keys.action))
+        """``[N]``: the log-likelihood of each demonstrated action under the current policy,
+        differentiable in its mean only (the scale enters as a constant).
+
+        R3L's demonstrations hold the local policy's random actions (a fifth of them, by
+        default), which no mean fits: with the scale free, their likelihood widened the
+        policy's noise to their spread (Acrobot, seed 0: std 0.33 to 0.60 within 10 TRPO
+        iterations). The scale is left to the RL objective.
+        """
+        keys = self.tensor_keys
+        params = self.actor_network.module[0](demos.select(*self.actor_network.in_keys))
+        params.set(keys.scale, params.get(keys.scale).detach())
+        dist = self.actor_network.build_dist_from_params(params.select(keys.loc, keys.scale))
+        return dist.log_prob(demos.get(keys.action))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         surrogate, kl, entropy = self.surrogate_and_kl(tensordict)

@@ -549,6 +549,10 @@ def refine_ddpg(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
     start = state.setdefault("rl_start", state["timestep"])  # the noise decays from here
     n = cfg.num_envs
     per_iteration = n * task.horizon
+    # An iteration is a block of num_envs x horizon timesteps of the whole axis. A fresh
+    # R3L run starts in the block of its exploration offset: without this the counter
+    # caught up one vectorised step at a time, evaluating at every eval_every-th of them.
+    state["iteration"] = max(state["iteration"], state["timestep"] // per_iteration)
     # A resumed run goes on with its episodes (the env's states came with the checkpoint).
     td = state.pop("ddpg_root", None)
     if td is None or getattr(env, "sim_state_dict", None) is None:

@@ -464,6 +464,19 @@ def test_ddpg_pipeline_runs_end_to_end(tmp_path):
     assert any(k.endswith("radius") for k in weights)
 
 
+def test_ddpg_evaluates_once_per_eval_every_iterations_from_the_exploration_offset(tmp_path):
+    # an iteration: 2 envs x MountainCar's 200-step horizon = 400 timesteps
+    summary = train(_tiny(tmp_path, algo="ddpg", wandb="disabled", total_timesteps=4000, num_envs=2,
+                          eval_every=1, eval_episodes=2, ddpg_warmup=1000, ddpg_updates_per_step=1))
+    offset, times = summary["explore_timesteps"], [t for t, _ in summary["eval_curve"]]
+    assert offset > 400 and times[0] == offset  # the pretrained policy's evaluation
+    # then one per iteration from the first boundary after the offset (the counter once
+    # caught up from 0 a vectorised step at a time: evaluations 2 timesteps apart)
+    rl = times[1:]
+    assert 0 < rl[0] - offset <= 400 and len(rl) >= 5
+    assert all(b - a >= 400 - 2 for a, b in zip(rl, rl[1:], strict=False))
+
+
 def test_interrupted_ddpg_run_resumes_exactly(tmp_path, monkeypatch):
     """The replay buffer, the envs' episodes and the noise schedule come back with it."""
     import r3l_torchrl.train as train_module

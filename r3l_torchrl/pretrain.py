@@ -8,12 +8,16 @@ env's own; the actor normalises them itself, exactly as it will during RL.
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import BCLoss
 
 __all__ = ["pretrain_bc"]
+
+_BC_ANNOTATION_WARNING = r"The name \w+ wasn't part of the annotations"
 
 
 def pretrain_bc(actor: torch.nn.Module, replay_buffer, *, steps: int = 2000, lr: float = 1e-3,
@@ -41,7 +45,12 @@ def pretrain_bc(actor: torch.nn.Module, replay_buffer, *, steps: int = 2000, lr:
         raise ValueError("behaviour cloning needs demonstrations: the replay buffer is empty")
     if steps <= 0:
         raise ValueError(f"steps must be > 0, got {steps}")
-    loss_fn = BCLoss(actor, loss_function="mse")
+    with warnings.catch_warnings():
+        # TorchRL 0.14.1's BCLoss does not declare its own functional attributes, so
+        # building one warns "The name target_actor_network_params wasn't part of the
+        # annotations" on every run; nothing is wrong with the loss.
+        warnings.filterwarnings("ignore", message=_BC_ANNOTATION_WARNING, category=UserWarning)
+        loss_fn = BCLoss(actor, loss_function="mse")
     params = [p for name, p in actor.named_parameters() if not name.endswith("log_std")]
     optim = torch.optim.Adam(params, lr=lr)
     history: list[tuple[int, float]] = []

@@ -39,6 +39,18 @@ def test_bc_drives_the_demo_action_error_down_on_a_toy():
         pretrain_bc(actor, TensorDictReplayBuffer(storage=LazyTensorStorage(10)), steps=1)
 
 
+def test_bc_pretraining_warns_nothing():
+    # TorchRL 0.14.1's BCLoss warns about its own class annotations when built; every
+    # `r3l train` run printed it.
+    import warnings
+
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(64), batch_size=32)
+    rb.extend(TensorDict({"observation": torch.zeros(64, 2), "action": torch.zeros(64, 1)}, [64]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        pretrain_bc(make_actor(get_task(MC), 1), rb, steps=2)
+
+
 @pytest.mark.parametrize("task_id", ["r3l/PendulumSparse-v0", "r3l/ReacherSparse-v0"])
 def test_rollout_actor_writes_what_the_probabilistic_actor_writes(task_id):
     from torchrl.envs.utils import ExplorationType, set_exploration_type

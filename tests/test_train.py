@@ -434,6 +434,29 @@ def test_skip_flat_batches_takes_no_step_on_a_flat_batch(tmp_path, monkeypatch, 
     assert all((k == 0) == (skip and f == 1) for k, f in zip(kl, flat, strict=True))
 
 
+def test_training_seeds_explore_with_disjoint_runs_unless_the_stride_says_otherwise(tmp_path,
+                                                                                     monkeypatch):
+    import r3l_torchrl.collectors as collectors
+
+    class Stop(Exception):
+        pass
+
+    seen = []
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["seed"])
+        raise Stop  # the seed is all this test needs
+
+    monkeypatch.setattr(collectors, "collect_demonstrations", spy)
+    for seed, stride in ((2, None), (3, None), (2, 1)):
+        extra = {} if stride is None else {"explore_seed_stride": stride}
+        with pytest.raises(Stop):
+            train(_tiny(tmp_path, wandb="disabled", seed=seed, out=str(tmp_path / f"{seed}-{stride}"),
+                        **extra))
+    # By default run r of training seed s is exploration seed 1000 s + r.
+    assert seen == [2000, 3000, 2]
+
+
 def test_goal_connect_goal_at_rest_and_the_seed_stride_reach_the_exploration(tmp_path, monkeypatch):
     import r3l_torchrl.collectors as collectors
     from r3l_torchrl.planning import GoalAtRest

@@ -74,8 +74,9 @@ class TrainConfig:
                 "Cartpole Swingup; 0: the task's goal set, the paper's)"})
     explore_seed_stride: int = field(default=1000, metadata={
         "help": "exploration run r of training seed s is seeded s * STRIDE + r (1000: no two "
-                "training seeds share a run while each takes fewer; 1: consecutive seeds share "
-                "most runs, as the committed stride-1 learning curves did, whose configs pin it)"})
+                "training seeds share a run while each takes fewer than 1000 runs; 1: "
+                "consecutive seeds share most runs, as the committed stride-1 learning curves "
+                "did, whose configs pin it)"})
     explore_expand_batch: int = field(default=1, metadata={
         "help": "nodes expanded per exploration iteration (batched dynamics; 1: the paper's)"})
     explore_workers: int = field(default=1, metadata={

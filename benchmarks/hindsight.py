@@ -4,8 +4,8 @@ For each seed s, one exploration as ``r3l train --explore-seed-stride 1`` makes 
 (runs seeded s, s + 1, ...; 10 demonstrations, budget 50k, ``p_g`` 0.05) with
 ``hindsight=H``, then behaviour cloning of the Reacher policy (4 x 128 relu) on the
 planner's own demonstrations only, and on those plus the relabelled ones, each with a
-few step counts; each policy's deterministic goal success
-over 100 evaluation episodes (the same start states for every variant of a seed).
+few step counts; each policy's deterministic goal success over 100 evaluation episodes
+(the same start states for every variant of a seed).
 Seeds are cached as they finish (``hindsight.partial.json``), so an interrupted run
 resumes.
 

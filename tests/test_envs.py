@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pytest
 import torch
@@ -77,6 +78,29 @@ def test_restore_returns_the_saved_observation(task_id):
     snap = env.save_snapshot()
     env.step(random_actions(env.action_space, 1, seed=9)[0])
     np.testing.assert_array_equal(env.restore_snapshot(snap), obs)
+
+
+def test_step_from_equals_restore_then_step(task_id):
+    # The planner's one call per iteration skips what only the restored observation
+    # needed; what it returns and the state it leaves must be the two calls'.
+    env = gym.make(task_id).unwrapped
+    env.reset(seed=4)
+    snaps = []
+    for a in random_actions(env.action_space, 6, seed=3):
+        env.step(a)
+        snaps.append(env.save_snapshot())
+    actions = random_actions(env.action_space, len(snaps), seed=8)
+    for snap, a in zip(snaps[::-1], actions):  # each from a state the env is not in
+        env.restore_snapshot(snap)
+        o1, *rest1 = env.step(a)
+        after1 = env.save_snapshot()
+        env.step(a)  # move on, so the next call must restore
+        o2, *rest2 = env.step_from(snap, a)
+        np.testing.assert_array_equal(o1, o2)
+        assert rest1 == rest2
+        np.testing.assert_array_equal(env.save_snapshot(), after1)
+    with pytest.raises(ValueError, match="another task|snapshot"):
+        env.step_from(np.zeros(env.snapshot_size), actions[0])
 
 
 def _torchrl_rollout(env, td, actions):
@@ -216,6 +240,8 @@ def test_reacher_kinematics_match_mujoco():
         obs, _ = env.reset(seed=seed)
         for a in random_actions(env.action_space, 10, seed=seed):
             obs = env.step(a)[0]
+        # Reacher's step skips the forward pass (it observes joints only): ask for one.
+        mujoco.mj_forward(env._sim.model, env._sim.data)
         tip = env._sim.data.body("fingertip").xpos[:2]
         np.testing.assert_allclose(reacher_fingertip(np.float64(obs[0]), np.float64(obs[1])), tip, atol=1e-6)
 

@@ -173,6 +173,38 @@ def test_state_dict_resume_continues_exactly():
     np.testing.assert_array_equal(a.tree.parent[:n], b.tree.parent[:n])
 
 
+class _BareProtocol:
+    """An env seen through the snapshot protocol alone (no ``step_from``)."""
+
+    def __init__(self, env):
+        self._env = env
+
+    @property
+    def unwrapped(self):
+        return self
+
+    def __getattr__(self, name):
+        if name == "step_from":
+            raise AttributeError(name)
+        return getattr(self._env, name)
+
+
+@pytest.mark.parametrize("task_id", ["r3l/PendulumSparse-v0", "r3l/ReacherSparse-v0"])
+def test_planner_grows_the_same_tree_without_step_from(task_id):
+    # step_from is an optional shortcut: restore_snapshot + step must give the same tree.
+    trees = []
+    for env in (gym.make(task_id).unwrapped, _BareProtocol(gym.make(task_id).unwrapped)):
+        p = make_planner(env, get_task(task_id), seed=2, success=MinReturn(float("inf")))
+        assert (p._step_from.__name__ == "step_from") != isinstance(env, _BareProtocol)
+        p.start(seed=2)
+        p.run(600)
+        trees.append(p.tree)
+    n = len(trees[0])
+    assert len(trees[1]) == n > 300
+    for name in ("observation", "snapshot", "action", "parent"):
+        np.testing.assert_array_equal(getattr(trees[0], name)[:n], getattr(trees[1], name)[:n])
+
+
 def test_goal_connect_extends_the_newest_node_while_it_gets_closer():
     k = 3
     p = _planner("r3l/PendulumSparse-v0", seed=1, p_g=0.5, goal_connect=k)

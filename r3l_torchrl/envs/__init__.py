@@ -8,6 +8,7 @@ from r3l_torchrl.envs.snapshot import (
     SnapshotLayout,
     check_snapshot_env,
     missing_snapshot_methods,
+    step_from_function,
 )
 from r3l_torchrl.envs.tasks import TASKS, TaskSpec, get_task
 from r3l_torchrl.envs.transforms import SnapshotGymWrapper, SnapshotTransform
@@ -27,4 +28,5 @@ __all__ = [
     "get_task",
     "make_env",
     "missing_snapshot_methods",
+    "step_from_function",
 ]

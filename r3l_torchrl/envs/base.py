@@ -47,7 +47,8 @@ class SparseTaskEnv(gym.Env):
     def _physics_state(self) -> np.ndarray:
         raise NotImplementedError
 
-    def _set_physics_state(self, payload: np.ndarray) -> None:
+    def _set_physics_state(self, payload: np.ndarray, observe: bool = True) -> None:
+        """Loads a payload; ``observe=False``: a step follows before anything is read."""
         raise NotImplementedError
 
     def _physics_state_size(self) -> int:
@@ -71,8 +72,9 @@ class SparseTaskEnv(gym.Env):
         self, action: np.ndarray
     ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         space = self.action_space
-        action = np.asarray(action, dtype=np.float64).reshape(space.shape).clip(space.low, space.high)
-        self._physics_step(action)
+        action = np.asarray(action, dtype=np.float64).reshape(space.shape)
+        # np.clip's result, without its Python layers (this runs at every step).
+        self._physics_step(np.minimum(np.maximum(action, space.low), space.high))
         self._elapsed_steps += 1
         obs = self._observe()
         state = obs.astype(np.float64)
@@ -97,6 +99,24 @@ class SparseTaskEnv(gym.Env):
         self._set_physics_state(payload)
         self._elapsed_steps = steps
         return self._observe()
+
+    def step_from(
+        self, snapshot: np.ndarray, action: np.ndarray
+    ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """``restore_snapshot(snapshot)`` then ``step(action)``, in one call.
+
+        What a planner does at every iteration. The result, and the state the env is
+        left in, equal the two calls'; this one skips what only the restored state's
+        observation needed: forming it, and on a MuJoCo task that reads nothing MuJoCo
+        derives from the state (Reacher) the forward pass, which the step recomputes.
+
+        Raises:
+            ValueError: as :meth:`restore_snapshot`.
+        """
+        steps, payload = self._layout.unpack(snapshot)
+        self._set_physics_state(payload, observe=False)
+        self._elapsed_steps = steps
+        return self.step(action)
 
     @property
     def elapsed_steps(self) -> int:

@@ -366,7 +366,7 @@ class _ClassicControlEnv(SparseTaskEnv):
     def _physics_state(self) -> np.ndarray:
         return self._state.copy()
 
-    def _set_physics_state(self, payload: np.ndarray) -> None:
+    def _set_physics_state(self, payload: np.ndarray, observe: bool = True) -> None:
         self._state = payload.copy()
 
     def _physics_state_size(self) -> int:

@@ -2,8 +2,9 @@
 
 Each task holds its simulator (gymnasium's ``ReacherEnv``, gymnasium-robotics'
 ``MujocoFetchReachEnv`` / ``MujocoHandReachEnv``) by composition and steps it with
-exactly the calls the simulator's own ``step`` makes, then reads the flat state of
-Appendix C. A snapshot stores MuJoCo's full integration state
+the calls the simulator's own ``step`` makes (Reacher: those that change the state,
+without gymnasium's checks and its contact-force pass, which nothing here reads), then
+reads the flat state of Appendix C. A snapshot stores MuJoCo's full integration state
 (``mjSTATE_INTEGRATION``: time, positions, velocities, actuation, controls, applied
 forces, mocap, warm start) plus the goal where the goal lives outside the physics.
 
@@ -59,13 +60,20 @@ class _MujocoTask(SparseTaskEnv):
         """The simulator's own step calls (without its observation and reward)."""
         raise NotImplementedError
 
+    #: Whether the step or the observation reads quantities MuJoCo derives from the
+    #: state (site and body positions: Fetch's mocap action and gripper position, the
+    #: Hand's fingertips). Then forward passes compute them after every step and
+    #: before a step from a restored state; a task that reads neither skips both.
+    reads_derived: bool = True
+
     def _physics_step(self, action: np.ndarray) -> None:
         self._advance(action)
         # After mj_step, site positions are those computed before the last
         # integration (gymnasium-robotics reads fingertips one substep stale). A
         # forward pass makes the observation a function of the state, which is what
         # a restored snapshot returns; it changes no state the next step reads.
-        mujoco.mj_forward(self._sim.model, self._sim.data)
+        if self.reads_derived:
+            mujoco.mj_forward(self._sim.model, self._sim.data)
 
     def _physics_reset(self, rng: np.random.Generator) -> None:
         self._sim.reset(seed=int(rng.integers(2**31 - 1)))
@@ -80,10 +88,11 @@ class _MujocoTask(SparseTaskEnv):
             out[self._mj_size :] = self._sim.goal
         return out
 
-    def _set_physics_state(self, payload: np.ndarray) -> None:
+    def _set_physics_state(self, payload: np.ndarray, observe: bool = True) -> None:
         model, data = self._sim.model, self._sim.data
         mujoco.mj_setState(model, data, np.ascontiguousarray(payload[: self._mj_size]), _STATE_KIND)
-        mujoco.mj_forward(model, data)
+        if observe or self.reads_derived:
+            mujoco.mj_forward(model, data)
         if self.goal_size:
             self._sim.goal = payload[self._mj_size :].copy()
 
@@ -127,6 +136,11 @@ def reacher_inverse_kinematics(target: np.ndarray, elbow: float = 1.0) -> np.nda
 
 def _reacher_goal(states: np.ndarray) -> np.ndarray:
     l1, l2 = REACHER_LINKS
+    if states.ndim == 1:  # one state (every env step): Python floats, 8x faster
+        th0, th1, tx, ty = states[:4].tolist()
+        dx = l1 * math.cos(th0) + l2 * math.cos(th0 + th1) - tx
+        dy = l1 * math.sin(th0) + l2 * math.sin(th0 + th1) - ty
+        return np.bool_(dx * dx + dy * dy < 0.01**2)  # (NumPy's cos, sin: the same bits here)
     th0, th01 = states[..., 0], states[..., 0] + states[..., 1]
     dx = l1 * np.cos(th0) + l2 * np.cos(th01) - states[..., 2]
     dy = l1 * np.sin(th0) + l2 * np.sin(th01) - states[..., 3]
@@ -186,8 +200,14 @@ class ReacherSparseEnv(_MujocoTask):
 
         return ReacherEnv()
 
+    reads_derived = False  # joint positions and velocities, and ctrl: state only
+
     def _advance(self, action: np.ndarray) -> None:
-        self._sim.do_simulation(action, self._sim.frame_skip)
+        # ReacherEnv.do_simulation's state changes, without its checks and its
+        # mj_rnePostConstraint (contact forces: not state, and not observed here).
+        sim = self._sim
+        sim.data.ctrl[:] = action
+        mujoco.mj_step(sim.model, sim.data, nstep=sim.frame_skip)
 
     def _observe(self) -> np.ndarray:
         qpos, qvel = self._sim.data.qpos, self._sim.data.qvel

@@ -15,6 +15,7 @@ lets a snapshot from another task be recognised and named.
 from __future__ import annotations
 
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -26,6 +27,7 @@ __all__ = [
     "SnapshotEnv",
     "SnapshotLayout",
     "missing_snapshot_methods",
+    "step_from_function",
     "task_tag",
 ]
 
@@ -42,7 +44,10 @@ class SnapshotEnv(Protocol):
 
     Implement it on the env itself (the object ``gym_env.unwrapped`` returns): gymnasium
     wrappers do not forward unknown attributes, and an env that counts its own steps
-    toward the horizon keeps the time-limit counter inside the snapshot.
+    toward the horizon keeps the time-limit counter inside the snapshot. Optionally
+    ``step_from(snapshot, action)``, ``restore_snapshot`` then ``step`` in one call
+    with the same result, where that is cheaper; planners use it when it is there
+    (:func:`step_from_function`).
 
     Examples:
         >>> import gymnasium as gym
@@ -94,6 +99,24 @@ def check_snapshot_env(env: object) -> SnapshotEnv:
     return inner  # type: ignore[return-value]
 
 
+def step_from_function(env: SnapshotEnv) -> Callable[[np.ndarray, np.ndarray], tuple]:
+    """``(snapshot, action) -> env.step's result`` from the snapshot's state.
+
+    The env's own ``step_from`` where it has one (:class:`~r3l_torchrl.envs.SparseTaskEnv`:
+    the planner's restore and step in one cheaper call), else ``restore_snapshot``
+    then ``step``.
+    """
+    own = getattr(env, "step_from", None)
+    if own is not None:
+        return own
+
+    def restore_and_step(snapshot: np.ndarray, action: np.ndarray) -> tuple:
+        env.restore_snapshot(snapshot)
+        return env.step(action)
+
+    return restore_and_step
+
+
 def task_tag(task_id: str) -> float:
     """A float that identifies ``task_id`` exactly (its CRC-32, below 2**32)."""
     return float(zlib.crc32(task_id.encode()))
@@ -115,7 +138,8 @@ class SnapshotLayout:
     payload_size: int
 
     def __post_init__(self) -> None:
-        _KNOWN_TAGS[task_tag(self.task_id)] = self.task_id
+        object.__setattr__(self, "_tag", task_tag(self.task_id))  # once: unpack runs every step
+        _KNOWN_TAGS[self._tag] = self.task_id
 
     @property
     def size(self) -> int:
@@ -123,7 +147,7 @@ class SnapshotLayout:
 
     def pack(self, elapsed_steps: int, payload: np.ndarray) -> np.ndarray:
         out = np.empty(self.size, dtype=np.float64)
-        out[0] = task_tag(self.task_id)
+        out[0] = self._tag
         out[1] = elapsed_steps
         out[2:] = payload
         return out
@@ -146,8 +170,7 @@ class SnapshotLayout:
                 f"got dtype {arr.dtype}"
             )
         tag = float(arr[0])
-        expected = task_tag(self.task_id)
-        if tag != expected:
+        if tag != self._tag:
             source = _KNOWN_TAGS.get(tag, f"an unknown source (tag {tag!r})")
             raise ValueError(
                 f"snapshot from another task: expected one of {self.task_id}, "

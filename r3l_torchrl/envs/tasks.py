@@ -144,9 +144,10 @@ class TaskSpec:
         return self.state_low + (states + 1.0) * 0.5 * (self.state_high - self.state_low)
 
 
-def sparse_reward(states: np.ndarray, in_goal: np.ndarray) -> np.ndarray:
-    """-1 per step, whatever the state."""
-    return np.full(np.shape(in_goal), -1.0)
+def sparse_reward(states: np.ndarray, in_goal: np.ndarray) -> np.ndarray | float:
+    """-1 per step, whatever the state (a float for one state)."""
+    shape = getattr(in_goal, "shape", ())
+    return np.full(shape, -1.0) if shape else -1.0
 
 
 TASKS: dict[str, TaskSpec] = {}

@@ -239,7 +239,7 @@ class BLRLocalPolicy(LocalPolicy):
         if self.action_mode == "sample":
             var = 1.0 / self.beta + phi @ blas.dsymv(1.0, self.cov, phi, lower=0)
             a = a + np.sqrt(max(var, 0.0)) * rng.standard_normal(a.shape)
-        return np.clip(a, self.low, self.high)
+        return np.minimum(np.maximum(a, self.low), self.high)  # np.clip's values, faster
 
     def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray) -> None:
         """Rank-1 posterior update with one transition (O(D^2))."""

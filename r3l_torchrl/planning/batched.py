@@ -13,7 +13,8 @@ Propagators:
   dynamics functions the gymnasium tasks step, on NumPy arrays or on PyTorch tensors
   on any device (a GPU when there is one);
 * :class:`EnvPropagator`: any snapshot env (MuJoCo included), restored and stepped
-  row after row: no faster simulation, but the planner's own work is batched.
+  row after row (``step_from`` where the env has it): no faster simulation, but the
+  planner's own work is batched.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from r3l_torchrl.envs.snapshot import check_snapshot_env, task_tag
+from r3l_torchrl.envs.snapshot import check_snapshot_env, step_from_function, task_tag
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
 from r3l_torchrl.planning.nearest import KDForestIndex
 from r3l_torchrl.planning.rrt import PlannerStatus, R3LPlanner
@@ -64,6 +65,7 @@ class EnvPropagator(BatchPropagator):
         self.env = check_snapshot_env(env)
         self.snapshot_size = self.env.snapshot_size
         self._action_shape = self.env.action_space.shape
+        self._step_from = step_from_function(self.env)
 
     def propagate(self, snapshots: np.ndarray, actions: np.ndarray) -> Propagation:
         env, n = self.env, len(snapshots)
@@ -71,9 +73,8 @@ class EnvPropagator(BatchPropagator):
         reward, flags = np.empty(n), np.zeros((3, n), dtype=bool)
         out = np.empty((n, self.snapshot_size))
         for i in range(n):
-            env.restore_snapshot(snapshots[i])
-            obs[i], reward[i], flags[0, i], flags[1, i], info = env.step(
-                actions[i].reshape(self._action_shape))
+            obs[i], reward[i], flags[0, i], flags[1, i], info = self._step_from(
+                snapshots[i], actions[i].reshape(self._action_shape))
             flags[2, i] = info["is_goal"]
             out[i] = env.save_snapshot()
         return Propagation(obs, reward, flags[0], flags[1], flags[2], out)

@@ -21,7 +21,8 @@ One iteration:
    learned-pi_l means (896, 1109, 15422, 17503, 1446) on all five;
    ``benchmarks/table1.py`` reruns the 20-seed table;
 4. restore ``s_near``'s snapshot (skipped when the simulator already stands there)
-   and take one real env step: one timestep, whatever comes of it;
+   and take one real env step (``env.step_from(snapshot, action)`` where the env has
+   it: both in one call): one timestep, whatever comes of it;
 5. a transition that does not move the state (``|ds| < min_move``) is discarded; any
    other becomes a node, and trains the local policy on ``([s, s' - s], a)``;
 6. stop when the success criterion holds for the new node.
@@ -51,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from r3l_torchrl._threads import single_blas_thread
-from r3l_torchrl.envs.snapshot import SnapshotEnv, check_snapshot_env
+from r3l_torchrl.envs.snapshot import SnapshotEnv, check_snapshot_env, step_from_function
 from r3l_torchrl.envs.tasks import TaskSpec
 from r3l_torchrl.modules.local_policy import LocalPolicy
 from r3l_torchrl.planning.nearest import KDTreeIndex, NearestNeighbors
@@ -182,6 +183,9 @@ class R3LPlanner:
         self._action_low = np.asarray(space.low, dtype=np.float32)
         self._action_high = np.asarray(space.high, dtype=np.float32)
         self._action_shape = space.shape
+        self._flat_low, self._flat_high = self._action_low.reshape(-1), self._action_high.reshape(-1)
+        # Restore and step in one call where the env offers it (SparseTaskEnv.step_from).
+        self._step_from = step_from_function(inner)
         self.status = PlannerStatus.NOT_STARTED
         self.tree: SearchTree | None = None
         self.timesteps = 0
@@ -317,7 +321,7 @@ class R3LPlanner:
             raise FloatingPointError(
                 f"{type(self.local_policy).__name__} returned a non-finite action {action}"
             )
-        return action.clip(self._action_low.reshape(-1), self._action_high.reshape(-1))
+        return np.minimum(np.maximum(action, self._flat_low), self._flat_high)  # np.clip's values
 
     def _add_node(self, near: int, obs: np.ndarray, snapshot: np.ndarray, action: np.ndarray,
                   reward: float, is_goal: bool, terminated: bool, truncated: bool,
@@ -345,9 +349,11 @@ class R3LPlanner:
         action = np.asarray(self.local_policy.act(s_near, diff, rng), dtype=np.float32).reshape(-1)
         action = self._check_actions(action)
         env = self.env
-        if self._env_at != near:
-            env.restore_snapshot(tree.snapshot[near])
-        obs, reward, terminated, truncated, info = env.step(action.reshape(self._action_shape))
+        action_in = action.reshape(self._action_shape)
+        if self._env_at == near:
+            obs, reward, terminated, truncated, info = env.step(action_in)
+        else:
+            obs, reward, terminated, truncated, info = self._step_from(tree.snapshot[near], action_in)
         self.timesteps += 1
         s_new = task.normalize(obs.astype(np.float64))
         moved = s_new - s_near

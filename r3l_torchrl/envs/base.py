@@ -95,10 +95,13 @@ class SparseTaskEnv(gym.Env):
         Raises:
             ValueError: wrong size or dtype, or a snapshot of another task.
         """
-        steps, payload = self._layout.unpack(snapshot)
-        self._set_physics_state(payload)
-        self._elapsed_steps = steps
+        self._load_snapshot(snapshot, observe=True)
         return self._observe()
+
+    def _load_snapshot(self, snapshot: np.ndarray, observe: bool) -> None:
+        steps, payload = self._layout.unpack(snapshot)
+        self._set_physics_state(payload, observe=observe)
+        self._elapsed_steps = steps
 
     def step_from(
         self, snapshot: np.ndarray, action: np.ndarray
@@ -113,9 +116,7 @@ class SparseTaskEnv(gym.Env):
         Raises:
             ValueError: as :meth:`restore_snapshot`.
         """
-        steps, payload = self._layout.unpack(snapshot)
-        self._set_physics_state(payload, observe=False)
-        self._elapsed_steps = steps
+        self._load_snapshot(snapshot, observe=False)
         return self.step(action)
 
     @property

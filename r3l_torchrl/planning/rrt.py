@@ -180,10 +180,9 @@ class R3LPlanner:
         self.goal_connect = int(goal_connect)
         self._goal_dims = np.asarray(task.goal_dims, dtype=np.int64)
         space = inner.action_space
-        self._action_low = np.asarray(space.low, dtype=np.float32)
-        self._action_high = np.asarray(space.high, dtype=np.float32)
+        self._action_low = np.asarray(space.low, dtype=np.float32).reshape(-1)
+        self._action_high = np.asarray(space.high, dtype=np.float32).reshape(-1)
         self._action_shape = space.shape
-        self._flat_low, self._flat_high = self._action_low.reshape(-1), self._action_high.reshape(-1)
         # Restore and step in one call where the env offers it (SparseTaskEnv.step_from).
         self._step_from = step_from_function(inner)
         self.status = PlannerStatus.NOT_STARTED
@@ -321,7 +320,7 @@ class R3LPlanner:
             raise FloatingPointError(
                 f"{type(self.local_policy).__name__} returned a non-finite action {action}"
             )
-        return np.minimum(np.maximum(action, self._flat_low), self._flat_high)  # np.clip's values
+        return np.minimum(np.maximum(action, self._action_low), self._action_high)  # np.clip's values
 
     def _add_node(self, near: int, obs: np.ndarray, snapshot: np.ndarray, action: np.ndarray,
                   reward: float, is_goal: bool, terminated: bool, truncated: bool,

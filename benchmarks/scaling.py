@@ -4,9 +4,12 @@ Four parts, each written to ``results/scaling.json`` with the command that measu
 (parts not rerun are kept):
 
 * ``throughput``: exploration timesteps per second against B, for each task, next to
-  the raw single-env simulator rate (``env.unwrapped.step``) measured in the same run,
-  in alternating windows (the machine's speed drifts). The target: with B = 64 the
-  planner outruns the single-env simulator limit. Runs use a success criterion that
+  the raw single-env simulator rate (``env.unwrapped.step``) and the restore-plus-step
+  rate (the planner's pattern, ``env_throughput``'s limit) measured in the same run, in
+  alternating windows (the machine's speed drifts). The targets: with B = 64 the
+  planner outruns the single-env simulator limit; the wall time per exploration
+  timestep is at most 2x the restore-plus-step time on the MuJoCo tasks
+  (``per_timestep_over_step_restore``; ``explore_speed`` measures B = 1). Runs use a success criterion that
   never holds, so every configuration spends exactly the same number of timesteps.
   On a machine with a GPU the classic tasks also run their batched dynamics there.
 * ``efficiency``: Table 1's measure (mean timesteps to the goal, learned pi_l,
@@ -47,7 +50,7 @@ from r3l_torchrl.envs import get_task
 from r3l_torchrl.planning import MinReturn, make_planner
 
 from _common import RESULTS, write_result
-from env_throughput import raw_rate
+from env_throughput import raw_rate, step_restore_rate
 
 CLASSIC = ["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0", "r3l/AcrobotSparse-v0",
            "r3l/CartpoleSwingupSparse-v0"]
@@ -71,19 +74,23 @@ def throughput(tasks: list[str], batches: list[int], steps: int, windows: int) -
     out: dict[str, Any] = {}
     for task_id in tasks:
         classic = task_id in CLASSIC
-        raw, rates = [], {}
-        for _ in range(windows):  # alternate: raw, then every B, then raw again
+        raw, restore, rates = [], [], {}
+        for _ in range(windows):  # alternate: raw, restore+step, then every B, then again
             raw.append(raw_rate(task_id, steps))
+            restore.append(step_restore_rate(task_id, steps))
             for dev in devices if classic else [None]:
                 for b in batches:
                     key = f"B={b}" + ("" if dev is None else f"@{dev}")
                     rates.setdefault(key, []).append(_planner_rate(task_id, b, steps, dev))
-        raw_rate_ = float(np.median(raw))
+        raw_rate_, restore_rate = float(np.median(raw)), float(np.median(restore))
         out[task_id] = {
             "raw_single_env_steps_per_s": round(raw_rate_),
+            "step_restore_steps_per_s": round(restore_rate),
             "planner_steps_per_s": {k: round(float(np.median(v))) for k, v in rates.items()},
             "ratio_to_raw_single_env": {k: round(float(np.median(v)) / raw_rate_, 3)
                                         for k, v in rates.items()},
+            "per_timestep_over_step_restore": {k: round(restore_rate / float(np.median(v)), 3)
+                                               for k, v in rates.items()},
         }
         print(task_id, json.dumps(out[task_id]), flush=True)
     return out
@@ -185,6 +192,8 @@ def main() -> None:
     ap.add_argument("--tasks", nargs="+", default=CLASSIC + ["r3l/ReacherSparse-v0"])
     ap.add_argument("--batches", nargs="+", type=int, default=[1, 4, 16, 64, 256])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--efficiency-seeds", type=int, default=10,
+                    help="seeded runs per task and B in the efficiency part (4 with --quick)")
     ap.add_argument("--workers-task", default="r3l/AcrobotSparse-v0")
     ap.add_argument("--backends", nargs="+", default=["process", "ray"], choices=["process", "ray"])
     args = ap.parse_args()
@@ -197,19 +206,28 @@ def main() -> None:
     def save() -> None:  # after every part: an interrupted run keeps the parts it finished
         write_result("scaling", figures)
 
+    def merged(part: str, new: dict[str, Any]) -> dict[str, Any]:
+        """``new`` rows over the stored part's: tasks not rerun keep their rows, each row
+        stamped with the command and date that measured it."""
+        old = figures.get(part, {})
+        old_stamp = {k: old[k] for k in ("command", "date") if k in old}
+        rows = {k: {**old_stamp, **v} for k, v in old.items() if k.startswith("r3l/")}
+        rows.update({k: {**stamp, **v} for k, v in new.items() if k.startswith("r3l/")})
+        return {**stamp, **rows}
+
     stamp = {"command": " ".join(["python", *sys.argv]),
              "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     if "throughput" in args.parts:
-        figures["throughput"] = {**stamp, **throughput(args.tasks, args.batches, steps,
-                                                       1 if args.quick else 3)}
+        figures["throughput"] = merged("throughput", throughput(args.tasks, args.batches, steps,
+                                                                1 if args.quick else 3))
         save()
     if "floor" in args.parts:
         figures["floor"] = {**stamp, **floor(args.tasks, [b for b in args.batches if b > 1])}
         save()
     if "efficiency" in args.parts:
-        eff_tasks = [t for t in args.tasks if t in CLASSIC]
-        figures["efficiency"] = {**stamp, **efficiency(eff_tasks, [b for b in args.batches if b <= 64],
-                                                       4 if args.quick else 10, 50_000)}
+        figures["efficiency"] = merged("efficiency", efficiency(args.tasks, [b for b in args.batches if b <= 64],
+                                                                4 if args.quick else args.efficiency_seeds,
+                                                                50_000))
         save()
     if "workers" in args.parts:
         cores = os.cpu_count() or 1

@@ -19,7 +19,11 @@ paper's algorithm; see :class:`r3l_torchrl.planning.R3LPlanner`) and writes
 counts success only at a goal state whose velocities are all within ``V`` of zero (see
 :class:`r3l_torchrl.planning.GoalAtRest`; for the tasks whose goal must be held:
 ``--tasks r3l/PendulumSparse-v0 r3l/CartpoleSwingupSparse-v0``) and writes
-``table1-restV.json`` / ``.md``.
+``table1-restV.json`` / ``.md``. ``--expand-batch B`` expands B nodes per iteration
+(:mod:`r3l_torchrl.planning.batched`; B = 1 is the paper's planner) and writes
+``table1-batchB.json`` / ``.md``; ``--goal-subspace`` adds ``-subspace`` to the name, a non-default ``--steer-step S``
+``-steerS``.
+Options combine (``table1-connect10-subspace``).
 """
 
 from __future__ import annotations
@@ -62,12 +66,13 @@ CONFIGS = [(0.05, "blr"), (0.05, "random"), (0.0, "blr"), (0.0, "random")]
 
 def one_run(task_id: str, p_g: float, policy: str, seed: int, budget: int,
             steer_step: float | None, goal_subspace: bool = False, goal_connect: int = 0,
-            goal_at_rest: float = 0.0) -> dict:
+            goal_at_rest: float = 0.0, expand_batch: int = 1) -> dict:
     env = gym.make(task_id).unwrapped
     task = get_task(task_id)
     planner = make_planner(env, task, p_g=p_g, local_policy=policy, seed=seed,
                            steer_step=steer_step, goal_subspace=goal_subspace,
-                           goal_connect=goal_connect, success=task_success(task, goal_at_rest))
+                           goal_connect=goal_connect, success=task_success(task, goal_at_rest),
+                           expand_batch=expand_batch)
     planner.start(seed=seed)
     t = time.perf_counter()
     res = planner.solve(budget)
@@ -152,6 +157,8 @@ def main() -> None:
     parser.add_argument("--goal-at-rest", type=float, default=0.0,
                         help="success only at a goal state with every velocity within this of "
                              "zero (0: the task's goal set, the paper's)")
+    parser.add_argument("--expand-batch", type=int, default=1,
+                        help="nodes expanded per iteration (1: the paper's planner)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--fresh", action="store_true", help="ignore cached cells")
     parser.add_argument("--cached-only", action="store_true",
@@ -160,6 +167,8 @@ def main() -> None:
 
     if args.goal_connect < 0:
         parser.error(f"--goal-connect must be >= 0, got {args.goal_connect}")
+    if args.expand_batch < 1:
+        parser.error(f"--expand-batch must be >= 1, got {args.expand_batch}")
     for task_id in args.tasks:
         try:
             task_success(get_task(task_id), args.goal_at_rest)
@@ -174,6 +183,13 @@ def main() -> None:
     if args.goal_at_rest:
         settings["goal_at_rest"] = args.goal_at_rest
         name = f"{name}-rest{args.goal_at_rest:g}"
+    if args.steer_step != DEFAULT_STEER_STEP:
+        name = f"{name}-steer{'none' if args.steer_step is None else format(args.steer_step, 'g')}"
+    if args.goal_subspace:
+        name = f"{name}-subspace"
+    if args.expand_batch > 1:
+        settings["expand_batch"] = args.expand_batch
+        name = f"{name}-batch{args.expand_batch}"
     partial = RESULTS / f"{name}.partial.json"
     cache = {}
     if partial.exists() and not args.fresh:
@@ -198,7 +214,7 @@ def main() -> None:
                 t = time.perf_counter()
                 runs = list(pool.map(one_run, *zip(*[
                     (task_id, p_g, policy, seed, args.budget, args.steer_step, args.goal_subspace,
-                     args.goal_connect, args.goal_at_rest)
+                     args.goal_connect, args.goal_at_rest, args.expand_batch)
                     for seed in range(n_runs)])))
                 cells[key] = {**summarise(runs), "per_run": runs}
                 cache[key] = cells[key]
@@ -211,6 +227,9 @@ def main() -> None:
     if args.goal_at_rest:
         md = (f"Success only at rest in the goal set (every velocity within {args.goal_at_rest:g}); "
               "the paper's columns are for its goal set alone.\n\n" + md)
+    if args.expand_batch > 1:
+        md = (f"Batched expansion: {args.expand_batch} nodes per iteration (nodes added in an "
+              "iteration are candidates from the next one on); the paper's columns are for one.\n\n" + md)
     if missing:
         md += "\n\nNot run: " + ", ".join(missing)
     write_text(RESULTS / f"{name}.md", md + "\n")

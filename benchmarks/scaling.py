@@ -194,6 +194,9 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--efficiency-seeds", type=int, default=10,
                     help="seeded runs per task and B in the efficiency part (4 with --quick)")
+    ap.add_argument("--efficiency-batches", nargs="+", type=int, default=None,
+                    help="B values of the efficiency part (default: those of --batches up to 64, "
+                         "and 1)")
     ap.add_argument("--workers-task", default="r3l/AcrobotSparse-v0")
     ap.add_argument("--backends", nargs="+", default=["process", "ray"], choices=["process", "ray"])
     args = ap.parse_args()
@@ -225,7 +228,8 @@ def main() -> None:
         figures["floor"] = {**stamp, **floor(args.tasks, [b for b in args.batches if b > 1])}
         save()
     if "efficiency" in args.parts:
-        figures["efficiency"] = merged("efficiency", efficiency(args.tasks, [b for b in args.batches if b <= 64],
+        eff_batches = sorted({1, *(args.efficiency_batches or [b for b in args.batches if b <= 64])})
+        figures["efficiency"] = merged("efficiency", efficiency(args.tasks, eff_batches,
                                                                 4 if args.quick else args.efficiency_seeds,
                                                                 50_000))
         save()

@@ -103,6 +103,40 @@ def test_step_from_equals_restore_then_step(task_id):
         env.step_from(np.zeros(env.snapshot_size), actions[0])
 
 
+def test_step_from_batch_equals_step_from_row_by_row(task_id):
+    # The batched planner's one call per iteration: every row must be step_from's and
+    # save_snapshot's, the bookkeeping done on the batch changing nothing.
+    env = gym.make(task_id).unwrapped
+    env.reset(seed=4)
+    snaps = []
+    for a in random_actions(env.action_space, 6, seed=3):
+        env.step(a)
+        snaps.append(env.save_snapshot())
+    snaps[2] = snaps[2].copy()
+    snaps[2][1] = env.task.horizon - 1  # the step counter: this row reaches the horizon
+    snaps, actions = np.array(snaps), np.array(random_actions(env.action_space, len(snaps), seed=8))
+    obs, reward, term, trunc, goal, out = env.step_from_batch(snaps, actions)
+    np.testing.assert_array_equal(env.save_snapshot(), out[-1])
+    assert trunc[2] or term[2]
+    for i, (snap, a) in enumerate(zip(snaps, actions)):
+        o, r, te, tr, info = env.step_from(snap, a)
+        np.testing.assert_array_equal(obs[i], o)
+        assert (reward[i], term[i], trunc[i], goal[i]) == (r, te, tr, info["is_goal"])
+        np.testing.assert_array_equal(out[i], env.save_snapshot())
+    before = env.save_snapshot()
+    with pytest.raises(ValueError, match="expected snapshots"):
+        env.step_from_batch(snaps[:, :-1], actions)
+    with pytest.raises(ValueError, match="expected actions"):
+        env.step_from_batch(snaps, actions[:-1])
+    with pytest.raises(ValueError, match="float64"):
+        env.step_from_batch(snaps.astype(np.float32), actions)
+    foreign = snaps.copy()
+    foreign[-1, 0] = 0.0  # the last row's task tag: refused before the first row steps
+    with pytest.raises(ValueError, match="another task"):
+        env.step_from_batch(foreign, actions)
+    np.testing.assert_array_equal(env.save_snapshot(), before)  # refused before any step
+
+
 def _torchrl_rollout(env, td, actions):
     out = []
     for a in actions:

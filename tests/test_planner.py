@@ -174,7 +174,8 @@ def test_state_dict_resume_continues_exactly():
 
 
 class _BareProtocol:
-    """An env seen through the snapshot protocol alone (no ``step_from``)."""
+    """An env seen through the snapshot protocol alone (no ``step_from``, no
+    ``step_from_batch``)."""
 
     def __init__(self, env):
         self._env = env
@@ -184,7 +185,7 @@ class _BareProtocol:
         return self
 
     def __getattr__(self, name):
-        if name == "step_from":
+        if name in ("step_from", "step_from_batch"):
             raise AttributeError(name)
         return getattr(self._env, name)
 
@@ -202,6 +203,23 @@ def test_planner_grows_the_same_tree_without_step_from(task_id):
     n = len(trees[0])
     assert len(trees[1]) == n > 300
     for name in ("observation", "snapshot", "action", "parent"):
+        np.testing.assert_array_equal(getattr(trees[0], name)[:n], getattr(trees[1], name)[:n])
+
+
+def test_batched_planner_grows_the_same_tree_without_step_from_batch():
+    # step_from_batch is an optional shortcut of EnvPropagator: row by row, same tree.
+    task_id = "r3l/ReacherSparse-v0"
+    trees = []
+    for env in (gym.make(task_id).unwrapped, _BareProtocol(gym.make(task_id).unwrapped)):
+        p = make_planner(env, get_task(task_id), seed=2, success=MinReturn(float("inf")),
+                         expand_batch=8)
+        assert (p.propagator._step_from_batch is None) == isinstance(env, _BareProtocol)
+        p.start(seed=2)
+        p.run(800)
+        trees.append(p.tree)
+    n = len(trees[0])
+    assert len(trees[1]) == n > 400
+    for name in ("observation", "snapshot", "action", "parent", "reward"):
         np.testing.assert_array_equal(getattr(trees[0], name)[:n], getattr(trees[1], name)[:n])
 
 

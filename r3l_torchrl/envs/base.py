@@ -119,6 +119,56 @@ class SparseTaskEnv(gym.Env):
         self._load_snapshot(snapshot, observe=False)
         return self.step(action)
 
+    def step_from_batch(
+        self, snapshots: np.ndarray, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`step_from` for each row, then :meth:`save_snapshot`, in one call.
+
+        What the batched planner does at every iteration. The rows step one after
+        another through the simulator (``B`` snapshots, ``B`` actions); the per-step
+        bookkeeping (clipping, goal test, reward, flags) runs once on the batch. Every
+        row equals what ``step_from`` and ``save_snapshot`` return; the env is left in
+        the last row's new state.
+
+        Args:
+            snapshots: ``[B, snapshot_size]``.
+            actions: ``[B, *action_space.shape]`` (or ``[B, prod(shape)]``).
+
+        Returns:
+            ``(observation [B, d] float32, reward [B], terminated [B], truncated [B],
+            is_goal [B], snapshot [B, snapshot_size])``.
+
+        Raises:
+            ValueError: snapshots of the wrong shape or dtype or from another task, or
+                actions of the wrong shape; checked before any step.
+        """
+        snapshots = self._layout.check_batch(snapshots)
+        n, space = len(snapshots), self.action_space
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape[:1] != (n,) or actions.size != n * int(np.prod(space.shape)):
+            raise ValueError(f"{self.task_id}: expected actions [{n}, *{space.shape}], "
+                             f"got shape {actions.shape}")
+        actions = np.minimum(np.maximum(actions.reshape(n, *space.shape), space.low), space.high)
+        obs = np.empty((n, *self.observation_space.shape), dtype=np.float32)
+        out = np.empty((n, self.snapshot_size))
+        steps = np.empty(n, dtype=np.int64)
+        load, advance, observe, save = (self._load_snapshot, self._physics_step,
+                                        self._observe, self.save_snapshot)
+        for i in range(n):
+            load(snapshots[i], False)
+            advance(actions[i])
+            self._elapsed_steps += 1
+            obs[i] = observe()
+            out[i] = save()
+            steps[i] = self._elapsed_steps
+        states = obs.astype(np.float64)
+        task = self.task
+        in_goal = np.asarray(task.is_goal(states), dtype=bool)
+        reward = np.asarray(task.reward(states, in_goal), dtype=np.float64)
+        terminated = in_goal & task.terminate_at_goal
+        truncated = ~terminated & (steps >= task.horizon)
+        return obs, reward, terminated, truncated, in_goal, out
+
     @property
     def elapsed_steps(self) -> int:
         return self._elapsed_steps

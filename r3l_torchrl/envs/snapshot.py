@@ -47,7 +47,9 @@ class SnapshotEnv(Protocol):
     toward the horizon keeps the time-limit counter inside the snapshot. Optionally
     ``step_from(snapshot, action)``, ``restore_snapshot`` then ``step`` in one call
     with the same result, where that is cheaper; planners use it when it is there
-    (:func:`step_from_function`).
+    (:func:`step_from_function`). Likewise ``step_from_batch(snapshots, actions)``
+    (:meth:`r3l_torchrl.envs.SparseTaskEnv.step_from_batch`), which the batched
+    planner's ``EnvPropagator`` uses.
 
     Examples:
         >>> import gymnasium as gym
@@ -180,3 +182,21 @@ class SnapshotLayout:
         if steps != int(steps) or steps < 0:
             raise ValueError(f"{self.task_id}: elapsed-step counter {steps!r} is not a count")
         return int(steps), arr[2:].copy()
+
+    def check_batch(self, snapshots: object) -> np.ndarray:
+        """Checks ``[B, size]`` snapshots as :meth:`unpack` checks one, all before use.
+
+        Raises:
+            ValueError: wrong shape or dtype, or a row of another task (the first named).
+        """
+        arr = np.asarray(snapshots)
+        if arr.ndim != 2 or arr.shape[1] != self.size:
+            raise ValueError(f"{self.task_id}: expected snapshots [B, {self.size}], "
+                             f"got shape {tuple(arr.shape)}")
+        if arr.dtype != np.float64:
+            raise ValueError(f"{self.task_id}: expected float64 snapshots (float32 loses "
+                             f"state), got dtype {arr.dtype}")
+        foreign = np.flatnonzero(arr[:, 0] != self._tag)
+        if foreign.size:
+            self.unpack(arr[foreign[0]])  # raises, naming where that row came from
+        return arr

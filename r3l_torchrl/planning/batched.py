@@ -59,15 +59,23 @@ class BatchPropagator:
 
 
 class EnvPropagator(BatchPropagator):
-    """Any snapshot env, one row after another (restore, step, save)."""
+    """Any snapshot env, one row after another (restore, step, save).
+
+    Through the env's ``step_from_batch`` where it has one
+    (:meth:`r3l_torchrl.envs.SparseTaskEnv.step_from_batch`: the same rows, with the
+    per-step bookkeeping done once on the batch), else row by row.
+    """
 
     def __init__(self, env: Any) -> None:
         self.env = check_snapshot_env(env)
         self.snapshot_size = self.env.snapshot_size
         self._action_shape = self.env.action_space.shape
         self._step_from = step_from_function(self.env)
+        self._step_from_batch = getattr(self.env, "step_from_batch", None)
 
     def propagate(self, snapshots: np.ndarray, actions: np.ndarray) -> Propagation:
+        if self._step_from_batch is not None:
+            return Propagation(*self._step_from_batch(snapshots, actions))
         env, n = self.env, len(snapshots)
         obs = np.empty((n, *env.observation_space.shape), dtype=np.float32)
         reward, flags = np.empty(n), np.zeros((3, n), dtype=bool)

@@ -80,16 +80,21 @@ def test_restore_returns_the_saved_observation(task_id):
     np.testing.assert_array_equal(env.restore_snapshot(snap), obs)
 
 
-def test_step_from_equals_restore_then_step(task_id):
-    # The planner's one call per iteration skips what only the restored observation
-    # needed; what it returns and the state it leaves must be the two calls'.
+def _walk_snapshots(task_id, n=6):
+    """An env, the snapshots along an ``n``-step random walk from a reset, ``n`` actions."""
     env = gym.make(task_id).unwrapped
     env.reset(seed=4)
     snaps = []
-    for a in random_actions(env.action_space, 6, seed=3):
+    for a in random_actions(env.action_space, n, seed=3):
         env.step(a)
         snaps.append(env.save_snapshot())
-    actions = random_actions(env.action_space, len(snaps), seed=8)
+    return env, snaps, random_actions(env.action_space, n, seed=8)
+
+
+def test_step_from_equals_restore_then_step(task_id):
+    # The planner's one call per iteration skips what only the restored observation
+    # needed; what it returns and the state it leaves must be the two calls'.
+    env, snaps, actions = _walk_snapshots(task_id)
     for snap, a in zip(snaps[::-1], actions):  # each from a state the env is not in
         env.restore_snapshot(snap)
         o1, *rest1 = env.step(a)
@@ -106,15 +111,9 @@ def test_step_from_equals_restore_then_step(task_id):
 def test_step_from_batch_equals_step_from_row_by_row(task_id):
     # The batched planner's one call per iteration: every row must be step_from's and
     # save_snapshot's, the bookkeeping done on the batch changing nothing.
-    env = gym.make(task_id).unwrapped
-    env.reset(seed=4)
-    snaps = []
-    for a in random_actions(env.action_space, 6, seed=3):
-        env.step(a)
-        snaps.append(env.save_snapshot())
-    snaps[2] = snaps[2].copy()
-    snaps[2][1] = env.task.horizon - 1  # the step counter: this row reaches the horizon
-    snaps, actions = np.array(snaps), np.array(random_actions(env.action_space, len(snaps), seed=8))
+    env, snaps, actions = _walk_snapshots(task_id)
+    snaps, actions = np.array(snaps), np.array(actions)
+    snaps[2, 1] = env.task.horizon - 1  # the step counter: this row reaches the horizon
     obs, reward, term, trunc, goal, out = env.step_from_batch(snaps, actions)
     np.testing.assert_array_equal(env.save_snapshot(), out[-1])
     assert trunc[2] or term[2]

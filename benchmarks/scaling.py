@@ -9,11 +9,13 @@ Four parts, each written to ``results/scaling.json`` with the command that measu
   alternating windows (the machine's speed drifts). The targets: with B = 64 the
   planner outruns the single-env simulator limit; the wall time per exploration
   timestep is at most 2x the restore-plus-step time on the MuJoCo tasks
-  (``per_timestep_over_step_restore``; ``explore_speed`` measures B = 1). Runs use a success criterion that
-  never holds, so every configuration spends exactly the same number of timesteps.
+  (``per_timestep_over_step_restore``; ``explore_speed`` measures B = 1). Runs use a
+  success criterion that never holds, so every configuration spends exactly the same
+  number of timesteps.
   On a machine with a GPU the classic tasks also run their batched dynamics there.
 * ``efficiency``: Table 1's measure (mean timesteps to the goal, learned pi_l,
-  ``p_g`` 0.05, budget 50k) for B = 1, 4, 16 (and 64), with the solution depth: a
+  ``p_g`` 0.05, budget 50k) for B = 1, 4, 16 and 64 (``--efficiency-batches``), over
+  ``--efficiency-seeds`` seeds, with the solution depth: a
   path of depth T needs at least T iterations, i.e. ``B * T`` timesteps, which is
   why large B costs samples on tasks with long solutions.
 * ``floor``: what the throughput target is up against on this machine: the exact

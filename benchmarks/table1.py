@@ -21,9 +21,9 @@ counts success only at a goal state whose velocities are all within ``V`` of zer
 ``--tasks r3l/PendulumSparse-v0 r3l/CartpoleSwingupSparse-v0``) and writes
 ``table1-restV.json`` / ``.md``. ``--expand-batch B`` expands B nodes per iteration
 (:mod:`r3l_torchrl.planning.batched`; B = 1 is the paper's planner) and writes
-``table1-batchB.json`` / ``.md``; ``--goal-subspace`` adds ``-subspace`` to the name, a non-default ``--steer-step S``
-``-steerS``.
-Options combine (``table1-connect10-subspace``).
+``table1-batchB.json`` / ``.md``. ``--goal-subspace`` adds ``-subspace`` to the name,
+a non-default ``--steer-step S`` adds ``-steerS``; the options combine
+(``table1-connect10-subspace``).
 """
 
 from __future__ import annotations

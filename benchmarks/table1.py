@@ -22,8 +22,9 @@ counts success only at a goal state whose velocities are all within ``V`` of zer
 ``table1-restV.json`` / ``.md``. ``--expand-batch B`` expands B nodes per iteration
 (:mod:`r3l_torchrl.planning.batched`; B = 1 is the paper's planner) and writes
 ``table1-batchB.json`` / ``.md``. ``--goal-subspace`` adds ``-subspace`` to the name,
-a non-default ``--steer-step S`` adds ``-steerS``; the options combine
-(``table1-connect10-subspace``).
+a non-default ``--steer-step S`` adds ``-steerS``, ``--lengthscale L`` and
+``--random-prob P`` (the learned pi_l's; random-pi_l cells are unaffected) ``-lsL`` and
+``-rpP``; the options combine (``table1-connect10-subspace``).
 """
 
 from __future__ import annotations
@@ -66,13 +67,15 @@ CONFIGS = [(0.05, "blr"), (0.05, "random"), (0.0, "blr"), (0.0, "random")]
 
 def one_run(task_id: str, p_g: float, policy: str, seed: int, budget: int,
             steer_step: float | None, goal_subspace: bool = False, goal_connect: int = 0,
-            goal_at_rest: float = 0.0, expand_batch: int = 1) -> dict:
+            goal_at_rest: float = 0.0, expand_batch: int = 1,
+            policy_kwargs: dict | None = None) -> dict:
     env = gym.make(task_id).unwrapped
     task = get_task(task_id)
     planner = make_planner(env, task, p_g=p_g, local_policy=policy, seed=seed,
                            steer_step=steer_step, goal_subspace=goal_subspace,
                            goal_connect=goal_connect, success=task_success(task, goal_at_rest),
-                           expand_batch=expand_batch)
+                           expand_batch=expand_batch,
+                           local_policy_kwargs=policy_kwargs if policy == "blr" else None)
     planner.start(seed=seed)
     t = time.perf_counter()
     res = planner.solve(budget)
@@ -159,6 +162,10 @@ def main() -> None:
                              "zero (0: the task's goal set, the paper's)")
     parser.add_argument("--expand-batch", type=int, default=1,
                         help="nodes expanded per iteration (1: the paper's planner)")
+    parser.add_argument("--lengthscale", type=float, default=None,
+                        help="the learned pi_l's feature lengthscale (default 0.3, the paper's)")
+    parser.add_argument("--random-prob", type=float, default=None,
+                        help="the learned pi_l's share of uniform random actions (default 0.2)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--fresh", action="store_true", help="ignore cached cells")
     parser.add_argument("--cached-only", action="store_true",
@@ -169,6 +176,10 @@ def main() -> None:
         parser.error(f"--goal-connect must be >= 0, got {args.goal_connect}")
     if args.expand_batch < 1:
         parser.error(f"--expand-batch must be >= 1, got {args.expand_batch}")
+    if args.lengthscale is not None and args.lengthscale <= 0:
+        parser.error(f"--lengthscale must be > 0, got {args.lengthscale}")
+    if args.random_prob is not None and not 0.0 <= args.random_prob <= 1.0:
+        parser.error(f"--random-prob must be in [0, 1], got {args.random_prob}")
     for task_id in args.tasks:
         try:
             task_success(get_task(task_id), args.goal_at_rest)
@@ -190,6 +201,15 @@ def main() -> None:
     if args.expand_batch > 1:
         settings["expand_batch"] = args.expand_batch
         name = f"{name}-batch{args.expand_batch}"
+    policy_kwargs = {}
+    if args.lengthscale is not None:
+        policy_kwargs["lengthscale"] = args.lengthscale
+        name = f"{name}-ls{args.lengthscale:g}"
+    if args.random_prob is not None:
+        policy_kwargs["random_prob"] = args.random_prob
+        name = f"{name}-rp{args.random_prob:g}"
+    if policy_kwargs:
+        settings["local_policy_kwargs"] = policy_kwargs
     partial = RESULTS / f"{name}.partial.json"
     cache = {}
     if partial.exists() and not args.fresh:
@@ -214,7 +234,7 @@ def main() -> None:
                 t = time.perf_counter()
                 runs = list(pool.map(one_run, *zip(*[
                     (task_id, p_g, policy, seed, args.budget, args.steer_step, args.goal_subspace,
-                     args.goal_connect, args.goal_at_rest, args.expand_batch)
+                     args.goal_connect, args.goal_at_rest, args.expand_batch, policy_kwargs)
                     for seed in range(n_runs)])))
                 cells[key] = {**summarise(runs), "per_run": runs}
                 cache[key] = cells[key]

@@ -40,6 +40,39 @@ from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP
 __all__ = ["ExploreConfig", "RunWriter", "explore", "plot_tree"]
 
 
+def check_exploration_options(task: Any, *, p_g: float, goal_connect: int, expand_batch: int,
+                              hindsight: int, goal_at_rest: float,
+                              batch_flag: str = "--expand-batch", relabels: bool = True) -> None:
+    """The exploration options ``r3l explore`` and ``r3l train`` share, checked alike.
+
+    Args:
+        task: the :class:`~r3l_torchrl.envs.TaskSpec` explored.
+        batch_flag: the command's name for ``expand_batch``, for the message.
+        relabels: whether hindsight relabelling will run (``r3l train --no-explore``
+            explores nothing, so its ``hindsight`` needs no goal in the state).
+
+    Raises:
+        ValueError: naming the option and the value it got.
+    """
+    from r3l_torchrl.planning import task_success
+
+    if not 0.0 <= p_g <= 1.0:
+        raise ValueError(f"--p-g must be in [0, 1], got {p_g}")
+    if goal_connect < 0:
+        raise ValueError(f"--goal-connect must be >= 0, got {goal_connect}")
+    if goal_connect and expand_batch > 1:
+        raise ValueError(f"--goal-connect needs {batch_flag} 1 (one extension at a time)")
+    if hindsight < 0:
+        raise ValueError(f"--hindsight must be >= 0, got {hindsight}")
+    try:
+        task_success(task, goal_at_rest)
+    except ValueError as e:
+        raise ValueError(f"--goal-at-rest: {e}") from None
+    if hindsight and relabels and task.hindsight is None:
+        raise ValueError(f"--hindsight: {task.id} keeps no goal in its state, so its paths "
+                         "cannot be relabelled")
+
+
 @dataclass
 class ExploreConfig:
     """Settings of ``r3l explore``."""
@@ -83,13 +116,10 @@ class ExploreConfig:
 
     def __post_init__(self) -> None:
         from r3l_torchrl.envs import get_task
-        from r3l_torchrl.planning import task_success
 
         task = get_task(self.task)
         if self.budget <= 0:
             raise ValueError(f"--budget must be a positive number of timesteps, got {self.budget}")
-        if not 0.0 <= self.p_g <= 1.0:
-            raise ValueError(f"--p-g must be in [0, 1], got {self.p_g}")
         if self.n_demos <= 0:
             raise ValueError(f"--n-demos must be > 0, got {self.n_demos}")
         if self.max_runs is None:
@@ -98,21 +128,11 @@ class ExploreConfig:
             raise ValueError(f"--max-runs ({self.max_runs}) must be >= --n-demos ({self.n_demos})")
         if self.expand_batch < 1:
             raise ValueError(f"--expand-batch must be >= 1, got {self.expand_batch}")
-        if self.goal_connect < 0:
-            raise ValueError(f"--goal-connect must be >= 0, got {self.goal_connect}")
-        if self.goal_connect and self.expand_batch > 1:
-            raise ValueError("--goal-connect needs --expand-batch 1 (one extension at a time)")
         if self.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
-        if self.hindsight < 0:
-            raise ValueError(f"--hindsight must be >= 0, got {self.hindsight}")
-        try:
-            task_success(task, self.goal_at_rest)
-        except ValueError as e:
-            raise ValueError(f"--goal-at-rest: {e}") from None
-        if self.hindsight and task.hindsight is None:
-            raise ValueError(f"--hindsight: {self.task} keeps no goal in its state, so its paths "
-                             "cannot be relabelled")
+        check_exploration_options(task, p_g=self.p_g, goal_connect=self.goal_connect,
+                                  expand_batch=self.expand_batch, hindsight=self.hindsight,
+                                  goal_at_rest=self.goal_at_rest)
         if self.out is None:
             name = self.task.split("/")[-1]
             self.out = f"runs/explore/{name}-seed{self.seed}"

@@ -140,7 +140,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         from r3l_torchrl.envs import get_task
-        from r3l_torchrl.planning import task_success
+        from r3l_torchrl.explore import check_exploration_options
 
         task = get_task(self.task)
         if self.baseline not in ("linear", "value"):
@@ -161,21 +161,10 @@ class TrainConfig:
                      "ddpg_buffer_size", "ddpg_updates_per_step"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)}")
-        if not 0.0 <= self.p_g <= 1.0:
-            raise ValueError(f"--p-g must be in [0, 1], got {self.p_g}")
-        if self.goal_connect < 0:
-            raise ValueError(f"--goal-connect must be >= 0, got {self.goal_connect}")
-        if self.goal_connect and self.explore_expand_batch > 1:
-            raise ValueError("--goal-connect needs --explore-expand-batch 1 (one extension at a time)")
-        if self.hindsight < 0:
-            raise ValueError(f"--hindsight must be >= 0, got {self.hindsight}")
-        try:
-            task_success(task, self.goal_at_rest)
-        except ValueError as e:
-            raise ValueError(f"--goal-at-rest: {e}") from None
-        if self.hindsight and self.explore and task.hindsight is None:
-            raise ValueError(f"--hindsight: {self.task} keeps no goal in its state, so its paths "
-                             "cannot be relabelled")
+        check_exploration_options(task, p_g=self.p_g, goal_connect=self.goal_connect,
+                                  expand_batch=self.explore_expand_batch, hindsight=self.hindsight,
+                                  goal_at_rest=self.goal_at_rest,
+                                  batch_flag="--explore-expand-batch", relabels=self.explore)
         if self.gamma is None:
             self.gamma = 0.999 if ("Acrobot" in self.task or "Cartpole" in self.task) else 0.99
         if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:

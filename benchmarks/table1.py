@@ -39,6 +39,7 @@ import numpy as np
 
 import r3l_torchrl
 from r3l_torchrl.envs import get_task
+from r3l_torchrl.modules.local_policy import BLRLocalPolicy
 from r3l_torchrl.planning import make_planner, task_success
 from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP
 
@@ -176,10 +177,12 @@ def main() -> None:
         parser.error(f"--goal-connect must be >= 0, got {args.goal_connect}")
     if args.expand_batch < 1:
         parser.error(f"--expand-batch must be >= 1, got {args.expand_batch}")
-    if args.lengthscale is not None and args.lengthscale <= 0:
-        parser.error(f"--lengthscale must be > 0, got {args.lengthscale}")
-    if args.random_prob is not None and not 0.0 <= args.random_prob <= 1.0:
-        parser.error(f"--random-prob must be in [0, 1], got {args.random_prob}")
+    policy_kwargs = {k: v for k, v in (("lengthscale", args.lengthscale),
+                                       ("random_prob", args.random_prob)) if v is not None}
+    try:  # the learned pi_l's own checks, here rather than in every worker
+        BLRLocalPolicy(1, np.array([-1.0]), np.array([1.0]), **policy_kwargs)
+    except ValueError as e:
+        parser.error(f"--lengthscale / --random-prob: {e}")
     for task_id in args.tasks:
         try:
             task_success(get_task(task_id), args.goal_at_rest)
@@ -201,12 +204,9 @@ def main() -> None:
     if args.expand_batch > 1:
         settings["expand_batch"] = args.expand_batch
         name = f"{name}-batch{args.expand_batch}"
-    policy_kwargs = {}
     if args.lengthscale is not None:
-        policy_kwargs["lengthscale"] = args.lengthscale
         name = f"{name}-ls{args.lengthscale:g}"
     if args.random_prob is not None:
-        policy_kwargs["random_prob"] = args.random_prob
         name = f"{name}-rp{args.random_prob:g}"
     if policy_kwargs:
         settings["local_policy_kwargs"] = policy_kwargs

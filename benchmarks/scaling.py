@@ -208,6 +208,9 @@ def main() -> None:
     if path.exists():
         old = json.loads(path.read_text())
         figures = {k: old[k] for k in ("throughput", "floor", "efficiency", "workers") if k in old}
+    stamp = {"command": " ".join(["python", *sys.argv]),
+             "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+
     def save() -> None:  # after every part: an interrupted run keeps the parts it finished
         write_result("scaling", figures)
 
@@ -220,8 +223,6 @@ def main() -> None:
         rows.update({k: {**stamp, **v} for k, v in new.items() if k.startswith("r3l/")})
         return {**stamp, **rows}
 
-    stamp = {"command": " ".join(["python", *sys.argv]),
-             "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     if "throughput" in args.parts:
         figures["throughput"] = merged("throughput", throughput(args.tasks, args.batches, steps,
                                                                 1 if args.quick else 3))

@@ -13,8 +13,8 @@ Propagators:
   dynamics functions the gymnasium tasks step, on NumPy arrays or on PyTorch tensors
   on any device (a GPU when there is one);
 * :class:`EnvPropagator`: any snapshot env (MuJoCo included), restored and stepped
-  row after row (``step_from`` where the env has it): no faster simulation, but the
-  planner's own work is batched.
+  row after row (through the env's ``step_from_batch`` or ``step_from`` where it has
+  them): no faster simulation, but the planner's own work is batched.
 """
 
 from __future__ import annotations

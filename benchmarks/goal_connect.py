@@ -28,6 +28,26 @@ TASKS = ["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0", "r3l/AcrobotSparse
          "r3l/CartpoleSwingupSparse-v0", "r3l/ReacherSparse-v0"]
 
 
+def seeded_row(pool: ProcessPoolExecutor, task_id: str, n: int, budget: int, label: str, *,
+               goal_subspace: bool = False, goal_connect: int = 0,
+               goal_lookahead: float = 0.0) -> dict:
+    """Seeds ``0..n-1`` of one planner setting (learned pi_l, goal bias 0.05): mean
+    timesteps (failures at the budget), its standard error, median, success rate."""
+    t = time.perf_counter()
+    runs = list(pool.map(one_run, *zip(*[
+        (task_id, 0.05, "blr", seed, budget, DEFAULT_STEER_STEP, goal_subspace, goal_connect,
+         0.0, 1, None, goal_lookahead) for seed in range(n)])))
+    ts = np.array([r["timesteps"] for r in runs], dtype=float)
+    row = {"seeds": n, "success_rate": float(np.mean([r["success"] for r in runs])),
+           "timesteps_mean": round(float(ts.mean()), 1),
+           "timesteps_sem": round(float(ts.std(ddof=1) / np.sqrt(n)), 1),
+           "timesteps_median": float(np.median(ts))}
+    print(f"{task_id:32s} {label:14s} {row['timesteps_mean']:8.1f} +- {row['timesteps_sem']:6.1f}  "
+          f"median {row['timesteps_median']:7.0f}  success {row['success_rate']:.0%}  "
+          f"({time.perf_counter() - t:.0f} s)", flush=True)
+    return row
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="*", default=TASKS)
@@ -45,19 +65,8 @@ def main() -> None:
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         for task_id in args.tasks:
             n = args.seeds or DEFAULT_SEEDS.get(task_id, 20)
-            rows = {}
-            for k in args.connect:
-                t = time.perf_counter()
-                runs = list(pool.map(one_run, *zip(*[
-                    (task_id, 0.05, "blr", seed, args.budget, DEFAULT_STEER_STEP, False, k) for seed in range(n)])))
-                ts = np.array([r["timesteps"] for r in runs], dtype=float)
-                rows[k] = {"seeds": n, "success_rate": float(np.mean([r["success"] for r in runs])),
-                           "timesteps_mean": round(float(ts.mean()), 1),
-                           "timesteps_sem": round(float(ts.std(ddof=1) / np.sqrt(n)), 1),
-                           "timesteps_median": float(np.median(ts))}
-                print(f"{task_id:32s} K={k:<3d} {rows[k]['timesteps_mean']:8.1f} +- "
-                      f"{rows[k]['timesteps_sem']:6.1f}  median {rows[k]['timesteps_median']:7.0f}  "
-                      f"success {rows[k]['success_rate']:.0%}  ({time.perf_counter() - t:.0f} s)", flush=True)
+            rows = {k: seeded_row(pool, task_id, n, args.budget, f"K={k}", goal_connect=k)
+                    for k in args.connect}
             for k in args.connect:
                 rows[k]["mean_over_k0"] = round(rows[k]["timesteps_mean"] / rows[0]["timesteps_mean"], 3)
             out[task_id] = {str(k): v for k, v in rows.items()}

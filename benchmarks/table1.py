@@ -22,7 +22,7 @@ counts success only at a goal state whose velocities are all within ``V`` of zer
 ``table1-restV.json`` / ``.md``. ``--expand-batch B`` expands B nodes per iteration
 (:mod:`r3l_torchrl.planning.batched`; B = 1 is the paper's planner) and writes
 ``table1-batchB.json`` / ``.md``. ``--goal-subspace`` adds ``-subspace`` to the name,
-a non-default ``--steer-step S`` adds ``-steerS``, ``--lengthscale L`` and
+``--goal-lookahead L`` (with it) ``-laL``, a non-default ``--steer-step S`` adds ``-steerS``, ``--lengthscale L`` and
 ``--random-prob P`` (the learned pi_l's; random-pi_l cells are unaffected) ``-lsL`` and
 ``-rpP``; the options combine (``table1-connect10-subspace``).
 """
@@ -41,7 +41,7 @@ import r3l_torchrl
 from r3l_torchrl.envs import get_task
 from r3l_torchrl.modules.local_policy import BLRLocalPolicy
 from r3l_torchrl.planning import make_planner, task_success
-from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP
+from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP, check_goal_lookahead
 
 from _common import RESULTS, write_json, write_result, write_text
 
@@ -69,12 +69,13 @@ CONFIGS = [(0.05, "blr"), (0.05, "random"), (0.0, "blr"), (0.0, "random")]
 def one_run(task_id: str, p_g: float, policy: str, seed: int, budget: int,
             steer_step: float | None, goal_subspace: bool = False, goal_connect: int = 0,
             goal_at_rest: float = 0.0, expand_batch: int = 1,
-            policy_kwargs: dict | None = None) -> dict:
+            policy_kwargs: dict | None = None, goal_lookahead: float = 0.0) -> dict:
     env = gym.make(task_id).unwrapped
     task = get_task(task_id)
     planner = make_planner(env, task, p_g=p_g, local_policy=policy, seed=seed,
                            steer_step=steer_step, goal_subspace=goal_subspace,
-                           goal_connect=goal_connect, success=task_success(task, goal_at_rest),
+                           goal_connect=goal_connect, goal_lookahead=goal_lookahead,
+                           success=task_success(task, goal_at_rest),
                            expand_batch=expand_batch,
                            local_policy_kwargs=policy_kwargs if policy == "blr" else None)
     planner.start(seed=seed)
@@ -156,6 +157,9 @@ def main() -> None:
     parser.add_argument("--steer-step", type=lambda s: None if s == "none" else float(s), default=DEFAULT_STEER_STEP)
     parser.add_argument("--goal-subspace", action="store_true",
                         help="goal-biased samples: nearest node and steering in the goal dims only")
+    parser.add_argument("--goal-lookahead", type=float, default=0.0,
+                        help="with --goal-subspace: goal-biased samples pick the node whose "
+                             "extrapolation s + L (s - s_parent) is nearest (0: s itself)")
     parser.add_argument("--goal-connect", type=int, default=0,
                         help="RRT-Connect's greedy goal extension, up to K steps (0: the paper's planner)")
     parser.add_argument("--goal-at-rest", type=float, default=0.0,
@@ -177,6 +181,11 @@ def main() -> None:
         parser.error(f"--goal-connect must be >= 0, got {args.goal_connect}")
     if args.expand_batch < 1:
         parser.error(f"--expand-batch must be >= 1, got {args.expand_batch}")
+    try:
+        check_goal_lookahead(args.goal_lookahead, args.goal_subspace,
+                             names=("--goal-lookahead", "--goal-subspace"))
+    except ValueError as e:
+        parser.error(str(e))
     policy_kwargs = {k: v for k, v in (("lengthscale", args.lengthscale),
                                        ("random_prob", args.random_prob)) if v is not None}
     try:  # the learned pi_l's own checks, here rather than in every worker
@@ -201,6 +210,9 @@ def main() -> None:
         name = f"{name}-steer{'none' if args.steer_step is None else format(args.steer_step, 'g')}"
     if args.goal_subspace:
         name = f"{name}-subspace"
+    if args.goal_lookahead:
+        settings["goal_lookahead"] = args.goal_lookahead
+        name = f"{name}-la{args.goal_lookahead:g}"
     if args.expand_batch > 1:
         settings["expand_batch"] = args.expand_batch
         name = f"{name}-batch{args.expand_batch}"
@@ -234,7 +246,8 @@ def main() -> None:
                 t = time.perf_counter()
                 runs = list(pool.map(one_run, *zip(*[
                     (task_id, p_g, policy, seed, args.budget, args.steer_step, args.goal_subspace,
-                     args.goal_connect, args.goal_at_rest, args.expand_batch, policy_kwargs)
+                     args.goal_connect, args.goal_at_rest, args.expand_batch, policy_kwargs,
+                     args.goal_lookahead)
                     for seed in range(n_runs)])))
                 cells[key] = {**summarise(runs), "per_run": runs}
                 cache[key] = cells[key]

@@ -35,7 +35,7 @@ import torch
 from tensordict import TensorDict
 
 from r3l_torchrl._io import atomic_dir, code_version, write_json
-from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP
+from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP, check_goal_lookahead
 
 __all__ = ["ExploreConfig", "RunWriter", "explore", "plot_tree"]
 
@@ -93,6 +93,10 @@ class ExploreConfig:
     goal_connect: int = field(default=0, metadata={
         "help": "after a goal-biased extension, up to this many more toward the same sample "
                 "while they get closer (0: the paper's one)"})
+    goal_lookahead: float = field(default=0.0, metadata={
+        "help": "with --goal-subspace: goal-biased samples pick the node whose extrapolation "
+                "s + L (s - s_parent) is nearest in the goal dimensions (0: s itself; "
+                "1 helps Reacher)"})
     goal_at_rest: float = field(default=0.0, metadata={
         "help": "success only at a goal state whose velocities are all within this of zero, in "
                 "the env's units (for goals that must be held: Pendulum, Cartpole Swingup; "
@@ -133,6 +137,8 @@ class ExploreConfig:
         check_exploration_options(task, p_g=self.p_g, goal_connect=self.goal_connect,
                                   expand_batch=self.expand_batch, hindsight=self.hindsight,
                                   goal_at_rest=self.goal_at_rest)
+        check_goal_lookahead(self.goal_lookahead, self.goal_subspace,
+                             names=("--goal-lookahead", "--goal-subspace"))
         if self.out is None:
             name = self.task.split("/")[-1]
             self.out = f"runs/explore/{name}-seed{self.seed}"
@@ -143,7 +149,7 @@ class ExploreConfig:
         # (hindsight relabels the saved trees afterwards: it does not change the runs)
         for k in ("out", "progress", "n_demos", "max_runs", "workers", "backend", "hindsight"):
             d.pop(k)
-        for k in ("goal_connect", "goal_at_rest"):
+        for k in ("goal_connect", "goal_at_rest", "goal_lookahead"):
             if not d[k]:
                 d.pop(k)  # so that folders written before the option still resume
         return d
@@ -269,7 +275,7 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
             backend=cfg.backend, seed=cfg.seed, budget=cfg.budget, p_g=cfg.p_g,
             local_policy=cfg.local_policy, steer_step=cfg.steer_step,
             goal_subspace=cfg.goal_subspace, goal_connect=cfg.goal_connect,
-            success=task_success(task, cfg.goal_at_rest), expand_batch=cfg.expand_batch,
+            goal_lookahead=cfg.goal_lookahead, success=task_success(task, cfg.goal_at_rest), expand_batch=cfg.expand_batch,
             expand_device=cfg.expand_device, run_hook=RunWriter(out, cfg.progress),
             progress=cfg.progress)
         finished = _load_finished(out)

@@ -46,11 +46,12 @@ def test_batches_are_tree_transitions():
     np.testing.assert_array_equal(data["next", "snapshot"].numpy(), tree.snapshot[node])
 
 
-@pytest.mark.parametrize("task_id, goal_connect", [
-    (MC, 0), ("r3l/PendulumSparse-v0", 0), ("r3l/ReacherSparse-v0", 0), ("r3l/ReacherSparse-v0", 3)])
-def test_every_demonstration_replays_and_reaches_the_goal(task_id, goal_connect):
-    c = R3LCollector(task_id, frames_per_batch=1000, n_demos=3, budget=20_000, seed=0,
-                     goal_connect=goal_connect)
+@pytest.mark.parametrize("task_id, options", [
+    (MC, {}), ("r3l/PendulumSparse-v0", {}), ("r3l/ReacherSparse-v0", {}),
+    ("r3l/ReacherSparse-v0", {"goal_connect": 3}),
+    ("r3l/ReacherSparse-v0", {"goal_subspace": True, "goal_lookahead": 1.0})])
+def test_every_demonstration_replays_and_reaches_the_goal(task_id, options):
+    c = R3LCollector(task_id, frames_per_batch=1000, n_demos=3, budget=20_000, seed=0, **options)
     demos = c.collect()
     assert len(demos) == 3
     assert len({int(d["collector", "traj_ids"][0]) for d in demos}) == 3
@@ -115,6 +116,9 @@ def test_built_from_a_torchrl_env():
         ({"local_policy": "greedy"}, ValueError, "local_policy"),
         ({"goal_connect": -2}, ValueError, "goal_connect must be an integer >= 0"),
         ({"goal_connect": 2, "expand_batch": 8}, ValueError, "goal_connect needs expand_batch = 1"),
+        ({"goal_lookahead": 1.0}, ValueError, "goal_lookahead needs goal_subspace=True"),
+        ({"goal_subspace": True, "goal_lookahead": -1.0}, ValueError,
+         "goal_lookahead must be a finite number >= 0"),
         ({"hindsight": -1}, ValueError, "hindsight must be an integer >= 0"),
         ({"hindsight": 5}, ValueError, "MountainCarSparse-v0 keeps no goal in its state"),
     ],

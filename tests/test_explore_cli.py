@@ -96,6 +96,8 @@ def test_resuming_with_other_settings_is_refused(tmp_path):
     (["--p-g", "2"], "--p-g"), (["--budget", "0"], "budget"), (["--task", "r3l/Nope-v0"], "unknown task"),
     (["--goal-connect", "-1"], "--goal-connect must be >= 0"),
     (["--goal-connect", "2", "--expand-batch", "4"], "--goal-connect needs --expand-batch 1"),
+    (["--goal-lookahead", "1"], "--goal-lookahead needs --goal-subspace"),
+    (["--goal-subspace", "--goal-lookahead", "nan"], "--goal-lookahead must be a finite number >= 0"),
     (["--hindsight", "-1"], "--hindsight must be >= 0"),
     (["--goal-at-rest", "-1"], "--goal-at-rest: goal_at_rest must be >= 0"),
     (["--hindsight", "3"], "MountainCarSparse-v0 keeps no goal in its state"),

@@ -276,6 +276,72 @@ def test_goal_connect_is_unaffected_by_how_run_is_split_and_resumes_exactly():
     np.testing.assert_array_equal(whole.tree.observation[:n], resumed.tree.observation[:n])
 
 
+def _goal_keys(p, lookahead):
+    """Where each expandable node should sit in the goal index: s + L (s - s_parent)."""
+    n, tree, g = len(p.tree), p.tree, p._goal_dims
+    parent = np.where(tree.parent[:n] < 0, np.arange(n), tree.parent[:n])
+    s = p._norm[:n]
+    keys = s[:, g] + lookahead * (s[:, g] - s[parent][:, g])
+    expandable = ~(tree.terminated[:n] | tree.truncated[:n])
+    return keys, np.flatnonzero(expandable)
+
+
+@pytest.mark.parametrize("expand_batch", [1, 8])
+@pytest.mark.parametrize("lookahead", [0.0, 1.0])
+def test_goal_subspace_index_holds_each_node_at_its_lookahead(lookahead, expand_batch):
+    # Goal-biased samples are matched against the nodes' goal coordinates, moved on by
+    # `lookahead` times their last step (0: where they stand); a brute-force scan of
+    # those keys must find the index's node nearest (ties: equal children of one node),
+    # whichever way the tree was grown.
+    p = _planner("r3l/ReacherSparse-v0", seed=3, p_g=0.3, goal_subspace=True,
+                 goal_lookahead=lookahead, expand_batch=expand_batch,
+                 success=MinReturn(float("inf")))
+    p.start(seed=3)
+    p.run(600)
+    keys, nodes = _goal_keys(p, lookahead)
+    assert len(nodes) > 300
+    if lookahead:
+        assert np.abs(keys[nodes] - p._norm[nodes][:, p._goal_dims]).max() > 0.05
+    rng = np.random.default_rng(0)
+    for q in rng.uniform(-1, 1, (200, len(p._goal_dims))):
+        d = np.einsum("ij,ij->i", keys - q, keys - q)
+        found = p._goal_index.nearest(q)
+        assert found in nodes and d[found] == d[nodes].min()
+
+
+def test_goal_lookahead_resumes_exactly():
+    # load_state_dict rebuilds the goal index from the tree: the same keys as grown.
+    def planner():
+        return _planner("r3l/ReacherSparse-v0", seed=4, p_g=0.3, goal_subspace=True,
+                        goal_lookahead=1.0, success=MinReturn(float("inf")))
+
+    a = planner()
+    a.start(seed=4)
+    a.run(300)
+    b = planner()
+    b.load_state_dict(a.state_dict())
+    a.run(300)
+    b.run(300)
+    n = len(a.tree)
+    assert len(b.tree) == n
+    np.testing.assert_array_equal(a.tree.parent[:n], b.tree.parent[:n])
+    np.testing.assert_array_equal(a.tree.observation[:n], b.tree.observation[:n])
+
+
+def test_goal_lookahead_finds_reacher_goals_sooner():
+    # Reacher's fingertip moves ~0.06 a step near the target, six times the goal's
+    # radius, so the node nearest a goal sample is often one about to overshoot it; the
+    # node whose next position is nearest is a better start. Measured over seeds 0-99
+    # within 1000 timesteps: 63 solved by the plain planner, 65 with goal_subspace
+    # alone, 81 with goal_lookahead 1 (benchmarks/goal_lookahead.py: the full budget).
+    solved = 0
+    for seed in range(100):
+        p = _planner("r3l/ReacherSparse-v0", seed=seed, goal_subspace=True, goal_lookahead=1.0)
+        p.start(seed=seed)
+        solved += p.solve(1000).solved
+    assert solved >= 72
+
+
 # ----------------------------------------------------------- bad input, before any step
 class _CountingEnv(gym.Wrapper):
     def __init__(self, env):
@@ -333,3 +399,12 @@ def test_bad_goal_connect():
         _planner("r3l/PendulumSparse-v0", goal_connect=-1)
     with pytest.raises(ValueError, match="goal_connect needs the serial planner"):
         _planner("r3l/PendulumSparse-v0", goal_connect=2, expand_batch=4)
+
+
+def test_bad_goal_lookahead():
+    with pytest.raises(ValueError, match="goal_lookahead must be a finite number >= 0, got -1"):
+        _planner("r3l/ReacherSparse-v0", goal_subspace=True, goal_lookahead=-1)
+    with pytest.raises(ValueError, match="goal_lookahead must be a finite number >= 0, got inf"):
+        _planner("r3l/ReacherSparse-v0", goal_subspace=True, goal_lookahead=float("inf"))
+    with pytest.raises(ValueError, match="goal_lookahead needs goal_subspace=True"):
+        _planner("r3l/ReacherSparse-v0", goal_lookahead=1.0)

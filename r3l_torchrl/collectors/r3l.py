@@ -30,7 +30,7 @@ from r3l_torchrl.collectors.hindsight import HINDSIGHT_KEY, hindsight_demonstrat
 from r3l_torchrl.envs.snapshot import check_snapshot_env
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
 from r3l_torchrl.planning.factory import LocalPolicyArg, make_planner
-from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP, PlannerStatus, R3LPlanner
+from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP, PlannerStatus, R3LPlanner, check_goal_lookahead
 from r3l_torchrl.planning.samplers import GoalBiasedSampler, SuccessCriterion
 from r3l_torchrl.planning.tree import SearchTree
 
@@ -119,6 +119,9 @@ class R3LCollector(BaseCollector):
         goal_connect: after a goal-biased extension, up to this many more toward the same
             sample while they get closer (default 0: the paper's Algorithm 1; see
             :class:`~r3l_torchrl.planning.R3LPlanner`).
+        goal_lookahead: with ``goal_subspace``, goal-biased samples find the node whose
+            one-step extrapolation ``s + L (s - s_parent)`` is nearest (default 0: ``s``;
+            see :class:`~r3l_torchrl.planning.R3LPlanner`).
         hindsight: relabelled demonstrations wanted from each run's tree, solved or not
             (default 0; tasks with ``TaskSpec.hindsight``, i.e. Reacher; see
             :mod:`r3l_torchrl.collectors.hindsight`). They go to
@@ -197,6 +200,7 @@ class R3LCollector(BaseCollector):
         steer_step: float | None = DEFAULT_STEER_STEP,
         goal_subspace: bool = False,
         goal_connect: int = 0,
+        goal_lookahead: float = 0.0,
         hindsight: int = 0,
         expand_batch: int = 1,
         expand_device: Any = None,
@@ -230,6 +234,7 @@ class R3LCollector(BaseCollector):
             raise ValueError(f"goal_connect must be an integer >= 0, got {goal_connect}")
         if goal_connect and expand_batch > 1:
             raise ValueError("goal_connect needs expand_batch = 1 (one extension at a time)")
+        check_goal_lookahead(goal_lookahead, goal_subspace)
         if int(hindsight) != hindsight or hindsight < 0:
             raise ValueError(f"hindsight must be an integer >= 0, got {hindsight}")
         max_runs = 2 * n_demos if max_runs is None else max_runs
@@ -272,6 +277,7 @@ class R3LCollector(BaseCollector):
         self.n_demos, self.max_runs, self.budget = int(n_demos), len(self.run_ids), int(budget)
         self.p_g, self.steer_step, self.seed = float(p_g), steer_step, int(seed)
         self.goal_subspace, self.goal_connect = bool(goal_subspace), int(goal_connect)
+        self.goal_lookahead = float(goal_lookahead)
         self.hindsight = int(hindsight)
         self.expand_batch, self.expand_device = int(expand_batch), expand_device
         self.first_run = self.run_ids[0] if self.run_ids else int(first_run)
@@ -303,7 +309,7 @@ class R3LCollector(BaseCollector):
                             seed=self.seed + self._run, steer_step=self.steer_step,
                             success=self._success, local_policy_kwargs=self.local_policy_kwargs,
                             goal_subspace=self.goal_subspace, goal_connect=self.goal_connect,
-                            expand_batch=self.expand_batch,
+                            goal_lookahead=self.goal_lookahead, expand_batch=self.expand_batch,
                             expand_device=self.expand_device)
 
     @property

@@ -219,7 +219,8 @@ class BatchedR3LPlanner(R3LPlanner):
         ends = step.terminated[keep] | step.truncated[keep]
         self.index.add_batch(s_new[keep][~ends], nodes[~ends])
         if self._goal_index is not None:
-            self._goal_index.add_batch(s_new[keep][~ends][:, self._goal_dims], nodes[~ends])
+            self._goal_index.add_batch(self._goal_keys(s_new[keep][~ends], s_near[keep][~ends]),
+                                       nodes[~ends])
         for node, is_goal, end, state in zip(nodes, step.is_goal[keep], ends, step.observation[keep],
                                              strict=True):
             if self.success(is_goal=bool(is_goal), ret=float(tree.ret[node]), episode_end=bool(end),

@@ -36,8 +36,8 @@ def make_planner(env: Any, task: TaskSpec, *, p_g: float = 0.05,
                  local_policy: LocalPolicyArg = "blr", seed: int = 0,
                  steer_step: float | None = DEFAULT_STEER_STEP, success: SuccessCriterion | None = None,
                  local_policy_kwargs: dict[str, Any] | None = None,
-                 goal_subspace: bool = False, goal_connect: int = 0, expand_batch: int = 1,
-                 expand_device: Any = None) -> R3LPlanner:
+                 goal_subspace: bool = False, goal_connect: int = 0, goal_lookahead: float = 0.0,
+                 expand_batch: int = 1, expand_device: Any = None) -> R3LPlanner:
     """An :class:`R3LPlanner` with a goal-biased sampler and a local policy for ``seed``.
 
     ``expand_batch > 1`` gives a :class:`~r3l_torchrl.planning.batched.BatchedR3LPlanner`
@@ -59,7 +59,7 @@ def make_planner(env: Any, task: TaskSpec, *, p_g: float = 0.05,
     inner = getattr(env, "unwrapped", env)
     pi = make_local_policy(local_policy, task, inner.action_space, seed, **(local_policy_kwargs or {}))
     parts = dict(success=success, steer_step=steer_step, goal_subspace=goal_subspace,
-                 goal_connect=goal_connect)
+                 goal_connect=goal_connect, goal_lookahead=goal_lookahead)
     if expand_batch > 1 or expand_device is not None:
         from r3l_torchrl.planning.batched import BatchedR3LPlanner, make_propagator
 

@@ -38,6 +38,23 @@ MountainCar, Pendulum, Acrobot, Cartpole, Reacher against 838, 738, 6971, 2979, 
 without; ``K=3`` gives 827, 614, 6808, 2639, 812 (``K=5``, an earlier screen: 939 on
 Reacher).
 
+``goal_subspace=True`` (off by default) finds the nearest node for a goal-biased sample,
+and steers from it, in the goal dimensions only: the sample's other dimensions are
+random and would otherwise decide which node is nearest. With it, ``goal_lookahead=L``
+(default 0) indexes each node at ``s + L (s - s_parent)`` in those dimensions, where the
+node heads if it keeps its last motion, instead of where it stands. That is a
+dynamics-aware distance for the last step into the goal: on Reacher the fingertip moves
+about 0.06 a step near the target, six times the goal's radius, so the node standing
+nearest the target is often one about to overshoot it. Measured by
+``benchmarks/goal_lookahead.py`` (learned pi_l, goal bias 0.05, seeds 0-199, mean
+timesteps +- standard error): Reacher 1076 +- 81 with the paper's planner, 1058 +- 87
+with ``goal_subspace``, 680 +- 56 with ``goal_lookahead=1`` (0.5: 875, 2: 689). It
+helps where a step's motion is large beside the goal set, not elsewhere (20 seeds):
+MountainCar 882 against 838 and Pendulum 713 against 738 (level within the noise),
+Acrobot 8235 against 6971 and Cartpole Swingup 3501 against 2979 (worse); Fetch Reach
+942 against 2062 (but ``goal_subspace`` alone 679). So it is an option per task, not a
+default.
+
 A node where the env ends the episode (terminated, or truncated at the horizon) is in
 the tree but never expanded, so every root-to-node path is a feasible episode.
 """
@@ -59,10 +76,21 @@ from r3l_torchrl.planning.nearest import KDTreeIndex, NearestNeighbors
 from r3l_torchrl.planning.samplers import GoalReached, StateSampler, SuccessCriterion
 from r3l_torchrl.planning.tree import SearchTree
 
-__all__ = ["DEFAULT_STEER_STEP", "PlannerResult", "PlannerStatus", "R3LPlanner"]
+__all__ = ["DEFAULT_STEER_STEP", "PlannerResult", "PlannerStatus", "R3LPlanner", "check_goal_lookahead"]
 
 #: Length of the steering step toward ``s_rand`` in normalised space (see above).
 DEFAULT_STEER_STEP = 0.3
+
+
+def check_goal_lookahead(goal_lookahead: float, goal_subspace: bool, *,
+                         names: tuple[str, str] = ("goal_lookahead", "goal_subspace=True")) -> None:
+    """Raises ``ValueError`` unless ``goal_lookahead`` is finite, >= 0, and 0 without
+    ``goal_subspace`` (``names``: how the message calls the two options)."""
+    if not (np.isfinite(goal_lookahead) and goal_lookahead >= 0):
+        raise ValueError(f"{names[0]} must be a finite number >= 0, got {goal_lookahead}")
+    if goal_lookahead and not goal_subspace:
+        raise ValueError(f"{names[0]} needs {names[1]}: it moves where nodes sit in the "
+                         "goal-dimension index, which only goal_subspace keeps")
 
 
 class PlannerStatus(enum.Enum):
@@ -136,11 +164,17 @@ class R3LPlanner:
         goal_connect: after an extension toward a goal-biased sample, up to this many
             more extensions of the newest node toward it while they bring the tree
             closer in the goal dimensions (see the module docstring); 0 for none.
+        goal_lookahead: with ``goal_subspace``, index each node for goal-biased samples
+            by ``s + goal_lookahead * (s - s_parent)`` in the goal dimensions: where the
+            node heads if it kept its last motion, rather than where it stands (see the
+            module docstring). 0 (the default) indexes ``s``.
 
     Raises:
         TypeError: the env lacks the snapshot protocol.
         ValueError: the task's state size differs from the env's observation, a
-            non-positive ``steer_step`` or a negative ``goal_connect``.
+            non-positive ``steer_step``, a negative ``goal_connect``, or a
+            ``goal_lookahead`` that is negative, not finite, or set without
+            ``goal_subspace``.
     """
 
     def __init__(
@@ -156,6 +190,7 @@ class R3LPlanner:
         min_move: float = 1e-10,
         goal_subspace: bool = False,
         goal_connect: int = 0,
+        goal_lookahead: float = 0.0,
     ) -> None:
         inner = check_snapshot_env(env)
         obs_shape = getattr(getattr(inner, "observation_space", None), "shape", None)
@@ -168,6 +203,7 @@ class R3LPlanner:
             raise ValueError(f"steer_step must be > 0 or None, got {steer_step}")
         if int(goal_connect) != goal_connect or goal_connect < 0:
             raise ValueError(f"goal_connect must be an integer >= 0, got {goal_connect}")
+        check_goal_lookahead(goal_lookahead, goal_subspace)
         if sampler.dim != task.state_dim:
             raise ValueError(
                 f"sampler draws {sampler.dim}-d states, the task's state has {task.state_dim}"
@@ -178,6 +214,7 @@ class R3LPlanner:
         self.nn_factory, self.steer_step, self.min_move = nn_factory, steer_step, min_move
         self.goal_subspace = bool(goal_subspace)
         self.goal_connect = int(goal_connect)
+        self.goal_lookahead = float(goal_lookahead)
         self._goal_dims = np.asarray(task.goal_dims, dtype=np.int64)
         space = inner.action_space
         self._action_low = np.asarray(space.low, dtype=np.float32).reshape(-1)
@@ -223,10 +260,21 @@ class R3LPlanner:
         if not (self.goal_subspace and self._goal_dims.size):
             return None
         index = self.nn_factory(int(self._goal_dims.size))
-        for node in range(len(self.tree)):
+        n = len(self.tree)
+        parent = self.tree.parent[:n].copy()
+        parent[parent < 0] = np.flatnonzero(parent < 0)  # the root: no motion yet
+        keys = self._goal_keys(self._norm[:n], self._norm[parent])
+        for node in range(n):
             if not (self.tree.terminated[node] or self.tree.truncated[node]):
-                index.add(self._norm[node, self._goal_dims], node)
+                index.add(keys[node], node)
         return index
+
+    def _goal_keys(self, s: np.ndarray, s_parent: np.ndarray) -> np.ndarray:
+        """Where nodes at ``s`` (children of ``s_parent``) sit in the goal index."""
+        g = self._goal_dims
+        if not self.goal_lookahead:
+            return s[..., g]
+        return s[..., g] + self.goal_lookahead * (s[..., g] - s_parent[..., g])
 
     @property
     def solved(self) -> bool:
@@ -335,7 +383,7 @@ class R3LPlanner:
         if not episode_end:
             self.index.add(s_new, node)
             if self._goal_index is not None:
-                self._goal_index.add(s_new[self._goal_dims], node)
+                self._goal_index.add(self._goal_keys(s_new, self._norm[near]), node)
         if self.success(is_goal=is_goal, ret=float(tree.ret[node]), episode_end=episode_end, state=obs):
             self.success_nodes.append(node)
             self.status = PlannerStatus.EXACT_SOLUTION

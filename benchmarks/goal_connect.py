@@ -48,19 +48,37 @@ def seeded_row(pool: ProcessPoolExecutor, task_id: str, n: int, budget: int, lab
     return row
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tasks", nargs="*", default=TASKS)
+def seeded_parser(doc: str, tasks: list[str]) -> argparse.ArgumentParser:
+    """The arguments every same-seeds comparison takes: tasks, seeds, budget, workers."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--tasks", nargs="*", default=tasks)
     parser.add_argument("--seeds", type=int, default=None,
                         help="seeds per task (default 20; Reacher 200)")
-    parser.add_argument("--connect", type=int, nargs="*", default=[0, 3, 10])
     parser.add_argument("--budget", type=int, default=50_000)
     parser.add_argument("--workers", type=int, default=2)
+    return parser
+
+
+def check_seeds(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    if args.seeds is not None and args.seeds < 2:
+        parser.error(f"--seeds must be >= 2, got {args.seeds}")
+
+
+def write_seeded(name: str, budget: int, tasks: dict) -> None:
+    """``results/<name>.json``: the shared settings and each task's rows."""
+    path = write_result(name, {"settings": {"p_g": 0.05, "local_policy": "blr", "budget": budget,
+                                            "steer_step": DEFAULT_STEER_STEP},
+                               "tasks": tasks})
+    print(f"wrote {path}")
+
+
+def main() -> None:
+    parser = seeded_parser(__doc__, TASKS)
+    parser.add_argument("--connect", type=int, nargs="*", default=[0, 3, 10])
     args = parser.parse_args()
     if any(k < 0 for k in args.connect) or 0 not in args.connect:
         parser.error("--connect takes values >= 0 and must include 0 (the reference)")
-    if args.seeds is not None and args.seeds < 2:
-        parser.error(f"--seeds must be >= 2, got {args.seeds}")
+    check_seeds(parser, args)
     out = {}
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         for task_id in args.tasks:
@@ -70,11 +88,7 @@ def main() -> None:
             for k in args.connect:
                 rows[k]["mean_over_k0"] = round(rows[k]["timesteps_mean"] / rows[0]["timesteps_mean"], 3)
             out[task_id] = {str(k): v for k, v in rows.items()}
-    path = write_result("goal_connect", {"settings": {"p_g": 0.05, "local_policy": "blr",
-                                                      "budget": args.budget,
-                                                      "steer_step": DEFAULT_STEER_STEP},
-                                         "tasks": out})
-    print(f"wrote {path}")
+    write_seeded("goal_connect", args.budget, out)
 
 
 if __name__ == "__main__":

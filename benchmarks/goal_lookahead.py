@@ -15,32 +15,22 @@ seeds (its cells' standard deviation is about their mean). Writes
 
 from __future__ import annotations
 
-import argparse
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP
-
-from _common import write_result
-from goal_connect import DEFAULT_SEEDS, TASKS, seeded_row
+from goal_connect import DEFAULT_SEEDS, TASKS, check_seeds, seeded_parser, seeded_row, write_seeded
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tasks", nargs="*", default=[*TASKS, "r3l/FetchReachSparse-v0"])
-    parser.add_argument("--seeds", type=int, default=None,
-                        help="seeds per task (default 20; Reacher 200)")
+    parser = seeded_parser(__doc__, [*TASKS, "r3l/FetchReachSparse-v0"])
     parser.add_argument("--lookahead", type=float, nargs="*", default=[1.0],
                         help="goal_lookahead values to run with goal_subspace (> 0)")
-    parser.add_argument("--budget", type=int, default=50_000)
-    parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
     if not all(np.isfinite(v) and v > 0 for v in args.lookahead):
         parser.error(f"--lookahead takes finite values > 0 (0 is goal_subspace alone, always run), "
                      f"got {args.lookahead}")
-    if args.seeds is not None and args.seeds < 2:
-        parser.error(f"--seeds must be >= 2, got {args.seeds}")
+    check_seeds(parser, args)
     out = {}
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         for task_id in args.tasks:
@@ -54,11 +44,7 @@ def main() -> None:
             for row in rows.values():
                 row["mean_over_paper"] = round(row["timesteps_mean"] / rows["paper"]["timesteps_mean"], 3)
             out[task_id] = rows
-    path = write_result("goal_lookahead", {"settings": {"p_g": 0.05, "local_policy": "blr",
-                                                        "budget": args.budget,
-                                                        "steer_step": DEFAULT_STEER_STEP},
-                                           "tasks": out})
-    print(f"wrote {path}")
+    write_seeded("goal_lookahead", args.budget, out)
 
 
 if __name__ == "__main__":

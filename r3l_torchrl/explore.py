@@ -41,7 +41,8 @@ __all__ = ["ExploreConfig", "RunWriter", "explore", "plot_tree"]
 
 
 def check_exploration_options(task: Any, *, p_g: float, goal_connect: int, expand_batch: int,
-                              hindsight: int, goal_at_rest: float,
+                              hindsight: int, goal_at_rest: float, goal_subspace: bool = False,
+                              goal_lookahead: float = 0.0,
                               batch_flag: str = "--expand-batch", relabels: bool = True) -> None:
     """The exploration options ``r3l explore`` and ``r3l train`` share, checked alike.
 
@@ -62,6 +63,7 @@ def check_exploration_options(task: Any, *, p_g: float, goal_connect: int, expan
         raise ValueError(f"--goal-connect must be >= 0, got {goal_connect}")
     if goal_connect and expand_batch > 1:
         raise ValueError(f"--goal-connect needs {batch_flag} 1 (one extension at a time)")
+    check_goal_lookahead(goal_lookahead, goal_subspace, names=("--goal-lookahead", "--goal-subspace"))
     if hindsight < 0:
         raise ValueError(f"--hindsight must be >= 0, got {hindsight}")
     try:
@@ -136,9 +138,8 @@ class ExploreConfig:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
         check_exploration_options(task, p_g=self.p_g, goal_connect=self.goal_connect,
                                   expand_batch=self.expand_batch, hindsight=self.hindsight,
-                                  goal_at_rest=self.goal_at_rest)
-        check_goal_lookahead(self.goal_lookahead, self.goal_subspace,
-                             names=("--goal-lookahead", "--goal-subspace"))
+                                  goal_at_rest=self.goal_at_rest, goal_subspace=self.goal_subspace,
+                                  goal_lookahead=self.goal_lookahead)
         if self.out is None:
             name = self.task.split("/")[-1]
             self.out = f"runs/explore/{name}-seed{self.seed}"

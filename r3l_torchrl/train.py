@@ -65,6 +65,12 @@ class TrainConfig:
     goal_connect: int = field(default=0, metadata={
         "help": "exploration: after a goal-biased extension, up to this many more toward the "
                 "same sample while they get closer (0: the paper's planner)"})
+    goal_subspace: bool = field(default=False, metadata={
+        "help": "exploration: goal-biased samples find the nearest node and steer in the goal "
+                "dimensions only"})
+    goal_lookahead: float = field(default=0.0, metadata={
+        "help": "exploration, with --goal-subspace: goal-biased samples pick the node whose "
+                "extrapolation s + L (s - s_parent) is nearest (0: s itself; 1 helps Reacher)"})
     hindsight: int = field(default=0, metadata={
         "help": "exploration: demonstrations relabelled from each run's tree for goals it reached "
                 "(tasks that keep the goal in the state: Reacher; 0: the paper's demonstrations only)"})
@@ -163,7 +169,8 @@ class TrainConfig:
                 raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)}")
         check_exploration_options(task, p_g=self.p_g, goal_connect=self.goal_connect,
                                   expand_batch=self.explore_expand_batch, hindsight=self.hindsight,
-                                  goal_at_rest=self.goal_at_rest,
+                                  goal_at_rest=self.goal_at_rest, goal_subspace=self.goal_subspace,
+                                  goal_lookahead=self.goal_lookahead,
                                   batch_flag="--explore-expand-batch", relabels=self.explore)
         if self.gamma is None:
             self.gamma = 0.999 if ("Acrobot" in self.task or "Cartpole" in self.task) else 0.99
@@ -635,7 +642,8 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
         found = collect_demonstrations(
             cfg.task, n_demos=cfg.n_demos, num_workers=cfg.explore_workers,
             backend=cfg.explore_backend, frames_per_batch=2000, budget=cfg.explore_budget,
-            p_g=cfg.p_g, goal_connect=cfg.goal_connect, hindsight=cfg.hindsight,
+            p_g=cfg.p_g, goal_connect=cfg.goal_connect, goal_subspace=cfg.goal_subspace,
+            goal_lookahead=cfg.goal_lookahead, hindsight=cfg.hindsight,
             success=task_success(task, cfg.goal_at_rest),
             expand_batch=cfg.explore_expand_batch, seed=cfg.seed * cfg.explore_seed_stride,
             progress=cfg.progress)

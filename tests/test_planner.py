@@ -158,12 +158,18 @@ def test_goal_at_rest_criterion_and_bad_input():
         dataclasses.replace(pendulum, velocity_dims=(2,))
 
 
-def test_state_dict_resume_continues_exactly():
-    a = _planner("r3l/PendulumSparse-v0", seed=5)
+@pytest.mark.parametrize("task_id, options", [
+    ("r3l/PendulumSparse-v0", {}),
+    # load_state_dict rebuilds the goal index from the tree: the same keys as grown
+    ("r3l/ReacherSparse-v0", {"p_g": 0.3, "goal_subspace": True, "goal_lookahead": 1.0,
+                              "success": MinReturn(float("inf"))}),
+])
+def test_state_dict_resume_continues_exactly(task_id, options):
+    a = _planner(task_id, seed=5, **options)
     a.start(seed=5)
     a.run(400)
     state = a.state_dict()
-    b = _planner("r3l/PendulumSparse-v0", seed=5)
+    b = _planner(task_id, seed=5, **options)
     b.load_state_dict(state)
     a.run(300)
     b.run(300)
@@ -307,25 +313,6 @@ def test_goal_subspace_index_holds_each_node_at_its_lookahead(lookahead, expand_
         d = np.einsum("ij,ij->i", keys - q, keys - q)
         found = p._goal_index.nearest(q)
         assert found in nodes and d[found] == d[nodes].min()
-
-
-def test_goal_lookahead_resumes_exactly():
-    # load_state_dict rebuilds the goal index from the tree: the same keys as grown.
-    def planner():
-        return _planner("r3l/ReacherSparse-v0", seed=4, p_g=0.3, goal_subspace=True,
-                        goal_lookahead=1.0, success=MinReturn(float("inf")))
-
-    a = planner()
-    a.start(seed=4)
-    a.run(300)
-    b = planner()
-    b.load_state_dict(a.state_dict())
-    a.run(300)
-    b.run(300)
-    n = len(a.tree)
-    assert len(b.tree) == n
-    np.testing.assert_array_equal(a.tree.parent[:n], b.tree.parent[:n])
-    np.testing.assert_array_equal(a.tree.observation[:n], b.tree.observation[:n])
 
 
 def test_goal_lookahead_finds_reacher_goals_sooner():

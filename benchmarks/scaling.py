@@ -17,7 +17,8 @@ Four parts, each written to ``results/scaling.json`` with the command that measu
   ``p_g`` 0.05, budget 50k) for B = 1, 4, 16 and 64 (``--efficiency-batches``), over
   ``--efficiency-seeds`` seeds, with the solution depth: a
   path of depth T needs at least T iterations, i.e. ``B * T`` timesteps, which is
-  why large B costs samples on tasks with long solutions.
+  why large B costs samples on tasks with long solutions. ``--efficiency-goal-lookahead
+  L`` runs it with ``goal_subspace`` and ``goal_lookahead=L`` (rows ``task|lookaheadL``).
 * ``floor``: what the throughput target is up against on this machine: the exact
   batched posterior update of the local policy (``BLRLocalPolicy.update_batch``, one
   per iteration as the issue asks, 300 features) in microseconds per transition at each
@@ -124,15 +125,19 @@ def floor(tasks: list[str], batches: list[int], repeats: int = 30) -> dict[str, 
     return out
 
 
-def efficiency(tasks: list[str], batches: list[int], seeds: int, budget: int) -> dict[str, Any]:
+def efficiency(tasks: list[str], batches: list[int], seeds: int, budget: int,
+               lookahead: float = 0.0) -> dict[str, Any]:
+    """Rows keyed by task; with ``lookahead`` (goal_subspace and goal_lookahead on),
+    by ``task|lookaheadL``."""
     out: dict[str, Any] = {}
+    options = {"goal_subspace": True, "goal_lookahead": lookahead} if lookahead else {}
     for task_id in tasks:
         row: dict[str, Any] = {}
         for b in batches:
             ts, depth, solved = [], [], 0
             for seed in range(seeds):
                 p = make_planner(gym.make(task_id).unwrapped, get_task(task_id), seed=seed,
-                                 expand_batch=b)
+                                 expand_batch=b, **options)
                 p.start(seed=seed)
                 res = p.solve(budget)
                 solved += res.solved
@@ -145,8 +150,9 @@ def efficiency(tasks: list[str], batches: list[int], seeds: int, budget: int) ->
         for b in batches:
             row[f"B={b}"]["ratio_to_B1"] = round(row[f"B={b}"]["mean_timesteps"] / base, 3)
         row["within_10pct_up_to_B16"] = all(row[f"B={b}"]["ratio_to_B1"] <= 1.1 for b in batches if b <= 16)
-        out[task_id] = row
-        print(task_id, json.dumps(row), flush=True)
+        key = f"{task_id}|lookahead{lookahead:g}" if lookahead else task_id
+        out[key] = row
+        print(key, json.dumps(row), flush=True)
     return out
 
 
@@ -199,6 +205,9 @@ def main() -> None:
     ap.add_argument("--efficiency-batches", nargs="+", type=int, default=None,
                     help="B values of the efficiency part (default: those of --batches up to 64, "
                          "and 1)")
+    ap.add_argument("--efficiency-goal-lookahead", type=float, default=0.0,
+                    help="efficiency part with goal_subspace and this goal_lookahead (rows "
+                         "keyed task|lookaheadL; 0: the paper's planner)")
     ap.add_argument("--workers-task", default="r3l/AcrobotSparse-v0")
     ap.add_argument("--backends", nargs="+", default=["process", "ray"], choices=["process", "ray"])
     args = ap.parse_args()
@@ -234,7 +243,7 @@ def main() -> None:
         eff_batches = sorted({1, *(args.efficiency_batches or [b for b in args.batches if b <= 64])})
         figures["efficiency"] = merged("efficiency", efficiency(args.tasks, eff_batches,
                                                                 4 if args.quick else args.efficiency_seeds,
-                                                                50_000))
+                                                                50_000, args.efficiency_goal_lookahead))
         save()
     if "workers" in args.parts:
         cores = os.cpu_count() or 1

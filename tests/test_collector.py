@@ -49,7 +49,9 @@ def test_batches_are_tree_transitions():
 @pytest.mark.parametrize("task_id, options", [
     (MC, {}), ("r3l/PendulumSparse-v0", {}), ("r3l/ReacherSparse-v0", {}),
     ("r3l/ReacherSparse-v0", {"goal_connect": 3}),
-    ("r3l/ReacherSparse-v0", {"goal_subspace": True, "goal_lookahead": 1.0})])
+    ("r3l/ReacherSparse-v0", {"goal_subspace": True, "goal_lookahead": 1.0}),
+    # the README's fast Reacher setting
+    ("r3l/ReacherSparse-v0", {"goal_subspace": True, "goal_lookahead": 1.0, "expand_batch": 32})])
 def test_every_demonstration_replays_and_reaches_the_goal(task_id, options):
     c = R3LCollector(task_id, frames_per_batch=1000, n_demos=3, budget=20_000, seed=0, **options)
     demos = c.collect()

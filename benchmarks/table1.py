@@ -22,9 +22,10 @@ counts success only at a goal state whose velocities are all within ``V`` of zer
 ``table1-restV.json`` / ``.md``. ``--expand-batch B`` expands B nodes per iteration
 (:mod:`r3l_torchrl.planning.batched`; B = 1 is the paper's planner) and writes
 ``table1-batchB.json`` / ``.md``. ``--goal-subspace`` adds ``-subspace`` to the name,
-``--goal-lookahead L`` (with it) ``-laL``, a non-default ``--steer-step S`` adds ``-steerS``, ``--lengthscale L`` and
-``--random-prob P`` (the learned pi_l's; random-pi_l cells are unaffected) ``-lsL`` and
-``-rpP``; the options combine (``table1-connect10-subspace``).
+``--goal-lookahead L`` (with it) ``-laL``, a non-default ``--steer-step S``
+``-steerS``, ``--lengthscale L`` and ``--random-prob P`` (the learned pi_l's;
+random-pi_l cells are unaffected) ``-lsL`` and ``-rpP``; the options combine
+(``table1-connect10-subspace``, ``table1-subspace-la1-batch32``).
 """
 
 from __future__ import annotations

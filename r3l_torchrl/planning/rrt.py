@@ -89,8 +89,8 @@ def check_goal_lookahead(goal_lookahead: float, goal_subspace: bool, *,
     if not (np.isfinite(goal_lookahead) and goal_lookahead >= 0):
         raise ValueError(f"{names[0]} must be a finite number >= 0, got {goal_lookahead}")
     if goal_lookahead and not goal_subspace:
-        raise ValueError(f"{names[0]} needs {names[1]}: it moves where nodes sit in the "
-                         "goal-dimension index, which only goal_subspace keeps")
+        raise ValueError(f"{names[0]} needs {names[1]}: it moves the nodes of the "
+                         "goal-dimension index, which only that option builds")
 
 
 class PlannerStatus(enum.Enum):

@@ -161,12 +161,7 @@ class SparseTaskEnv(gym.Env):
             obs[i] = observe()
             out[i] = save()
             steps[i] = self._elapsed_steps
-        states = obs.astype(np.float64)
-        task = self.task
-        in_goal = np.asarray(task.is_goal(states), dtype=bool)
-        reward = np.asarray(task.reward(states, in_goal), dtype=np.float64)
-        terminated = in_goal & task.terminate_at_goal
-        truncated = ~terminated & (steps >= task.horizon)
+        in_goal, reward, terminated, truncated = self.task.outcome(obs.astype(np.float64), steps)
         return obs, reward, terminated, truncated, in_goal, out
 
     @property

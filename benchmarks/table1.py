@@ -40,9 +40,10 @@ import numpy as np
 
 import r3l_torchrl
 from r3l_torchrl.envs import get_task
+from r3l_torchrl.explore import check_exploration_options
 from r3l_torchrl.modules.local_policy import BLRLocalPolicy
 from r3l_torchrl.planning import make_planner, task_success
-from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP, check_goal_lookahead
+from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP
 
 from _common import RESULTS, write_json, write_result, write_text
 
@@ -178,26 +179,22 @@ def main() -> None:
                         help="report the cached cells and run nothing (cells not run are listed)")
     args = parser.parse_args()
 
-    if args.goal_connect < 0:
-        parser.error(f"--goal-connect must be >= 0, got {args.goal_connect}")
     if args.expand_batch < 1:
         parser.error(f"--expand-batch must be >= 1, got {args.expand_batch}")
-    try:
-        check_goal_lookahead(args.goal_lookahead, args.goal_subspace,
-                             names=("--goal-lookahead", "--goal-subspace"))
-    except ValueError as e:
-        parser.error(str(e))
     policy_kwargs = {k: v for k, v in (("lengthscale", args.lengthscale),
                                        ("random_prob", args.random_prob)) if v is not None}
     try:  # the learned pi_l's own checks, here rather than in every worker
         BLRLocalPolicy(1, np.array([-1.0]), np.array([1.0]), **policy_kwargs)
     except ValueError as e:
         parser.error(f"--lengthscale / --random-prob: {e}")
-    for task_id in args.tasks:
+    for task_id in args.tasks:  # the options r3l explore checks, with its messages
         try:
-            task_success(get_task(task_id), args.goal_at_rest)
+            check_exploration_options(get_task(task_id), p_g=0.05, goal_connect=args.goal_connect,
+                                      expand_batch=args.expand_batch, hindsight=0,
+                                      goal_at_rest=args.goal_at_rest, goal_subspace=args.goal_subspace,
+                                      goal_lookahead=args.goal_lookahead)
         except ValueError as e:
-            parser.error(f"--goal-at-rest with {task_id}: {e}")
+            parser.error(f"{task_id}: {e}")
     settings = {"budget": args.budget, "steer_step": args.steer_step,
                 "goal_subspace": args.goal_subspace}
     name = "table1"

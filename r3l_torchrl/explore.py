@@ -276,9 +276,9 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
             backend=cfg.backend, seed=cfg.seed, budget=cfg.budget, p_g=cfg.p_g,
             local_policy=cfg.local_policy, steer_step=cfg.steer_step,
             goal_subspace=cfg.goal_subspace, goal_connect=cfg.goal_connect,
-            goal_lookahead=cfg.goal_lookahead, success=task_success(task, cfg.goal_at_rest), expand_batch=cfg.expand_batch,
-            expand_device=cfg.expand_device, run_hook=RunWriter(out, cfg.progress),
-            progress=cfg.progress)
+            goal_lookahead=cfg.goal_lookahead, success=task_success(task, cfg.goal_at_rest),
+            expand_batch=cfg.expand_batch, expand_device=cfg.expand_device,
+            run_hook=RunWriter(out, cfg.progress), progress=cfg.progress)
         finished = _load_finished(out)
     # The first n_demos solved runs (workers may finish a few more runs than needed).
     solved_runs = sorted(r for r, info in finished.items() if info["success"])[:cfg.n_demos]

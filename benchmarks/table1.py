@@ -24,8 +24,12 @@ counts success only at a goal state whose velocities are all within ``V`` of zer
 ``table1-batchB.json`` / ``.md``. ``--goal-subspace`` adds ``-subspace`` to the name,
 ``--goal-lookahead L`` (with it) ``-laL``, a non-default ``--steer-step S``
 ``-steerS``, ``--lengthscale L`` and ``--random-prob P`` (the learned pi_l's;
-random-pi_l cells are unaffected) ``-lsL`` and ``-rpP``; the options combine
-(``table1-connect10-subspace``, ``table1-subspace-la1-batch32``).
+random-pi_l cells are unaffected) ``-lsL`` and ``-rpP``, ``--goal-tries K`` (with
+``--goal-subspace``) ``-triesK``, and ``--learned-policy residual`` (the learned cells
+then run :class:`r3l_torchrl.modules.ResidualBLRLocalPolicy` instead of the paper's
+pi_l; beside the paper's learned column) ``-residual``; the options combine
+(``table1-connect10-subspace``, ``table1-subspace-la1-batch32``,
+``table1-subspace-tries10-residual``).
 """
 
 from __future__ import annotations
@@ -71,13 +75,14 @@ CONFIGS = [(0.05, "blr"), (0.05, "random"), (0.0, "blr"), (0.0, "random")]
 def one_run(task_id: str, p_g: float, policy: str, seed: int, budget: int,
             steer_step: float | None, goal_subspace: bool = False, goal_connect: int = 0,
             goal_at_rest: float = 0.0, expand_batch: int = 1,
-            policy_kwargs: dict | None = None, goal_lookahead: float = 0.0) -> dict:
+            policy_kwargs: dict | None = None, goal_lookahead: float = 0.0,
+            goal_tries: int = 0) -> dict:
     env = gym.make(task_id).unwrapped
     task = get_task(task_id)
     planner = make_planner(env, task, p_g=p_g, local_policy=policy, seed=seed,
                            steer_step=steer_step, goal_subspace=goal_subspace,
                            goal_connect=goal_connect, goal_lookahead=goal_lookahead,
-                           success=task_success(task, goal_at_rest),
+                           goal_tries=goal_tries, success=task_success(task, goal_at_rest),
                            expand_batch=expand_batch,
                            local_policy_kwargs=policy_kwargs if policy == "blr" else None)
     planner.start(seed=seed)
@@ -118,9 +123,10 @@ def markdown(cells: dict) -> str:
     ]
     for key, c in cells.items():
         task_id, p_g, policy = key.split("|")
-        paper = PAPER.get(task_id, {}).get((float(p_g), policy))
+        paper = PAPER.get(task_id, {}).get((float(p_g), "random" if policy == "random" else "blr"))
+        label = {"blr": "learned", "residual": "learned (residual)"}.get(policy, policy)
         lines.append(
-            f"| {task_id.split('/')[1]} | {p_g} | {'learned' if policy == 'blr' else 'random'} "
+            f"| {task_id.split('/')[1]} | {p_g} | {label} "
             f"| {c['success_rate']:.0%} | {_fmt(c['timesteps_mean'], c['timesteps_std'])} "
             f"| {_fmt(paper[2], paper[3]) if paper else '-'} "
             f"| {_fmt(c['trajectory_length_mean'], c['trajectory_length_std'])} "
@@ -129,11 +135,11 @@ def markdown(cells: dict) -> str:
     return "\n".join(lines)
 
 
-def targets(cells: dict) -> dict:
-    """The issue's targets, checked on the learned, goal-biased cells."""
+def targets(cells: dict, learned: str = "blr") -> dict:
+    """The issue's targets, checked on the learned (``learned``: its name), goal-biased cells."""
     out = {}
     for task_id, paper in PAPER.items():
-        key = f"{task_id}|0.05|blr"
+        key = f"{task_id}|0.05|{learned}"
         if key not in cells:
             continue
         ours = cells[key]["timesteps_mean"]
@@ -173,6 +179,12 @@ def main() -> None:
                         help="the learned pi_l's feature lengthscale (default 0.3, the paper's)")
     parser.add_argument("--random-prob", type=float, default=None,
                         help="the learned pi_l's share of uniform random actions (default 0.2)")
+    parser.add_argument("--goal-tries", type=int, default=0,
+                        help="with --goal-subspace: a node answers at most this many goal-biased "
+                             "samples (0: no limit)")
+    parser.add_argument("--learned-policy", choices=["blr", "residual"], default="blr",
+                        help="the learned cells' pi_l (blr: the paper's; residual: the node's "
+                             "action plus a learned linear correction)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--fresh", action="store_true", help="ignore cached cells")
     parser.add_argument("--cached-only", action="store_true",
@@ -187,12 +199,15 @@ def main() -> None:
         BLRLocalPolicy(1, np.array([-1.0]), np.array([1.0]), **policy_kwargs)
     except ValueError as e:
         parser.error(f"--lengthscale / --random-prob: {e}")
+    if policy_kwargs and args.learned_policy != "blr":
+        parser.error("--lengthscale / --random-prob are the paper's pi_l's: not with "
+                     f"--learned-policy {args.learned_policy}")
     for task_id in args.tasks:  # the options r3l explore checks, with its messages
         try:
             check_exploration_options(get_task(task_id), p_g=0.05, goal_connect=args.goal_connect,
                                       expand_batch=args.expand_batch, hindsight=0,
                                       goal_at_rest=args.goal_at_rest, goal_subspace=args.goal_subspace,
-                                      goal_lookahead=args.goal_lookahead)
+                                      goal_lookahead=args.goal_lookahead, goal_tries=args.goal_tries)
         except ValueError as e:
             parser.error(f"{task_id}: {e}")
     settings = {"budget": args.budget, "steer_step": args.steer_step,
@@ -211,6 +226,9 @@ def main() -> None:
     if args.goal_lookahead:
         settings["goal_lookahead"] = args.goal_lookahead
         name = f"{name}-la{args.goal_lookahead:g}"
+    if args.goal_tries:
+        settings["goal_tries"] = args.goal_tries
+        name = f"{name}-tries{args.goal_tries}"
     if args.expand_batch > 1:
         settings["expand_batch"] = args.expand_batch
         name = f"{name}-batch{args.expand_batch}"
@@ -218,6 +236,9 @@ def main() -> None:
         name = f"{name}-ls{args.lengthscale:g}"
     if args.random_prob is not None:
         name = f"{name}-rp{args.random_prob:g}"
+    if args.learned_policy != "blr":
+        settings["learned_policy"] = args.learned_policy
+        name = f"{name}-{args.learned_policy}"
     if policy_kwargs:
         settings["local_policy_kwargs"] = policy_kwargs
     partial = RESULTS / f"{name}.partial.json"
@@ -231,7 +252,8 @@ def main() -> None:
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         for task_id in args.tasks:
             heavy = "Fetch" in task_id or "Hand" in task_id
-            configs = CONFIGS[: args.robotics_configs] if heavy else CONFIGS
+            configs = [(p_g, args.learned_policy if policy == "blr" else policy)
+                       for p_g, policy in (CONFIGS[: args.robotics_configs] if heavy else CONFIGS)]
             n_runs = args.robotics_runs if heavy else args.runs
             for p_g, policy in configs:
                 key = f"{task_id}|{p_g}|{policy}"
@@ -245,7 +267,7 @@ def main() -> None:
                 runs = list(pool.map(one_run, *zip(*[
                     (task_id, p_g, policy, seed, args.budget, args.steer_step, args.goal_subspace,
                      args.goal_connect, args.goal_at_rest, args.expand_batch, policy_kwargs,
-                     args.goal_lookahead)
+                     args.goal_lookahead, args.goal_tries)
                     for seed in range(n_runs)])))
                 cells[key] = {**summarise(runs), "per_run": runs}
                 cache[key] = cells[key]
@@ -265,7 +287,7 @@ def main() -> None:
         md += "\n\nNot run: " + ", ".join(missing)
     write_text(RESULTS / f"{name}.md", md + "\n")
     # (the issue's targets are the paper's goal set's: not set for a stricter success)
-    goals = None if args.goal_at_rest else targets(cells)
+    goals = None if args.goal_at_rest else targets(cells, args.learned_policy)
     path = write_result(name, {"settings": settings, "cells": cells, "targets": goals,
                                    "cells_not_run": missing,
                                    "cells_computed_by": ("earlier `python benchmarks/table1.py --workers 2` "

@@ -35,14 +35,15 @@ import torch
 from tensordict import TensorDict
 
 from r3l_torchrl._io import atomic_dir, code_version, write_json
-from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP, check_goal_lookahead
+from r3l_torchrl.planning.factory import LOCAL_POLICIES
+from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP, check_goal_lookahead, check_goal_tries
 
 __all__ = ["ExploreConfig", "RunWriter", "explore", "plot_tree"]
 
 
 def check_exploration_options(task: Any, *, p_g: float, goal_connect: int, expand_batch: int,
                               hindsight: int, goal_at_rest: float, goal_subspace: bool = False,
-                              goal_lookahead: float = 0.0,
+                              goal_lookahead: float = 0.0, goal_tries: int = 0,
                               batch_flag: str = "--expand-batch", relabels: bool = True) -> None:
     """The exploration options ``r3l explore`` and ``r3l train`` share, checked alike.
 
@@ -64,6 +65,9 @@ def check_exploration_options(task: Any, *, p_g: float, goal_connect: int, expan
     if goal_connect and expand_batch > 1:
         raise ValueError(f"--goal-connect needs {batch_flag} 1 (one extension at a time)")
     check_goal_lookahead(goal_lookahead, goal_subspace, names=("--goal-lookahead", "--goal-subspace"))
+    check_goal_tries(goal_tries, goal_subspace, names=("--goal-tries", "--goal-subspace"))
+    if goal_tries and expand_batch > 1:
+        raise ValueError(f"--goal-tries needs {batch_flag} 1 (the serial planner)")
     if hindsight < 0:
         raise ValueError(f"--hindsight must be >= 0, got {hindsight}")
     try:
@@ -87,7 +91,8 @@ class ExploreConfig:
         "help": "timesteps per run (the paper's k), discarded steps included"})
     p_g: float = field(default=0.05, metadata={"help": "goal sampling probability"})
     local_policy: str = field(default="blr", metadata={
-        "help": "local policy pi_l", "choices": ["blr", "random"]})
+        "help": "local policy pi_l (residual: the node's own action plus a learned linear "
+                "correction, for position-controlled Hand Reach)", "choices": list(LOCAL_POLICIES)})
     steer_step: float | None = field(default=DEFAULT_STEER_STEP, metadata={
         "help": "steering step toward s_rand in normalised space ('none': to s_rand)"})
     goal_subspace: bool = field(default=False, metadata={
@@ -99,6 +104,9 @@ class ExploreConfig:
         "help": "with --goal-subspace: goal-biased samples pick the node whose extrapolation "
                 "s + L (s - s_parent) is nearest in the goal dimensions (0: s itself; "
                 "1 helps Reacher)"})
+    goal_tries: int = field(default=0, metadata={
+        "help": "with --goal-subspace: a node answers at most this many goal-biased samples, "
+                "then leaves the goal-dimension index (0: no limit; 10 for Hand Reach)"})
     goal_at_rest: float = field(default=0.0, metadata={
         "help": "success only at a goal state whose velocities are all within this of zero, in "
                 "the env's units (for goals that must be held: Pendulum, Cartpole Swingup; "
@@ -139,7 +147,7 @@ class ExploreConfig:
         check_exploration_options(task, p_g=self.p_g, goal_connect=self.goal_connect,
                                   expand_batch=self.expand_batch, hindsight=self.hindsight,
                                   goal_at_rest=self.goal_at_rest, goal_subspace=self.goal_subspace,
-                                  goal_lookahead=self.goal_lookahead)
+                                  goal_lookahead=self.goal_lookahead, goal_tries=self.goal_tries)
         if self.out is None:
             name = self.task.split("/")[-1]
             self.out = f"runs/explore/{name}-seed{self.seed}"
@@ -150,7 +158,7 @@ class ExploreConfig:
         # (hindsight relabels the saved trees afterwards: it does not change the runs)
         for k in ("out", "progress", "n_demos", "max_runs", "workers", "backend", "hindsight"):
             d.pop(k)
-        for k in ("goal_connect", "goal_at_rest", "goal_lookahead"):
+        for k in ("goal_connect", "goal_at_rest", "goal_lookahead", "goal_tries"):
             if not d[k]:
                 d.pop(k)  # so that folders written before the option still resume
         return d
@@ -276,7 +284,8 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
             backend=cfg.backend, seed=cfg.seed, budget=cfg.budget, p_g=cfg.p_g,
             local_policy=cfg.local_policy, steer_step=cfg.steer_step,
             goal_subspace=cfg.goal_subspace, goal_connect=cfg.goal_connect,
-            goal_lookahead=cfg.goal_lookahead, success=task_success(task, cfg.goal_at_rest),
+            goal_lookahead=cfg.goal_lookahead, goal_tries=cfg.goal_tries,
+            success=task_success(task, cfg.goal_at_rest),
             expand_batch=cfg.expand_batch, expand_device=cfg.expand_device,
             run_hook=RunWriter(out, cfg.progress), progress=cfg.progress)
         finished = _load_finished(out)

@@ -39,6 +39,7 @@ import torch
 from tensordict import TensorDict
 
 from r3l_torchrl._io import atomic_file, code_version, write_json
+from r3l_torchrl.planning.factory import LOCAL_POLICIES
 
 __all__ = ["TrainConfig", "ddpg_update", "evaluate", "is_flat_batch", "make_rl_env", "refine_ddpg",
            "refine_trpo", "train"]
@@ -71,6 +72,12 @@ class TrainConfig:
     goal_lookahead: float = field(default=0.0, metadata={
         "help": "exploration, with --goal-subspace: goal-biased samples pick the node whose "
                 "extrapolation s + L (s - s_parent) is nearest (0: s itself; 1 helps Reacher)"})
+    goal_tries: int = field(default=0, metadata={
+        "help": "exploration, with --goal-subspace: a node answers at most this many "
+                "goal-biased samples (0: no limit; 10 for Hand Reach)"})
+    explore_local_policy: str = field(default="blr", metadata={
+        "help": "exploration's local policy pi_l (residual: for position-controlled Hand Reach)",
+        "choices": list(LOCAL_POLICIES)})
     hindsight: int = field(default=0, metadata={
         "help": "exploration: demonstrations relabelled from each run's tree for goals it reached "
                 "(tasks that keep the goal in the state: Reacher; 0: the paper's demonstrations only)"})
@@ -170,7 +177,7 @@ class TrainConfig:
         check_exploration_options(task, p_g=self.p_g, goal_connect=self.goal_connect,
                                   expand_batch=self.explore_expand_batch, hindsight=self.hindsight,
                                   goal_at_rest=self.goal_at_rest, goal_subspace=self.goal_subspace,
-                                  goal_lookahead=self.goal_lookahead,
+                                  goal_lookahead=self.goal_lookahead, goal_tries=self.goal_tries,
                                   batch_flag="--explore-expand-batch", relabels=self.explore)
         if self.gamma is None:
             self.gamma = 0.999 if ("Acrobot" in self.task or "Cartpole" in self.task) else 0.99
@@ -643,7 +650,8 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
             cfg.task, n_demos=cfg.n_demos, num_workers=cfg.explore_workers,
             backend=cfg.explore_backend, frames_per_batch=2000, budget=cfg.explore_budget,
             p_g=cfg.p_g, goal_connect=cfg.goal_connect, goal_subspace=cfg.goal_subspace,
-            goal_lookahead=cfg.goal_lookahead, hindsight=cfg.hindsight,
+            goal_lookahead=cfg.goal_lookahead, goal_tries=cfg.goal_tries,
+            local_policy=cfg.explore_local_policy, hindsight=cfg.hindsight,
             success=task_success(task, cfg.goal_at_rest),
             expand_batch=cfg.explore_expand_batch, seed=cfg.seed * cfg.explore_seed_stride,
             progress=cfg.progress)

@@ -67,6 +67,19 @@ def test_every_demonstration_replays_and_reaches_the_goal(task_id, options):
         assert task.is_goal(last) and bool(demo["next", "is_goal"][-1])
 
 
+def test_hand_reach_demonstrations_of_the_residual_policy_replay():
+    # The residual policy with goal_tries (Hand Reach's setting): node actions, the rest
+    # action at the root and the retired nodes all stay inside the planner; what comes
+    # out must replay as any demonstration does.
+    task_id = "r3l/HandReachSparse-v0"
+    c = R3LCollector(task_id, frames_per_batch=5000, n_demos=1, budget=10_000, seed=0,
+                     local_policy="residual", goal_subspace=True, goal_tries=10)
+    demos = c.collect()
+    assert len(demos) == 1 and c.runs[0].success
+    replay_demo(demos[0], task_id)
+    assert c.task.is_goal(demos[0]["next", "observation"][-1].double().numpy())
+
+
 def test_demonstrations_go_into_the_replay_buffer():
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10_000), batch_size=32)
     c = R3LCollector(MC, frames_per_batch=500, n_demos=2, budget=5000, seed=0, replay_buffer=rb)
@@ -121,6 +134,10 @@ def test_built_from_a_torchrl_env():
         ({"goal_lookahead": 1.0}, ValueError, "goal_lookahead needs goal_subspace=True"),
         ({"goal_subspace": True, "goal_lookahead": -1.0}, ValueError,
          "goal_lookahead must be a finite number >= 0"),
+        ({"goal_tries": 3}, ValueError, "goal_tries needs goal_subspace=True"),
+        ({"goal_subspace": True, "goal_tries": -3}, ValueError, "goal_tries must be an integer >= 0"),
+        ({"goal_subspace": True, "goal_tries": 3, "expand_batch": 4}, ValueError,
+         "goal_tries needs expand_batch = 1"),
         ({"hindsight": -1}, ValueError, "hindsight must be an integer >= 0"),
         ({"hindsight": 5}, ValueError, "MountainCarSparse-v0 keeps no goal in its state"),
     ],

@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from r3l_torchrl._threads import single_blas_thread
-from r3l_torchrl.modules import BLRLocalPolicy, RandomFourierFeatures, RandomLocalPolicy, blr_posterior
+from r3l_torchrl.modules import (
+    BLRLocalPolicy,
+    DeltaFeatures,
+    RandomFourierFeatures,
+    RandomLocalPolicy,
+    ResidualBLRLocalPolicy,
+    blr_posterior,
+)
 
 
 def _feed(pi, n, seed=0, dim=3):
@@ -105,3 +112,49 @@ def test_random_policy_stays_in_bounds():
 def test_bad_local_policy_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
         BLRLocalPolicy(2, -np.ones(1), np.ones(1), **kwargs)
+
+
+# ------------------------------------------------------------- the residual local policy
+def test_residual_policy_regresses_the_change_from_the_node_action_in_closed_form():
+    # a - a_node is regressed on [delta, 1]: the posterior must be the closed form's on
+    # those features and targets, whether fed one by one or in batches.
+    rng = np.random.default_rng(0)
+    dim, k, n = 4, 3, 300
+    true_w = rng.normal(size=(dim + 1, k))
+    s, d = rng.uniform(-1, 1, (n, dim)), rng.normal(0, 0.3, (n, dim))
+    base = rng.uniform(-0.5, 0.5, (n, k))
+    feats = np.concatenate([d, np.ones((n, 1))], axis=1)
+    a = base + feats @ true_w + rng.normal(0, 0.01, (n, k))
+    one = ResidualBLRLocalPolicy(dim, -5 * np.ones(k), 5 * np.ones(k), refresh_every=0)
+    for i in range(n):
+        one.update(s[i], d[i], a[i], node_action=base[i])
+    batched = ResidualBLRLocalPolicy(dim, -5 * np.ones(k), 5 * np.ones(k), refresh_every=0)
+    for lo in range(0, n, 7):  # Woodbury steps of 7 rows
+        batched.update_batch(s[lo:lo + 7], d[lo:lo + 7], a[lo:lo + 7], node_actions=base[lo:lo + 7])
+    mean, cov = blr_posterior(feats, a - base, 1.0, 1.0)
+    for pi in (one, batched):
+        np.testing.assert_allclose(pi.mu, mean, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(pi.covariance(), cov, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(mean, true_w, atol=0.1)  # and it recovers the map (shrunk a little)
+    # Actions: the node's action plus the mean correction plus noise_std * half-range noise.
+    quiet = ResidualBLRLocalPolicy(dim, -np.ones(k), np.ones(k), noise_std=0.0)
+    quiet.mu = mean.copy()
+    x = np.array([0.1, -0.2, 0.0, 0.3])
+    node = np.array([0.2, -0.1, 0.4])
+    want = np.clip(node + np.append(x, 1.0) @ mean, -1, 1)
+    np.testing.assert_allclose(quiet.act(np.zeros(dim), x, rng, node_action=node), want)
+    noisy = ResidualBLRLocalPolicy(dim, -np.ones(k), 3 * np.ones(k), noise_std=0.1)
+    draws = noisy.act_batch(np.zeros((4000, dim)), np.zeros((4000, dim)), rng,
+                            node_actions=np.ones((4000, k)))
+    np.testing.assert_allclose(draws.mean(0), 1.0, atol=0.01)
+    np.testing.assert_allclose(draws.std(0), 0.2, atol=0.01)  # 0.1 x half of the range 4
+
+
+def test_bad_residual_policy_input():
+    with pytest.raises(ValueError, match="noise_std must be a finite number >= 0, got -0.1"):
+        ResidualBLRLocalPolicy(2, -np.ones(1), np.ones(1), noise_std=-0.1)
+    pi = ResidualBLRLocalPolicy(2, -np.ones(3), np.ones(3))
+    with pytest.raises(ValueError, match=r"node_action has shape \(2,\), expected \(3,\)"):
+        pi.act(np.zeros(2), np.zeros(2), np.random.default_rng(0), node_action=np.zeros(2))
+    with pytest.raises(ValueError, match=r"features take 6-d inputs, the local policy's \[s, delta\] has 4"):
+        BLRLocalPolicy(2, -np.ones(1), np.ones(1), features=DeltaFeatures(3))

@@ -12,6 +12,7 @@ from r3l_torchrl.planning import (
     BruteForceIndex,
     GoalAtRest,
     GoalBiasedSampler,
+    KDForestIndex,
     KDTreeIndex,
     MinReturn,
     PlannerStatus,
@@ -47,6 +48,42 @@ def test_kdtree_index_agrees_with_brute_force_across_rebuilds():
     assert not hi.use_kd
     for q in rng.uniform(-1, 1, (20, 40)):
         assert hi.nearest(q) == hb.nearest(q)
+
+
+@pytest.mark.parametrize("dim", [3, 15, 40])  # k-d tree (15: Hand Reach's goal dims) and scan
+def test_removed_points_are_never_found_again(dim):
+    rng = np.random.default_rng(dim)
+    kd = KDTreeIndex(dim, min_buffer=16, buffer_factor=1.0, max_removed=5)
+    bf, live = BruteForceIndex(dim), []
+    for i in range(2000):
+        p = rng.normal(size=dim)
+        kd.add(p, 3 * i)
+        bf.add(p, 3 * i)
+        live.append(3 * i)
+        if i % 3 == 2:  # removals in the k-d tree and in the buffer, before and after rebuilds
+            gone = live.pop(int(rng.integers(len(live))))
+            kd.remove(gone)
+            bf.remove(gone)
+        q = rng.normal(size=dim)
+        found = kd.nearest(q)
+        assert found == bf.nearest(q) and found in live
+        if i % 97 == 0:
+            queries = rng.normal(size=(9, dim))
+            np.testing.assert_array_equal(kd.nearest_batch(queries), bf.nearest_batch(queries))
+            again = KDTreeIndex(dim, min_buffer=16, buffer_factor=1.0, max_removed=5)
+            again.load_state_dict(kd.state_dict())
+            assert len(again) == len(kd) == len(live) and again.nearest(q) == found
+    with pytest.raises(KeyError, match="no point for item 1"):
+        kd.remove(1)
+    with pytest.raises(KeyError, match=f"no point for item {gone}"):
+        kd.remove(gone)  # already removed
+    one = KDTreeIndex(dim)
+    one.add(np.zeros(dim), 7)
+    one.remove(7)
+    with pytest.raises(LookupError, match="empty index"):
+        one.nearest(np.zeros(dim))
+    with pytest.raises(NotImplementedError, match="KDForestIndex does not remove"):
+        KDForestIndex(dim).remove(0)
 
 
 def _planner(task_id, policy="blr", seed=0, p_g=0.05, **kw):
@@ -163,6 +200,9 @@ def test_goal_at_rest_criterion_and_bad_input():
     # load_state_dict rebuilds the goal index from the tree: the same keys as grown
     ("r3l/ReacherSparse-v0", {"p_g": 0.3, "goal_subspace": True, "goal_lookahead": 1.0,
                               "success": MinReturn(float("inf"))}),
+    # ... without the nodes goal_tries retired; the residual policy's posterior
+    ("r3l/ReacherSparse-v0", {"p_g": 0.5, "goal_subspace": True, "goal_tries": 2,
+                              "policy": "residual", "success": MinReturn(float("inf"))}),
 ])
 def test_state_dict_resume_continues_exactly(task_id, options):
     a = _planner(task_id, seed=5, **options)
@@ -329,6 +369,122 @@ def test_goal_lookahead_finds_reacher_goals_sooner():
     assert solved >= 72
 
 
+def test_goal_tries_retires_a_node_after_k_goal_samples():
+    # With every sample a goal sample the same node would answer them all (the trap
+    # goal_tries exists for); with goal_tries=K no node answers more than K, a node that
+    # answered K is out of the goal index, and the uniform-sample index keeps it.
+    trapped = _planner("r3l/ReacherSparse-v0", seed=1, p_g=1.0, goal_subspace=True,
+                       success=MinReturn(float("inf")))
+    trapped.start(seed=1)
+    picks = {}
+    target = trapped._target
+
+    def counting(rng):
+        out = target(rng)
+        picks[out[0]] = picks.get(out[0], 0) + 1
+        return out
+
+    trapped._target = counting
+    trapped.run(300)
+    assert max(picks.values()) > 50
+    p = _planner("r3l/ReacherSparse-v0", seed=1, p_g=1.0, goal_subspace=True, goal_tries=3,
+                 success=MinReturn(float("inf")))
+    p.start(seed=1)
+    p.run(300)
+    n = len(p.tree)
+    picked = p._goal_picks[:n]
+    assert picked.max() == 3 and picked.sum() == 300
+    retired = np.flatnonzero(picked == 3)
+    assert len(retired) >= 50
+    keys, nodes = _goal_keys(p, 0.0)
+    live = np.setdiff1d(nodes, retired)
+    for q in np.random.default_rng(0).uniform(-1, 1, (100, len(p._goal_dims))):
+        found = p._goal_index.nearest(q)
+        d = np.einsum("ij,ij->i", keys - q, keys - q)
+        assert found in live and d[found] == d[live].min()
+    assert len(p.index) == len(nodes)  # every expandable node, retired ones included
+
+
+class _SpyResidual(RandomLocalPolicy):
+    """Random actions, recording the node actions the planner passes."""
+
+    uses_node_action = True
+
+    def __init__(self, low, high):
+        super().__init__(low, high)
+        self.acts, self.updates = [], []
+
+    def act(self, state, delta, rng, node_action=None):
+        self.acts.append((state.copy(), node_action.copy()))
+        return super().act(state, delta, rng)
+
+    def update(self, state, delta, action, node_action=None):
+        self.updates.append(node_action.copy())
+
+    def act_batch(self, states, deltas, rng, node_actions=None):
+        self.acts.extend(zip(states.copy(), node_actions.copy(), strict=True))
+        return super().act_batch(states, deltas, rng)
+
+    def update_batch(self, states, deltas, actions, node_actions=None):
+        self.updates.extend(node_actions.copy())
+
+
+@pytest.mark.parametrize("expand_batch", [1, 8])
+def test_planner_passes_the_node_action_to_policies_that_use_it(expand_batch):
+    # The action that led to the node extended; at the root, the env's rest_action()
+    # (Hand Reach: the actuators' current positions, not the zeros of the middle).
+    task_id = "r3l/HandReachSparse-v0"
+    env = gym.make(task_id).unwrapped
+    spy = _SpyResidual(env.action_space.low, env.action_space.high)
+    p = make_planner(env, get_task(task_id), local_policy=spy, seed=0, expand_batch=expand_batch)
+    p.start(seed=0)
+    rest = env.rest_action()
+    p.run(200)
+    tree = p.tree
+    n = len(tree)
+    norm = p._norm[:n]
+    assert len(spy.acts) == 200 and len(spy.updates) == n - 1
+    for state, node_action in spy.acts:
+        node = int(np.flatnonzero((norm == state).all(axis=1))[0])
+        want = rest if node == 0 else tree.action[node]
+        np.testing.assert_array_equal(node_action, want.astype(np.float64))
+    assert sum(np.array_equal(a, rest.astype(np.float64)) for _, a in spy.acts) >= 1
+    assert np.abs(rest).max() > 0.3
+
+
+def test_hand_rest_action_holds_the_hand():
+    env = gym.make("r3l/HandReachSparse-v0").unwrapped
+    obs, _ = env.reset(seed=3)
+    snap, rest = env.save_snapshot(), env.rest_action()
+    for _ in range(5):
+        env.step(env.action_space.sample())
+    assert np.abs(env.rest_action() - rest).max() > 0.1  # it follows the hand
+    env.restore_snapshot(snap)
+    np.testing.assert_array_equal(env.rest_action(), rest)  # ... also to a restored state
+    for _ in range(3):
+        held, *_ = env.step(rest)
+    moved = np.linalg.norm((held[48:63] - obs[48:63]).reshape(5, 3), axis=1)
+    assert moved.max() < 0.015  # the goal's tolerance is 0.02 per fingertip
+    for _ in range(3):
+        middle, *_ = env.step(np.zeros(20, dtype=np.float32))
+    assert np.linalg.norm((middle[48:63] - obs[48:63]).reshape(5, 3), axis=1).max() > 0.03
+
+
+def test_residual_policy_with_goal_tries_solves_hand_reach():
+    # Hand Reach's actions are joint targets: the residual policy corrects the node's own
+    # action, and goal_tries keeps one node from answering every goal sample. Measured
+    # (benchmarks/hand_reach.py, seeds 0-9 within 20k): 9 of 10 solved; the paper's pi_l
+    # or random actions with the same options, or the paper's planner: none. Seeds 0-5
+    # here: all but seed 2 within 10k (1157, 4432, -, 2001, 4087, 4023 timesteps).
+    solved = 0
+    for seed in range(6):
+        p = _planner("r3l/HandReachSparse-v0", policy="residual", seed=seed, goal_subspace=True,
+                     goal_tries=10)
+        p.start(seed=seed)
+        solved += p.solve(10_000).solved
+    assert solved >= 4
+
+
 # ----------------------------------------------------------- bad input, before any step
 class _CountingEnv(gym.Wrapper):
     def __init__(self, env):
@@ -395,3 +551,14 @@ def test_bad_goal_lookahead():
         _planner("r3l/ReacherSparse-v0", goal_subspace=True, goal_lookahead=float("inf"))
     with pytest.raises(ValueError, match="goal_lookahead needs goal_subspace=True"):
         _planner("r3l/ReacherSparse-v0", goal_lookahead=1.0)
+
+
+def test_bad_goal_tries():
+    with pytest.raises(ValueError, match="goal_tries must be an integer >= 0, got -1"):
+        _planner("r3l/ReacherSparse-v0", goal_subspace=True, goal_tries=-1)
+    with pytest.raises(ValueError, match="goal_tries must be an integer >= 0, got 2.5"):
+        _planner("r3l/ReacherSparse-v0", goal_subspace=True, goal_tries=2.5)
+    with pytest.raises(ValueError, match="goal_tries needs goal_subspace=True"):
+        _planner("r3l/ReacherSparse-v0", goal_tries=3)
+    with pytest.raises(ValueError, match="goal_tries needs the serial planner"):
+        _planner("r3l/ReacherSparse-v0", goal_subspace=True, goal_tries=3, expand_batch=4)

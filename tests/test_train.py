@@ -230,6 +230,7 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
     ({"goal_at_rest": -0.5}, "goal-at-rest: goal_at_rest must be >= 0, got -0.5"),
     ({"goal_connect": 3, "explore_expand_batch": 8}, "goal-connect needs --explore-expand-batch 1"),
     ({"goal_lookahead": 1.0}, "goal-lookahead needs --goal-subspace"),
+    ({"goal_tries": 10}, "goal-tries needs --goal-subspace"),
     ({"ddpg_bc_weight": -1.0}, "ddpg-bc-weight must be >= 0, got -1.0"),
     ({"trpo_bc_weight": -1.0}, "trpo-bc-weight must be >= 0 and --trpo-bc-decay in"),
     ({"trpo_bc_decay": 0.0}, r"trpo-bc-decay in \(0, 1\], got 0.0 and 0.0"),
@@ -466,16 +467,17 @@ def test_goal_options_and_the_seed_stride_reach_the_exploration(tmp_path, monkey
 
     def spy(*args, **kwargs):
         seen.append((kwargs.get("goal_connect"), kwargs.get("goal_subspace"), kwargs.get("goal_lookahead"),
-                     kwargs.get("seed"), kwargs.get("success")))
+                     kwargs.get("goal_tries"), kwargs.get("local_policy"), kwargs.get("seed"),
+                     kwargs.get("success")))
         return collect(*args, **kwargs)
 
     monkeypatch.setattr(collectors, "collect_demonstrations", spy)
     # (MountainCar's velocity never exceeds 0.07: at rest within 0.07 is its goal set)
     summary = train(_tiny(tmp_path, wandb="disabled", total_timesteps=3000, goal_connect=3, seed=2,
                           explore_seed_stride=1000, goal_at_rest=0.07, goal_subspace=True,
-                          goal_lookahead=1.0))
+                          goal_lookahead=1.0, goal_tries=50, explore_local_policy="random"))
     # run r of training seed 2 is exploration seed 2000 + r: no run shared with seed 1 or 3
-    assert seen == [(3, True, 1.0, 2000, GoalAtRest((1,), 0.07))]
+    assert seen == [(3, True, 1.0, 50, "random", 2000, GoalAtRest((1,), 0.07))]
     assert summary["exploration"]["demos"] == 2
 
 

@@ -29,8 +29,14 @@ from r3l_torchrl.collectors._transitions import tree_transitions
 from r3l_torchrl.collectors.hindsight import HINDSIGHT_KEY, hindsight_demonstrations, hindsight_rng
 from r3l_torchrl.envs.snapshot import check_snapshot_env
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
-from r3l_torchrl.planning.factory import LocalPolicyArg, make_planner
-from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP, PlannerStatus, R3LPlanner, check_goal_lookahead
+from r3l_torchrl.planning.factory import LOCAL_POLICIES, LocalPolicyArg, make_planner
+from r3l_torchrl.planning.rrt import (
+    DEFAULT_STEER_STEP,
+    PlannerStatus,
+    R3LPlanner,
+    check_goal_lookahead,
+    check_goal_tries,
+)
 from r3l_torchrl.planning.samplers import GoalBiasedSampler, SuccessCriterion
 from r3l_torchrl.planning.tree import SearchTree
 
@@ -109,10 +115,11 @@ class R3LCollector(BaseCollector):
         max_runs: the most runs (default ``2 * n_demos``), counted from ``first_run``.
         budget: timesteps per run (the paper's ``k``), discarded steps included.
         p_g: goal sampling probability (default 0.05).
-        local_policy: ``"blr"`` (default), ``"random"``, a :class:`LocalPolicy`
+        local_policy: ``"blr"`` (default), ``"random"``, ``"residual"``
+            (:class:`~r3l_torchrl.modules.ResidualBLRLocalPolicy`), a :class:`LocalPolicy`
             instance, or a factory ``(state_dim, action_low, action_high, seed) ->
             LocalPolicy`` called per run.
-        local_policy_kwargs: passed to :class:`BLRLocalPolicy` for ``"blr"``.
+        local_policy_kwargs: passed to the ``"blr"`` or ``"residual"`` policy's constructor.
         steer_step: the planner's steering step (``None``: steer to ``s_rand``).
         goal_subspace: for goal-biased samples, nearest node and steering in the goal
             dimensions only (see :class:`~r3l_torchrl.planning.R3LPlanner`).
@@ -122,6 +129,8 @@ class R3LCollector(BaseCollector):
         goal_lookahead: with ``goal_subspace``, goal-biased samples find the node whose
             one-step extrapolation ``s + L (s - s_parent)`` is nearest (default 0: ``s``;
             see :class:`~r3l_torchrl.planning.R3LPlanner`).
+        goal_tries: with ``goal_subspace``, a node answers at most this many goal-biased
+            samples (default 0: no limit; see :class:`~r3l_torchrl.planning.R3LPlanner`).
         hindsight: relabelled demonstrations wanted from each run's tree, solved or not
             (default 0; tasks with ``TaskSpec.hindsight``, i.e. Reacher; see
             :mod:`r3l_torchrl.collectors.hindsight`). They go to
@@ -201,6 +210,7 @@ class R3LCollector(BaseCollector):
         goal_subspace: bool = False,
         goal_connect: int = 0,
         goal_lookahead: float = 0.0,
+        goal_tries: int = 0,
         hindsight: int = 0,
         expand_batch: int = 1,
         expand_device: Any = None,
@@ -235,6 +245,9 @@ class R3LCollector(BaseCollector):
         if goal_connect and expand_batch > 1:
             raise ValueError("goal_connect needs expand_batch = 1 (one extension at a time)")
         check_goal_lookahead(goal_lookahead, goal_subspace)
+        check_goal_tries(goal_tries, goal_subspace)
+        if goal_tries and expand_batch > 1:
+            raise ValueError("goal_tries needs expand_batch = 1 (the serial planner)")
         if int(hindsight) != hindsight or hindsight < 0:
             raise ValueError(f"hindsight must be an integer >= 0, got {hindsight}")
         max_runs = 2 * n_demos if max_runs is None else max_runs
@@ -244,8 +257,9 @@ class R3LCollector(BaseCollector):
             raise ValueError(f"first_run must be >= 0, got {first_run}")
         self.worker_idx = None if worker_idx is None else int(worker_idx)
         self.run_ids = _run_ids(run_ids, first_run, max_runs, self.worker_idx)
-        if isinstance(local_policy, str) and local_policy not in ("blr", "random"):
-            raise ValueError(f"local_policy must be 'blr', 'random', a LocalPolicy or a factory, got {local_policy!r}")
+        if isinstance(local_policy, str) and local_policy not in LOCAL_POLICIES:
+            raise ValueError(f"local_policy must be one of {LOCAL_POLICIES}, a LocalPolicy or a "
+                             f"factory, got {local_policy!r}")
         env_like = create_env_fn
         if isinstance(env_like, (list, tuple)):  # RayCollector passes [create_env_fn]
             if len(env_like) != 1:
@@ -278,6 +292,7 @@ class R3LCollector(BaseCollector):
         self.p_g, self.steer_step, self.seed = float(p_g), steer_step, int(seed)
         self.goal_subspace, self.goal_connect = bool(goal_subspace), int(goal_connect)
         self.goal_lookahead = float(goal_lookahead)
+        self.goal_tries = int(goal_tries)
         self.hindsight = int(hindsight)
         self.expand_batch, self.expand_device = int(expand_batch), expand_device
         self.first_run = self.run_ids[0] if self.run_ids else int(first_run)
@@ -309,7 +324,8 @@ class R3LCollector(BaseCollector):
                             seed=self.seed + self._run, steer_step=self.steer_step,
                             success=self._success, local_policy_kwargs=self.local_policy_kwargs,
                             goal_subspace=self.goal_subspace, goal_connect=self.goal_connect,
-                            goal_lookahead=self.goal_lookahead, expand_batch=self.expand_batch,
+                            goal_lookahead=self.goal_lookahead, goal_tries=self.goal_tries,
+                            expand_batch=self.expand_batch,
                             expand_device=self.expand_device)
 
     @property

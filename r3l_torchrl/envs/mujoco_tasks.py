@@ -401,6 +401,20 @@ class HandReachSparseEnv(_MujocoTask):
         while self.task.is_goal(self._observe().astype(np.float64)):
             self._sim.goal = self._sim._sample_goal().copy()
 
+    def rest_action(self) -> np.ndarray:
+        """The action that holds the hand where it stands.
+
+        Hand Reach's actions are absolute targets of the position actuators, mapped
+        linearly from ``[-1, 1]`` onto each actuator's control range. This is each
+        actuator's current length (joint angle, or tendon for the coupled joints) in
+        those units, clipped to the bounds. Action 0 is the middle of every range
+        instead, a pose of its own.
+        """
+        model, data = self._sim.model, self._sim.data
+        low, high = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
+        action = (data.actuator_length - (low + high) / 2) / ((high - low) / 2)
+        return np.clip(action, -1.0, 1.0).astype(np.float32)
+
     def _make_sim(self) -> gym.Env:
         from gymnasium_robotics.envs.shadow_dexterous_hand.reach import MujocoHandReachEnv
 

@@ -49,7 +49,10 @@ class SnapshotEnv(Protocol):
     with the same result, where that is cheaper; planners use it when it is there
     (:func:`step_from_function`). Likewise ``step_from_batch(snapshots, actions)``
     (:meth:`r3l_torchrl.envs.SparseTaskEnv.step_from_batch`), which the batched
-    planner's ``EnvPropagator`` uses.
+    planner's ``EnvPropagator`` uses, and ``rest_action()``: the action that holds the
+    current state still (a position-controlled robot's targets at its current joint
+    positions), which a local policy that corrects the node's own action takes at the
+    root (zeros where the env has none).
 
     Examples:
         >>> import gymnasium as gym

@@ -19,6 +19,22 @@ keeps the tree growing in directions the regression has not seen (a mean-only po
 repeats its own mistakes, and early on the mean is near 0, i.e. no push at all);
 ``"mean"`` and ``"sample"`` (a draw from the posterior predictive) are options. The
 benchmark ``benchmarks/table1.py`` measures the choice.
+
+:class:`ResidualBLRLocalPolicy` (not the paper's) learns a correction to the action that
+brought the tree to the node being extended: ``a = a_node + W^T [delta, 1] + noise``, a
+Bayesian linear regression on the steering delta itself (:class:`DeltaFeatures`). It is
+for position-controlled tasks such as Hand Reach, where an action is a set of joint
+targets: the node's own action holds the hand where it is, and the regression learns
+which joints move which fingertips from the tree's transitions. The paper's pi_l, on
+random Fourier features of the 156-d input, acts small there (median RMS 0.17 against
+0.58 for uniform random actions): its mean seems to stay near 0 for inputs unlike
+those seen, and 0 is the middle of every joint's range. Measured by ``benchmarks/hand_reach.py``
+(goal bias 0.05, seeds 0-9, 20k timesteps): with ``goal_subspace`` and ``goal_tries=10``
+it solves 9 of 10 (median 4055 timesteps), with ``goal_subspace`` alone 5 of 10; the
+paper's planner and pi_l, and the paper's pi_l or random actions with those options,
+solve none. It is no help where actions are not targets: on Fetch Reach (relative
+motion) it takes 1180 timesteps against 293 for random actions with the same options
+(20 seeds, 50k, ``table1.py``).
 """
 
 from __future__ import annotations
@@ -31,9 +47,11 @@ from scipy.linalg import blas, cho_factor, cho_solve, solve_triangular
 
 __all__ = [
     "BLRLocalPolicy",
+    "DeltaFeatures",
     "LocalPolicy",
     "RandomFourierFeatures",
     "RandomLocalPolicy",
+    "ResidualBLRLocalPolicy",
     "blr_posterior",
 ]
 
@@ -80,6 +98,38 @@ class RandomFourierFeatures:
             return torch.cat([torch.cos(t), torch.sin(t)], dim=-1).mul_(self._scale).numpy()
         return self._scale * np.concatenate([np.cos(z), np.sin(z)], axis=-1)
 
+    def state_dict(self) -> dict[str, Any]:
+        return {"W": self.W.copy()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state["W"].shape != self.W.shape:
+            raise ValueError(f"feature matrix shape {state['W'].shape} does not match {self.W.shape}")
+        self.W = np.array(state["W"])
+
+
+class DeltaFeatures:
+    """The linear features ``[delta, 1]`` of a local policy's input ``x = [s, delta]``.
+
+    Args:
+        state_dim: the size of ``s`` (and of ``delta``); ``in_dim`` is twice that.
+    """
+
+    def __init__(self, state_dim: int) -> None:
+        if state_dim < 1:
+            raise ValueError(f"state_dim must be >= 1, got {state_dim}")
+        self.state_dim, self.in_dim, self.n_features = state_dim, 2 * state_dim, state_dim + 1
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """``x [..., 2 state_dim] -> [delta, 1] [..., state_dim + 1]``."""
+        delta = x[..., self.state_dim:]
+        return np.concatenate([delta, np.ones((*delta.shape[:-1], 1))], axis=-1)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        return None
+
 
 def blr_posterior(features: np.ndarray, targets: np.ndarray, prior_precision: float,
                   noise_precision: float) -> tuple[np.ndarray, np.ndarray]:
@@ -99,7 +149,13 @@ class LocalPolicy:
     ``act(s, delta, rng)`` returns an action (in the env's bounds) meant to move the
     normalised state ``s`` by ``delta``; ``update(s, delta, action)`` learns from a
     transition that moved ``s`` by ``delta`` under ``action``. Both take 1-d arrays.
+
+    A policy with ``uses_node_action = True`` is also given ``node_action=``, the
+    action that led to the node ``s`` belongs to (``node_actions=`` ``[B, k]`` in the
+    batch methods).
     """
+
+    uses_node_action: bool = False
 
     def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         raise NotImplementedError
@@ -169,6 +225,10 @@ class BLRLocalPolicy(LocalPolicy):
         random_prob: share of uniform random actions in ``"mixed"`` mode (default 0.2).
         refresh_every: updates between exact recomputations of the posterior (0: never).
         seed: seeds the random features.
+        features: another feature map of the input ``[s, delta]`` instead of the random
+            Fourier features (``in_dim`` ``2 * state_dim``, ``n_features``, a call, and
+            ``state_dict`` / ``load_state_dict``), e.g. :class:`DeltaFeatures`;
+            ``n_features``, ``lengthscale`` and ``seed`` then go unused.
 
     Examples:
         >>> import numpy as np
@@ -185,7 +245,7 @@ class BLRLocalPolicy(LocalPolicy):
                  n_features: int = 300, lengthscale: float = 0.3,
                  prior_precision: float = 0.1, noise_precision: float = 1.0,
                  action_mode: ActionMode = "mixed", random_prob: float = 0.2,
-                 refresh_every: int = 5000, seed: int = 0) -> None:
+                 refresh_every: int = 5000, seed: int = 0, features: Any = None) -> None:
         if prior_precision <= 0 or noise_precision <= 0:
             raise ValueError(
                 f"precisions must be > 0, got prior {prior_precision}, noise {noise_precision}"
@@ -199,7 +259,12 @@ class BLRLocalPolicy(LocalPolicy):
         if self.low.shape != self.high.shape or not np.all(self.high > self.low):
             raise ValueError("action bounds must have equal shapes and high > low")
         self.state_dim = state_dim
-        self.features = RandomFourierFeatures(2 * state_dim, n_features, lengthscale, seed)
+        if features is None:
+            features = RandomFourierFeatures(2 * state_dim, n_features, lengthscale, seed)
+        elif features.in_dim != 2 * state_dim:
+            raise ValueError(f"features take {features.in_dim}-d inputs, the local policy's "
+                             f"[s, delta] has {2 * state_dim}")
+        self.features = features
         self.alpha, self.beta = float(prior_precision), float(noise_precision)
         self.action_mode, self.random_prob = action_mode, float(random_prob)
         if refresh_every < 0:
@@ -290,7 +355,7 @@ class BLRLocalPolicy(LocalPolicy):
         if n == 0:
             return
         if n == 1:
-            self.update(states[0], deltas[0], actions[0])
+            BLRLocalPolicy.update(self, states[0], deltas[0], actions[0])
             return
         phi = self.features(np.concatenate([states, deltas], axis=-1))
         y = np.asarray(actions, dtype=np.float64).reshape(n, -1)
@@ -367,7 +432,7 @@ class BLRLocalPolicy(LocalPolicy):
 
     def state_dict(self) -> dict[str, Any]:
         return {
-            "W": self.features.W.copy(),
+            **self.features.state_dict(),
             "cov": np.array(self.cov),
             "mu": self.mu.copy(),
             "precision": self._precision.copy(),
@@ -378,11 +443,7 @@ class BLRLocalPolicy(LocalPolicy):
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        if state["W"].shape != self.features.W.shape:
-            raise ValueError(
-                f"feature matrix shape {state['W'].shape} does not match {self.features.W.shape}"
-            )
-        self.features.W = np.array(state["W"])
+        self.features.load_state_dict(state)
         self.cov = np.asfortranarray(state["cov"])
         self.mu = np.asfortranarray(state["mu"])
         self._precision = np.asfortranarray(state["precision"])
@@ -392,3 +453,74 @@ class BLRLocalPolicy(LocalPolicy):
         self._pending_y[:n] = state["pending_y"]
         self._n_pending = n
         self.n_updates = int(state["n_updates"])
+
+
+class ResidualBLRLocalPolicy(BLRLocalPolicy):
+    """``a = a_node + W^T [delta, 1] + noise``: a learned correction to the node's own action.
+
+    ``a_node`` is the action that led to the node extended (the planner passes it:
+    ``uses_node_action``). ``W`` is the posterior mean of a Bayesian linear regression
+    (:class:`BLRLocalPolicy` on :class:`DeltaFeatures`) of ``a - a_node`` on the
+    transition's ``[s' - s, 1]``, updated after every transition. The noise is Gaussian,
+    ``noise_std`` times half the action range per dimension; the action is clipped to the
+    bounds. See the module docstring for what it is for and how it was measured.
+
+    Args:
+        state_dim: dimension of the (normalised) state.
+        action_low: lower action bounds.
+        action_high: upper action bounds.
+
+    Keyword Args:
+        noise_std: exploration noise, a share of half the action range (default 0.1).
+        prior_precision: ``alpha`` (default 1.0).
+        noise_precision: ``beta`` (default 1.0).
+        refresh_every: as :class:`BLRLocalPolicy`'s.
+        seed: unused (no random features); kept for the factory's signature.
+
+    Without ``node_action`` the node's action is taken as zeros.
+    """
+
+    uses_node_action = True
+
+    def __init__(self, state_dim: int, action_low: np.ndarray, action_high: np.ndarray, *,
+                 noise_std: float = 0.1, prior_precision: float = 1.0,
+                 noise_precision: float = 1.0, refresh_every: int = 5000, seed: int = 0) -> None:
+        if not (np.isfinite(noise_std) and noise_std >= 0):
+            raise ValueError(f"noise_std must be a finite number >= 0, got {noise_std}")
+        super().__init__(state_dim, action_low, action_high, prior_precision=prior_precision,
+                         noise_precision=noise_precision, action_mode="mean", random_prob=0.0,
+                         refresh_every=refresh_every, seed=seed, features=DeltaFeatures(state_dim))
+        self.noise_std = float(noise_std)
+        self._noise_scale = self.noise_std * (self.high - self.low) / 2
+
+    def _base(self, node_action: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray:
+        if node_action is None:
+            return np.zeros(shape)
+        base = np.asarray(node_action, dtype=np.float64)
+        if base.shape != shape:
+            raise ValueError(f"node_action has shape {base.shape}, expected {shape}")
+        return base
+
+    def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator,
+            node_action: np.ndarray | None = None) -> np.ndarray:
+        a = (self._base(node_action, self.low.shape) + self._phi(state, delta) @ self.mu
+             + self._noise_scale * rng.standard_normal(self.low.shape))
+        return np.minimum(np.maximum(a, self.low), self.high)
+
+    def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray,
+               node_action: np.ndarray | None = None) -> None:
+        y = np.asarray(action, dtype=np.float64).reshape(-1)
+        super().update(state, delta, y - self._base(node_action, y.shape))
+
+    def act_batch(self, states: np.ndarray, deltas: np.ndarray, rng: np.random.Generator,
+                  node_actions: np.ndarray | None = None) -> np.ndarray:
+        shape = (len(states), *self.low.shape)
+        a = (self._base(node_actions, shape)
+             + self.features(np.concatenate([states, deltas], axis=-1)) @ self.mu
+             + self._noise_scale * rng.standard_normal(shape))
+        return np.clip(a, self.low, self.high)
+
+    def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray,
+                     node_actions: np.ndarray | None = None) -> None:
+        y = np.asarray(actions, dtype=np.float64).reshape(len(states), -1)
+        super().update_batch(states, deltas, y - self._base(node_actions, y.shape))

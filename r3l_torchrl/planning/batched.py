@@ -172,6 +172,9 @@ class BatchedR3LPlanner(R3LPlanner):
         if kwargs.get("goal_connect"):
             raise ValueError("goal_connect needs the serial planner: one extension at a time "
                              "(expand_batch = 1)")
+        if kwargs.get("goal_tries"):
+            raise ValueError("goal_tries needs the serial planner (expand_batch = 1): the "
+                             "batched planner's KDForestIndex cannot remove nodes")
         super().__init__(env, task, local_policy, sampler, **kwargs)
         self.batch_size = int(batch_size)
         self.propagator = propagator if propagator is not None else make_propagator(self.env, task)
@@ -199,8 +202,9 @@ class BatchedR3LPlanner(R3LPlanner):
         n = min(self.batch_size, max_timesteps)
         rng, task, tree = self.rng, self.task, self.tree
         near, s_near, diff = self._targets(rng, n)
+        kw = {"node_actions": self._node_actions(near)} if self._uses_node_action else {}
         actions = self._check_actions(
-            np.asarray(self.local_policy.act_batch(s_near, diff, rng), dtype=np.float32).reshape(n, -1))
+            np.asarray(self.local_policy.act_batch(s_near, diff, rng, **kw), dtype=np.float32).reshape(n, -1))
         step = self.propagator.propagate(tree.snapshot[near], actions)
         self.timesteps += n
         self._env_at = -1  # the propagator, not the env, took these steps
@@ -209,7 +213,9 @@ class BatchedR3LPlanner(R3LPlanner):
         keep = np.flatnonzero(np.einsum("bi,bi->b", moved, moved) >= self.min_move**2)
         if not keep.size:
             return
-        self.local_policy.update_batch(s_near[keep], moved[keep], actions[keep].astype(np.float64))
+        if kw:
+            kw = {"node_actions": kw["node_actions"][keep]}
+        self.local_policy.update_batch(s_near[keep], moved[keep], actions[keep].astype(np.float64), **kw)
         nodes = tree.add_batch(near[keep], step.observation[keep], step.snapshot[keep],
                                actions[keep], step.reward[keep], step.is_goal[keep],
                                step.terminated[keep], step.truncated[keep])

@@ -6,21 +6,34 @@ from collections.abc import Callable
 from typing import Any, Literal
 
 from r3l_torchrl.envs.tasks import TaskSpec
-from r3l_torchrl.modules.local_policy import BLRLocalPolicy, LocalPolicy, RandomLocalPolicy
+from r3l_torchrl.modules.local_policy import (
+    BLRLocalPolicy,
+    LocalPolicy,
+    RandomLocalPolicy,
+    ResidualBLRLocalPolicy,
+)
 from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP, R3LPlanner
 from r3l_torchrl.planning.samplers import GoalBiasedSampler, SuccessCriterion
 
-__all__ = ["LocalPolicyArg", "make_local_policy", "make_planner"]
+__all__ = ["LOCAL_POLICIES", "LocalPolicyArg", "make_local_policy", "make_planner"]
 
-LocalPolicyArg = Literal["blr", "random"] | LocalPolicy | Callable[..., LocalPolicy]
+LocalPolicyArg = Literal["blr", "random", "residual"] | LocalPolicy | Callable[..., LocalPolicy]
+
+#: The local policies by name (``r3l explore --local-policy``).
+LOCAL_POLICIES = ("blr", "random", "residual")
 
 
 def make_local_policy(arg: LocalPolicyArg, task: TaskSpec, action_space: Any, seed: int,
                       **kwargs: Any) -> LocalPolicy:
-    """``"blr"`` (the paper's, seeded features), ``"random"``, an instance, or a factory
-    ``(state_dim, action_low, action_high, seed) -> LocalPolicy``."""
+    """``"blr"`` (the paper's, seeded features), ``"random"``, ``"residual"``
+    (:class:`~r3l_torchrl.modules.ResidualBLRLocalPolicy`), an instance, or a factory
+    ``(state_dim, action_low, action_high, seed) -> LocalPolicy``. ``kwargs`` go to
+    the ``"blr"`` or ``"residual"`` constructor."""
     if arg == "blr":
         return BLRLocalPolicy(task.state_dim, action_space.low, action_space.high, seed=seed, **kwargs)
+    if arg == "residual":
+        return ResidualBLRLocalPolicy(task.state_dim, action_space.low, action_space.high,
+                                      seed=seed, **kwargs)
     if arg == "random":
         return RandomLocalPolicy(action_space.low, action_space.high)
     if isinstance(arg, LocalPolicy):
@@ -37,7 +50,7 @@ def make_planner(env: Any, task: TaskSpec, *, p_g: float = 0.05,
                  steer_step: float | None = DEFAULT_STEER_STEP, success: SuccessCriterion | None = None,
                  local_policy_kwargs: dict[str, Any] | None = None,
                  goal_subspace: bool = False, goal_connect: int = 0, goal_lookahead: float = 0.0,
-                 expand_batch: int = 1, expand_device: Any = None) -> R3LPlanner:
+                 goal_tries: int = 0, expand_batch: int = 1, expand_device: Any = None) -> R3LPlanner:
     """An :class:`R3LPlanner` with a goal-biased sampler and a local policy for ``seed``.
 
     ``expand_batch > 1`` gives a :class:`~r3l_torchrl.planning.batched.BatchedR3LPlanner`
@@ -59,7 +72,7 @@ def make_planner(env: Any, task: TaskSpec, *, p_g: float = 0.05,
     inner = getattr(env, "unwrapped", env)
     pi = make_local_policy(local_policy, task, inner.action_space, seed, **(local_policy_kwargs or {}))
     parts = dict(success=success, steer_step=steer_step, goal_subspace=goal_subspace,
-                 goal_connect=goal_connect, goal_lookahead=goal_lookahead)
+                 goal_connect=goal_connect, goal_lookahead=goal_lookahead, goal_tries=goal_tries)
     if expand_batch > 1 or expand_device is not None:
         from r3l_torchrl.planning.batched import BatchedR3LPlanner, make_propagator
 

@@ -8,7 +8,10 @@ every ``sqrt(n)`` insertions) against the scan, so a query on a 100k-node tree c
 little more than one on a 1k-node tree
 (``benchmarks/explore_speed.py`` measures it). Queries are exact; among equidistant
 points the lower-cost structure's answer wins deterministically, so a run with the
-same insertions gives the same answers.
+same insertions gives the same answers. ``remove(item)`` takes a point out (the
+planner's ``goal_tries``): a removed point's stored square norm becomes infinite, so
+scans pass over it, and a k-d tree holding removed points asks for as many more
+neighbours as it holds removed ones until it is rebuilt over the live points only.
 
 :class:`KDForestIndex` (``B`` queries at a time: the batched planner) keeps several
 k-d trees instead, merged as a binary counter (the Bentley-Saxe logarithmic method),
@@ -33,7 +36,7 @@ class NearestNeighbors:
 
     ``add(point, item)`` stores a point with an integer ``item`` (a node id);
     ``nearest(query)`` returns the item of the point closest to ``query``
-    (Euclidean distance).
+    (Euclidean distance); ``remove(item)`` takes the item's point out.
     """
 
     def __init__(self, dim: int, capacity: int = 1024) -> None:
@@ -44,9 +47,11 @@ class NearestNeighbors:
         self._sqnorm = np.empty(max(capacity, 16))
         self._items = np.empty(max(capacity, 16), dtype=np.int64)
         self._n = 0
+        self._removed: list[int] = []  # rows taken out by remove(), in order
 
     def __len__(self) -> int:
-        return self._n
+        """The number of points held (removed ones not counted)."""
+        return self._n - len(self._removed)
 
     def _reserve(self, n: int) -> None:
         """Room for ``n`` more points (storage doubles)."""
@@ -72,6 +77,20 @@ class NearestNeighbors:
         self._items[rows] = items
         self._n += n
 
+    def remove(self, item: int) -> None:
+        """Takes ``item``'s point out of the index (``KeyError`` if it holds none)."""
+        rows = np.flatnonzero(self._items[: self._n] == item)
+        rows = rows[np.isfinite(self._sqnorm[rows])]
+        if not rows.size:
+            raise KeyError(f"the index holds no point for item {item}")
+        for row in rows:
+            self._sqnorm[row] = math.inf  # every scan's distance to it is now infinite
+            self._removed.append(int(row))
+            self._removed_row(int(row))
+
+    def _removed_row(self, row: int) -> None:
+        """What a subclass's structures need when ``row`` is removed."""
+
     def nearest(self, query: np.ndarray) -> int:
         raise NotImplementedError
 
@@ -79,17 +98,26 @@ class NearestNeighbors:
         """``nearest`` for ``[B, dim]`` queries (a loop by default)."""
         return np.array([self.nearest(q) for q in queries], dtype=np.int64)
 
+    def _check_not_empty(self, what: str = "nearest()") -> None:
+        if not len(self):
+            raise LookupError(f"{what} on an empty index")
+
     @property
     def points(self) -> np.ndarray:
+        """Every point added, removed ones included (rows in the order added)."""
         return self._points[: self._n]
 
     def state_dict(self) -> dict[str, Any]:
-        return {"points": self.points.copy(), "items": self._items[: self._n].copy()}
+        return {"points": self.points.copy(), "items": self._items[: self._n].copy(),
+                "removed": np.array(self._removed, dtype=np.int64)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self._n = 0
+        self._n, self._removed = 0, []
         for p, i in zip(state["points"], state["items"]):
             self.add(p, int(i))
+        for row in state.get("removed", ()):  # absent in states saved before remove()
+            self._sqnorm[int(row)] = math.inf
+            self._removed.append(int(row))
 
 
 def _scan(points: np.ndarray, sqnorm: np.ndarray, query: np.ndarray) -> tuple[int, float]:
@@ -125,8 +153,7 @@ class BruteForceIndex(NearestNeighbors):
     """A vectorised linear scan (what the authors did; fine for small trees)."""
 
     def nearest(self, query: np.ndarray) -> int:
-        if not self._n:
-            raise LookupError("nearest() on an empty index")
+        self._check_not_empty()
         return int(self._items[_scan(self.points, self._sqnorm[: self._n], query)[0]])
 
 
@@ -142,32 +169,59 @@ class KDTreeIndex(NearestNeighbors):
             trees lose to a scan in high dimensions (measured on 50k uniform points, one
             thread: 13-d 32 us against 893 us; 20-d 2238 us against 556 us; 78-d,
             HandReach's state, 14.4 ms against 2.5 ms).
+        max_removed: the k-d tree is rebuilt over the live points once it holds more
+            removed ones than this (until then a query asks for that many more).
     """
 
     def __init__(self, dim: int, capacity: int = 1024, *, min_buffer: int = 2048,
-                 buffer_factor: float = 16.0, max_kd_dim: int = 16) -> None:
+                 buffer_factor: float = 16.0, max_kd_dim: int = 16, max_removed: int = 32) -> None:
         super().__init__(dim, capacity)
         self.min_buffer, self.buffer_factor = int(min_buffer), float(buffer_factor)
         self.use_kd = dim <= max_kd_dim
+        self.max_removed = int(max_removed)
         self._kd: cKDTree | None = None
-        self._kd_n = 0
+        self._kd_n = 0  # rows [0, _kd_n) are in the k-d tree (its live ones: _kd_rows)
+        self._kd_rows = np.empty(0, dtype=np.int64)
+        self._kd_removed = 0  # rows in the k-d tree removed since it was built
+
+    def _build(self, n: int) -> None:
+        """The k-d tree over the live rows among the first ``n``."""
+        rows = np.flatnonzero(np.isfinite(self._sqnorm[:n]))
+        self._kd = _kdtree(self._points[rows]) if rows.size else None
+        self._kd_n, self._kd_rows, self._kd_removed = n, rows, 0
+
+    def _removed_row(self, row: int) -> None:
+        self._kd_removed += row < self._kd_n
 
     def _maybe_rebuild(self) -> None:
         if not self.use_kd:
             return
         limit = max(self.min_buffer, int(self.buffer_factor * math.sqrt(self._n)))
-        if self._n - self._kd_n > limit:
-            self._kd = _kdtree(self._points[: self._n])
-            self._kd_n = self._n
+        if self._n - self._kd_n > limit or self._kd_removed > self.max_removed:
+            self._build(self._n)
+
+    def _kd_query(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rows and squared distances of the nearest live k-d tree points to ``[B, dim]`` queries."""
+        k = min(1 + self._kd_removed, len(self._kd_rows))
+        d, j = self._kd.query(queries, k=k)
+        d, j = d.reshape(len(queries), k), j.reshape(len(queries), k)
+        rows = self._kd_rows[j]
+        first = np.isfinite(self._sqnorm[rows]).argmax(axis=1)  # the nearest live one
+        pick = np.arange(len(queries))
+        live = np.isfinite(self._sqnorm[rows[pick, first]])
+        return rows[pick, first], np.where(live, d[pick, first] ** 2, math.inf)
 
     def nearest(self, query: np.ndarray) -> int:
-        if not self._n:
-            raise LookupError("nearest() on an empty index")
+        self._check_not_empty()
         self._maybe_rebuild()
         best, best_d2 = -1, math.inf
         if self._kd is not None:
-            d, j = self._kd.query(query)
-            best, best_d2 = int(j), float(d) ** 2
+            if self._kd_removed:
+                rows, d2 = self._kd_query(np.asarray(query, dtype=np.float64)[None])
+                best, best_d2 = int(rows[0]), float(d2[0])
+            else:
+                d, j = self._kd.query(query)
+                best, best_d2 = int(self._kd_rows[j]), float(d) ** 2
         if self._n > self._kd_n:
             lo, hi = self._kd_n, self._n
             j, d2 = _scan(self._points[lo:hi], self._sqnorm[lo:hi], query)
@@ -176,14 +230,12 @@ class KDTreeIndex(NearestNeighbors):
         return int(self._items[best])
 
     def nearest_batch(self, queries: np.ndarray) -> np.ndarray:
-        if not self._n:
-            raise LookupError("nearest_batch() on an empty index")
+        self._check_not_empty("nearest_batch()")
         self._maybe_rebuild()
         best = np.full(len(queries), -1, dtype=np.int64)
         best_d2 = np.full(len(queries), math.inf)
         if self._kd is not None:
-            d, j = self._kd.query(queries)
-            best, best_d2 = j.astype(np.int64), d**2
+            best, best_d2 = self._kd_query(queries)
         if self._n > self._kd_n:
             lo, hi = self._kd_n, self._n
             j, d2 = _scan_batch(self._points[lo:hi], self._sqnorm[lo:hi], queries)
@@ -193,11 +245,10 @@ class KDTreeIndex(NearestNeighbors):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         super().load_state_dict(state)
-        self._kd, self._kd_n = None, 0
+        self._kd, self._kd_n, self._kd_rows, self._kd_removed = None, 0, np.empty(0, np.int64), 0
         kd_n = int(state.get("kd_n", 0)) if self.use_kd else 0
         if kd_n:
-            self._kd = _kdtree(self._points[:kd_n])
-            self._kd_n = kd_n
+            self._build(kd_n)
 
     def state_dict(self) -> dict[str, Any]:
         return {**super().state_dict(), "kd_n": self._kd_n}
@@ -258,12 +309,16 @@ class KDForestIndex(NearestNeighbors):
             tree = self._trees[block] = _kdtree(self._points[lo:hi])
         return tree
 
+    def remove(self, item: int) -> None:
+        """Not supported: its k-d trees cannot skip removed points."""
+        raise NotImplementedError("KDForestIndex does not remove points; use KDTreeIndex "
+                                  "or BruteForceIndex (the serial planner's)")
+
     def nearest(self, query: np.ndarray) -> int:
         return int(self.nearest_batch(np.asarray(query, dtype=np.float64)[None])[0])
 
     def nearest_batch(self, queries: np.ndarray) -> np.ndarray:
-        if not self._n:
-            raise LookupError("nearest_batch() on an empty index")
+        self._check_not_empty("nearest_batch()")
         self._update_blocks()
         best = np.zeros(len(queries), dtype=np.int64)
         best_d2 = np.full(len(queries), math.inf)

@@ -55,6 +55,21 @@ Acrobot 8235 against 6971 and Cartpole Swingup 3501 against 2979 (worse); Fetch 
 942 against 2062 (but ``goal_subspace`` alone 679). So it is an option per task, not a
 default.
 
+``goal_tries=K`` (with ``goal_subspace``; off by default) lets a node answer at most
+``K`` goal-biased samples: then it leaves the goal-dimension index. Without it one node
+can take every goal-biased sample for the rest of a run. A goal sample's other
+dimensions no longer vary, so the node standing nearest the goal stays nearest, also
+when the horizon leaves it one step (its children end the episode and are not
+indexed). On Hand Reach (seed 2, 20k timesteps, the residual local policy) one node at
+depth 49 took 737 of the 980 goal-biased samples. ``benchmarks/hand_reach.py`` (seeds
+0-9, 20k timesteps, the residual policy and ``goal_subspace``): 5 of 10 solved without
+it, 9 of 10 with ``goal_tries=10``.
+
+The local policy may learn a correction to the action that brought the tree to the
+node it extends (``uses_node_action``, :class:`~r3l_torchrl.modules.ResidualBLRLocalPolicy`):
+the planner then passes that action as ``node_action`` (the root's: the env's
+``rest_action()`` where it has one, else zeros) to ``act`` and ``update``.
+
 A node where the env ends the episode (terminated, or truncated at the horizon) is in
 the tree but never expanded, so every root-to-node path is a feasible episode.
 """
@@ -76,7 +91,8 @@ from r3l_torchrl.planning.nearest import KDTreeIndex, NearestNeighbors
 from r3l_torchrl.planning.samplers import GoalReached, StateSampler, SuccessCriterion
 from r3l_torchrl.planning.tree import SearchTree
 
-__all__ = ["DEFAULT_STEER_STEP", "PlannerResult", "PlannerStatus", "R3LPlanner", "check_goal_lookahead"]
+__all__ = ["DEFAULT_STEER_STEP", "PlannerResult", "PlannerStatus", "R3LPlanner", "check_goal_lookahead",
+           "check_goal_tries"]
 
 #: Length of the steering step toward ``s_rand`` in normalised space (see above).
 DEFAULT_STEER_STEP = 0.3
@@ -90,6 +106,17 @@ def check_goal_lookahead(goal_lookahead: float, goal_subspace: bool, *,
         raise ValueError(f"{names[0]} must be a finite number >= 0, got {goal_lookahead}")
     if goal_lookahead and not goal_subspace:
         raise ValueError(f"{names[0]} needs {names[1]}: it moves the nodes of the "
+                         "goal-dimension index, which only that option builds")
+
+
+def check_goal_tries(goal_tries: int, goal_subspace: bool, *,
+                     names: tuple[str, str] = ("goal_tries", "goal_subspace=True")) -> None:
+    """Raises ``ValueError`` unless ``goal_tries`` is an integer >= 0, and 0 without
+    ``goal_subspace`` (``names``: how the message calls the two options)."""
+    if isinstance(goal_tries, bool) or int(goal_tries) != goal_tries or goal_tries < 0:
+        raise ValueError(f"{names[0]} must be an integer >= 0, got {goal_tries}")
+    if goal_tries and not goal_subspace:
+        raise ValueError(f"{names[0]} needs {names[1]}: it takes nodes out of the "
                          "goal-dimension index, which only that option builds")
 
 
@@ -168,13 +195,16 @@ class R3LPlanner:
             by ``s + goal_lookahead * (s - s_parent)`` in the goal dimensions: where the
             node heads if it kept its last motion, rather than where it stands (see the
             module docstring). 0 (the default) indexes ``s``.
+        goal_tries: with ``goal_subspace``, a node answers at most this many
+            goal-biased samples, then leaves the goal-dimension index (see the module
+            docstring; the index must support ``remove``); 0 (the default): no limit.
 
     Raises:
         TypeError: the env lacks the snapshot protocol.
         ValueError: the task's state size differs from the env's observation, a
             non-positive ``steer_step``, a negative ``goal_connect``, or a
             ``goal_lookahead`` that is negative, not finite, or set without
-            ``goal_subspace``.
+            ``goal_subspace``, or a ``goal_tries`` that is negative or set without it.
     """
 
     def __init__(
@@ -191,6 +221,7 @@ class R3LPlanner:
         goal_subspace: bool = False,
         goal_connect: int = 0,
         goal_lookahead: float = 0.0,
+        goal_tries: int = 0,
     ) -> None:
         inner = check_snapshot_env(env)
         obs_shape = getattr(getattr(inner, "observation_space", None), "shape", None)
@@ -204,6 +235,7 @@ class R3LPlanner:
         if int(goal_connect) != goal_connect or goal_connect < 0:
             raise ValueError(f"goal_connect must be an integer >= 0, got {goal_connect}")
         check_goal_lookahead(goal_lookahead, goal_subspace)
+        check_goal_tries(goal_tries, goal_subspace)
         if sampler.dim != task.state_dim:
             raise ValueError(
                 f"sampler draws {sampler.dim}-d states, the task's state has {task.state_dim}"
@@ -215,6 +247,8 @@ class R3LPlanner:
         self.goal_subspace = bool(goal_subspace)
         self.goal_connect = int(goal_connect)
         self.goal_lookahead = float(goal_lookahead)
+        self.goal_tries = int(goal_tries)
+        self._uses_node_action = bool(getattr(local_policy, "uses_node_action", False))
         self._goal_dims = np.asarray(task.goal_dims, dtype=np.int64)
         space = inner.action_space
         self._action_low = np.asarray(space.low, dtype=np.float32).reshape(-1)
@@ -246,6 +280,8 @@ class R3LPlanner:
         self.tree.add_root(obs, env.save_snapshot(), is_goal=root_goal)
         self._norm = np.empty((self.tree.observation.shape[0], self.task.state_dim))
         self._norm[0] = self.task.normalize(obs.astype(np.float64))
+        self._root_action = self._rest_action()
+        self._goal_picks = np.zeros(self.tree.observation.shape[0], dtype=np.int64)
         self.index = self.nn_factory(self.task.state_dim)
         self.index.add(self._norm[0], 0)
         self._goal_index = self._new_goal_index()
@@ -256,6 +292,22 @@ class R3LPlanner:
         self.status = PlannerStatus.RUNNING
         return obs
 
+    def _rest_action(self) -> np.ndarray:
+        """The root's ``node_action``: the env's ``rest_action()`` at the root, else zeros."""
+        rest = getattr(self.env, "rest_action", None)
+        size = int(np.prod(self._action_shape))
+        if rest is None:
+            return np.zeros(size)
+        return np.asarray(rest(), dtype=np.float64).reshape(size)
+
+    def _node_actions(self, nodes: np.ndarray | int) -> np.ndarray:
+        """The actions that led to ``nodes`` (the root's: :meth:`_rest_action`), float64."""
+        if np.ndim(nodes) == 0:
+            return self._root_action.copy() if nodes == 0 else self.tree.action[nodes].astype(np.float64)
+        actions = self.tree.action[nodes].astype(np.float64)
+        actions[np.asarray(nodes) == 0] = self._root_action
+        return actions
+
     def _new_goal_index(self) -> NearestNeighbors | None:
         if not (self.goal_subspace and self._goal_dims.size):
             return None
@@ -264,8 +316,9 @@ class R3LPlanner:
         parent = self.tree.parent[:n].copy()
         parent[parent < 0] = np.flatnonzero(parent < 0)  # the root: no motion yet
         keys = self._goal_keys(self._norm[:n], self._norm[parent])
+        retired = self._goal_picks[:n] >= self.goal_tries if self.goal_tries else np.zeros(n, bool)
         for node in range(n):
-            if not (self.tree.terminated[node] or self.tree.truncated[node]):
+            if not (self.tree.terminated[node] or self.tree.truncated[node] or retired[node]):
                 index.add(keys[node], node)
         return index
 
@@ -328,6 +381,10 @@ class R3LPlanner:
             near = self.index.nearest(s_rand)
         else:
             near = self._goal_index.nearest(s_rand[subspace])
+            if self.goal_tries:
+                self._goal_picks[near] += 1
+                if self._goal_picks[near] == self.goal_tries:
+                    self._goal_index.remove(near)
         if self.goal_connect and goal_dims is not None:
             self._connect = _Connect(s_rand, subspace, self.goal_connect, np.inf)
         return near, *self._steer(s_rand, near, subspace)
@@ -378,6 +435,7 @@ class R3LPlanner:
         node = tree.add(near, obs, snapshot, action, reward, is_goal, terminated, truncated)
         if node >= self._norm.shape[0]:
             self._norm = np.concatenate([self._norm, np.empty_like(self._norm)])
+        self._grow_goal_picks(node + 1)
         self._norm[node] = s_new
         episode_end = terminated or truncated
         if not episode_end:
@@ -389,11 +447,16 @@ class R3LPlanner:
             self.status = PlannerStatus.EXACT_SOLUTION
         return node
 
+    def _grow_goal_picks(self, n: int) -> None:
+        while self._goal_picks.shape[0] < n:
+            self._goal_picks = np.concatenate([self._goal_picks, np.zeros_like(self._goal_picks)])
+
     def _iterate(self, max_timesteps: int = 1) -> None:
         rng, task, tree = self.rng, self.task, self.tree
         step = self._connect_step() if self._connect is not None else None
         near, s_near, diff = self._target(rng) if step is None else step
-        action = np.asarray(self.local_policy.act(s_near, diff, rng), dtype=np.float32).reshape(-1)
+        kw = {"node_action": self._node_actions(near)} if self._uses_node_action else {}
+        action = np.asarray(self.local_policy.act(s_near, diff, rng, **kw), dtype=np.float32).reshape(-1)
         action = self._check_actions(action)
         env = self.env
         action_in = action.reshape(self._action_shape)
@@ -407,7 +470,7 @@ class R3LPlanner:
         if float(moved @ moved) < self.min_move**2:
             self._env_at = -1  # the step counter moved on: the env is at no node
             return
-        self.local_policy.update(s_near, moved, action.astype(np.float64))
+        self.local_policy.update(s_near, moved, action.astype(np.float64), **kw)
         is_goal = info.get("is_goal")
         is_goal = bool(task.is_goal(obs.astype(np.float64)) if is_goal is None else is_goal)
         self._env_at = self._add_node(near, obs, env.save_snapshot(), action, reward, is_goal,
@@ -429,6 +492,7 @@ class R3LPlanner:
             "rng": self.rng.bit_generator.state,
             "local_policy": self.local_policy.state_dict(),
             "connect": None if self._connect is None else self._connect.state_dict(),
+            "goal_picks": self._goal_picks[: len(self.tree)].copy(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -443,6 +507,12 @@ class R3LPlanner:
         self._norm[: len(self.tree)] = self.task.normalize(
             self.tree.observation[: len(self.tree)].astype(np.float64))
         self.sampler.set_root(self.tree.observation[0].astype(np.float64))
+        self.env.restore_snapshot(self.tree.snapshot[0])
+        self._root_action = self._rest_action()
+        self._goal_picks = np.zeros(self.tree.observation.shape[0], dtype=np.int64)
+        picks = state.get("goal_picks")  # absent in states saved before goal_tries
+        if picks is not None:
+            self._goal_picks[: len(picks)] = picks
         self.index = self.nn_factory(self.task.state_dim)
         self.index.load_state_dict(state["index"])
         self._goal_index = self._new_goal_index()

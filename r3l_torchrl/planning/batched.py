@@ -219,8 +219,7 @@ class BatchedR3LPlanner(R3LPlanner):
         nodes = tree.add_batch(near[keep], step.observation[keep], step.snapshot[keep],
                                actions[keep], step.reward[keep], step.is_goal[keep],
                                step.terminated[keep], step.truncated[keep])
-        while self._norm.shape[0] < len(tree):
-            self._norm = np.concatenate([self._norm, np.empty_like(self._norm)])
+        self._grow_node_arrays(len(tree))
         self._norm[nodes] = s_new[keep]
         ends = step.terminated[keep] | step.truncated[keep]
         self.index.add_batch(s_new[keep][~ends], nodes[~ends])

@@ -202,6 +202,9 @@ class KDTreeIndex(NearestNeighbors):
 
     def _kd_query(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows and squared distances of the nearest live k-d tree points to ``[B, dim]`` queries."""
+        if not self._kd_removed:
+            d, j = self._kd.query(queries)
+            return self._kd_rows[j], d * d
         k = min(1 + self._kd_removed, len(self._kd_rows))
         d, j = self._kd.query(queries, k=k)
         d, j = d.reshape(len(queries), k), j.reshape(len(queries), k)

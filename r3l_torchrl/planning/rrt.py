@@ -433,9 +433,7 @@ class R3LPlanner:
         """Step 5-6 for a transition that moved: the new node, indexed; success checked."""
         tree = self.tree
         node = tree.add(near, obs, snapshot, action, reward, is_goal, terminated, truncated)
-        if node >= self._norm.shape[0]:
-            self._norm = np.concatenate([self._norm, np.empty_like(self._norm)])
-        self._grow_goal_picks(node + 1)
+        self._grow_node_arrays(node + 1)
         self._norm[node] = s_new
         episode_end = terminated or truncated
         if not episode_end:
@@ -447,7 +445,10 @@ class R3LPlanner:
             self.status = PlannerStatus.EXACT_SOLUTION
         return node
 
-    def _grow_goal_picks(self, n: int) -> None:
+    def _grow_node_arrays(self, n: int) -> None:
+        """Room for ``n`` nodes in the per-node arrays beside the tree (doubling)."""
+        while self._norm.shape[0] < n:
+            self._norm = np.concatenate([self._norm, np.empty_like(self._norm)])
         while self._goal_picks.shape[0] < n:
             self._goal_picks = np.concatenate([self._goal_picks, np.zeros_like(self._goal_picks)])
 

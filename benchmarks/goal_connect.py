@@ -30,14 +30,15 @@ TASKS = ["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0", "r3l/AcrobotSparse
 
 def seeded_row(pool: ProcessPoolExecutor, task_id: str, n: int, budget: int, label: str, *,
                goal_subspace: bool = False, goal_connect: int = 0,
-               goal_lookahead: float = 0.0, goal_tries: int = 0, policy: str = "blr") -> dict:
+               goal_lookahead: float = 0.0, goal_tries: int = 0, policy: str = "blr",
+               policy_kwargs: dict | None = None) -> dict:
     """Seeds ``0..n-1`` of one planner setting (goal bias 0.05; ``policy``: pi_l, by
-    default the paper's learned one): mean timesteps (failures at the budget), its
-    standard error, median, success rate."""
+    default the paper's learned one, ``policy_kwargs`` its constructor's): mean
+    timesteps (failures at the budget), its standard error, median, success rate."""
     t = time.perf_counter()
     runs = list(pool.map(one_run, *zip(*[
         (task_id, 0.05, policy, seed, budget, DEFAULT_STEER_STEP, goal_subspace, goal_connect,
-         0.0, 1, None, goal_lookahead, goal_tries) for seed in range(n)])))
+         0.0, 1, policy_kwargs, goal_lookahead, goal_tries) for seed in range(n)])))
     ts = np.array([r["timesteps"] for r in runs], dtype=float)
     row = {"seeds": n, "success_rate": float(np.mean([r["success"] for r in runs])),
            "timesteps_mean": round(float(ts.mean()), 1),

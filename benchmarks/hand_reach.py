@@ -2,8 +2,10 @@
 
 Goal bias 0.05, the same seeds for every setting in one run (default seeds 0-9, budget
 20k timesteps): the paper's planner and pi_l; with ``goal_subspace`` and ``goal_tries``
-the paper's pi_l, random actions and :class:`r3l_torchrl.modules.ResidualBLRLocalPolicy`;
-and the residual policy with ``goal_subspace`` alone (what ``goal_tries`` adds).
+the paper's pi_l, random actions, :class:`r3l_torchrl.modules.ResidualBLRLocalPolicy`
+and that policy's first version (features ``[delta, 1]`` of every delta coordinate, no
+state: what the state and the goal coordinates add); and the residual policy with
+``goal_subspace`` alone (what ``goal_tries`` adds).
 Reports each setting's success rate, mean timesteps (failures at the budget) with their
 standard error, and median. Writes ``benchmarks/results/hand_reach.json``.
 
@@ -21,6 +23,9 @@ from _common import write_result
 from goal_connect import check_seeds, seeded_parser, seeded_row
 
 TASK = "r3l/HandReachSparse-v0"
+#: The residual policy's first version (session 17): features [delta, 1] over all of
+#: the delta's coordinates, no state.
+FIRST_VERSION = {"condition_on_state": False, "delta_dims": None}
 
 
 def main() -> None:
@@ -46,6 +51,11 @@ def main() -> None:
                     "local_policy": policy, "goal_subspace": True, "goal_tries": k,
                     **seeded_row(pool, TASK, n, args.budget, f"{policy} tries {k}",
                                  goal_subspace=True, goal_tries=k, policy=policy)}
+            rows[f"residual-v1-subspace-tries{k}"] = {
+                "local_policy": "residual", "local_policy_kwargs": FIRST_VERSION,
+                "goal_subspace": True, "goal_tries": k,
+                **seeded_row(pool, TASK, n, args.budget, f"residual v1 tries {k}", goal_subspace=True,
+                             goal_tries=k, policy="residual", policy_kwargs=FIRST_VERSION)}
     path = write_result("hand_reach", {"settings": {"p_g": 0.05, "budget": args.budget,
                                                     "steer_step": DEFAULT_STEER_STEP},
                                        "tasks": {TASK: rows}})

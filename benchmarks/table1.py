@@ -84,7 +84,7 @@ def one_run(task_id: str, p_g: float, policy: str, seed: int, budget: int,
                            goal_connect=goal_connect, goal_lookahead=goal_lookahead,
                            goal_tries=goal_tries, success=task_success(task, goal_at_rest),
                            expand_batch=expand_batch,
-                           local_policy_kwargs=policy_kwargs if policy == "blr" else None)
+                           local_policy_kwargs=policy_kwargs if policy != "random" else None)
     planner.start(seed=seed)
     t = time.perf_counter()
     res = planner.solve(budget)

@@ -115,20 +115,23 @@ def test_bad_local_policy_settings(kwargs, match):
 
 
 # ------------------------------------------------------------- the residual local policy
-def test_residual_policy_regresses_the_change_from_the_node_action_in_closed_form():
-    # a - a_node is regressed on [delta, 1]: the posterior must be the closed form's on
-    # those features and targets, whether fed one by one or in batches.
+@pytest.mark.parametrize("state, dims", [(False, None), (True, None), (True, [0, 2])])
+def test_residual_policy_regresses_the_change_from_the_node_action_in_closed_form(state, dims):
+    # a - a_node is regressed on [delta[dims], (s), 1]: the posterior must be the closed
+    # form's on those features and targets, whether fed one by one or in batches.
     rng = np.random.default_rng(0)
     dim, k, n = 4, 3, 300
-    true_w = rng.normal(size=(dim + 1, k))
-    s, d = rng.uniform(-1, 1, (n, dim)), rng.normal(0, 0.3, (n, dim))
+    s, d = rng.uniform(-1, 1, (n, dim)), rng.normal(0, 0.5, (n, dim))
     base = rng.uniform(-0.5, 0.5, (n, k))
-    feats = np.concatenate([d, np.ones((n, 1))], axis=1)
+    used = d if dims is None else d[:, dims]
+    feats = np.concatenate([used, s, np.ones((n, 1))] if state else [used, np.ones((n, 1))], axis=1)
+    true_w = rng.normal(size=(feats.shape[1], k))
     a = base + feats @ true_w + rng.normal(0, 0.01, (n, k))
-    one = ResidualBLRLocalPolicy(dim, -5 * np.ones(k), 5 * np.ones(k), refresh_every=0)
+    kw = dict(condition_on_state=state, delta_dims=dims)
+    one = ResidualBLRLocalPolicy(dim, -5 * np.ones(k), 5 * np.ones(k), refresh_every=0, **kw)
     for i in range(n):
         one.update(s[i], d[i], a[i], node_action=base[i])
-    batched = ResidualBLRLocalPolicy(dim, -5 * np.ones(k), 5 * np.ones(k), refresh_every=0)
+    batched = ResidualBLRLocalPolicy(dim, -5 * np.ones(k), 5 * np.ones(k), refresh_every=0, **kw)
     for lo in range(0, n, 7):  # Woodbury steps of 7 rows
         batched.update_batch(s[lo:lo + 7], d[lo:lo + 7], a[lo:lo + 7], node_actions=base[lo:lo + 7])
     mean, cov = blr_posterior(feats, a - base, 1.0, 1.0)
@@ -137,17 +140,41 @@ def test_residual_policy_regresses_the_change_from_the_node_action_in_closed_for
         np.testing.assert_allclose(pi.covariance(), cov, atol=1e-9, rtol=0)
     np.testing.assert_allclose(mean, true_w, atol=0.1)  # and it recovers the map (shrunk a little)
     # Actions: the node's action plus the mean correction plus noise_std * half-range noise.
-    quiet = ResidualBLRLocalPolicy(dim, -np.ones(k), np.ones(k), noise_std=0.0)
+    quiet = ResidualBLRLocalPolicy(dim, -np.ones(k), np.ones(k), noise_std=0.0, **kw)
     quiet.mu = mean.copy()
-    x = np.array([0.1, -0.2, 0.0, 0.3])
+    x, at = np.array([0.1, -0.2, 0.0, 0.3]), np.array([0.5, 0.0, -0.4, 0.2])
     node = np.array([0.2, -0.1, 0.4])
-    want = np.clip(node + np.append(x, 1.0) @ mean, -1, 1)
-    np.testing.assert_allclose(quiet.act(np.zeros(dim), x, rng, node_action=node), want)
-    noisy = ResidualBLRLocalPolicy(dim, -np.ones(k), 3 * np.ones(k), noise_std=0.1)
+    phi = np.concatenate([x if dims is None else x[dims], at if state else [], [1.0]])
+    want = np.clip(node + phi @ mean, -1, 1)
+    np.testing.assert_allclose(quiet.act(at, x, rng, node_action=node), want)
+    np.testing.assert_allclose(quiet.act_batch(at[None], x[None], rng, node_actions=node[None])[0], want)
+    noisy = ResidualBLRLocalPolicy(dim, -np.ones(k), 3 * np.ones(k), noise_std=0.1, **kw)
     draws = noisy.act_batch(np.zeros((4000, dim)), np.zeros((4000, dim)), rng,
                             node_actions=np.ones((4000, k)))
     np.testing.assert_allclose(draws.mean(0), 1.0, atol=0.01)
     np.testing.assert_allclose(draws.std(0), 0.2, atol=0.01)  # 0.1 x half of the range 4
+
+
+def test_delta_features_pick_delta_coordinates_and_the_state():
+    x = np.arange(8.0).reshape(1, 8)  # s = [0, 1, 2, 3], delta = [4, 5, 6, 7]
+    np.testing.assert_array_equal(DeltaFeatures(4)(x), [[4, 5, 6, 7, 1]])
+    f = DeltaFeatures(4, dims=[3, 1], with_state=True)
+    assert f.n_features == 7
+    np.testing.assert_array_equal(f(x), [[7, 5, 0, 1, 2, 3, 1]])
+    np.testing.assert_array_equal(f(x[0]), [7, 5, 0, 1, 2, 3, 1])  # one input, no batch
+
+
+@pytest.mark.parametrize("dims, match", [
+    ([], "dims must name at least one coordinate"),
+    ([0, 4], r"dims \[4\] are outside the 4-d state"),
+    ([-1], r"dims \[-1\] are outside"),
+    ([1, 1], r"dims \[1, 1\] repeat a coordinate"),
+])
+def test_bad_delta_feature_dims(dims, match):
+    with pytest.raises(ValueError, match=match):
+        DeltaFeatures(4, dims=dims)
+    with pytest.raises(ValueError, match=match):
+        ResidualBLRLocalPolicy(4, -np.ones(1), np.ones(1), delta_dims=dims)
 
 
 def test_bad_residual_policy_input():
@@ -158,3 +185,6 @@ def test_bad_residual_policy_input():
         pi.act(np.zeros(2), np.zeros(2), np.random.default_rng(0), node_action=np.zeros(2))
     with pytest.raises(ValueError, match=r"features take 6-d inputs, the local policy's \[s, delta\] has 4"):
         BLRLocalPolicy(2, -np.ones(1), np.ones(1), features=DeltaFeatures(3))
+    first = ResidualBLRLocalPolicy(2, -np.ones(3), np.ones(3), condition_on_state=False)
+    with pytest.raises(ValueError, match=r"saved posterior mean has shape \(3, 3\), this policy's \(5, 3\)"):
+        pi.load_state_dict(first.state_dict())  # a state of the first version's features

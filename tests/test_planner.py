@@ -473,16 +473,15 @@ def test_hand_rest_action_holds_the_hand():
 def test_residual_policy_with_goal_tries_solves_hand_reach():
     # Hand Reach's actions are joint targets: the residual policy corrects the node's own
     # action, and goal_tries keeps one node from answering every goal sample. Measured
-    # (benchmarks/hand_reach.py, seeds 0-9 within 20k): 9 of 10 solved; the paper's pi_l
-    # or random actions with the same options, or the paper's planner: none. Seeds 0-5
-    # here: all but seed 2 within 10k (1157, 4432, -, 2001, 4087, 4023 timesteps).
-    solved = 0
+    # (benchmarks/hand_reach.py, table1.py): 20 of 20 seeds within 5.3k timesteps, seeds
+    # 0-5 here in 3856, 4199, 5267, 1947, 3555, 2928. Without the state in its features
+    # (condition_on_state=False) seed 2 is not solved within 50k; the paper's pi_l or
+    # random actions with the same options, or the paper's planner, solve none of 0-9.
     for seed in range(6):
         p = _planner("r3l/HandReachSparse-v0", policy="residual", seed=seed, goal_subspace=True,
                      goal_tries=10)
         p.start(seed=seed)
-        solved += p.solve(10_000).solved
-    assert solved >= 4
+        assert p.solve(8_000).solved, f"seed {seed}"
 
 
 # ----------------------------------------------------------- bad input, before any step

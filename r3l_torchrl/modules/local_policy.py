@@ -21,20 +21,27 @@ repeats its own mistakes, and early on the mean is near 0, i.e. no push at all);
 benchmark ``benchmarks/table1.py`` measures the choice.
 
 :class:`ResidualBLRLocalPolicy` (not the paper's) learns a correction to the action that
-brought the tree to the node being extended: ``a = a_node + W^T [delta, 1] + noise``, a
-Bayesian linear regression on the steering delta itself (:class:`DeltaFeatures`). It is
-for position-controlled tasks such as Hand Reach, where an action is a set of joint
-targets: the node's own action holds the hand where it is, and the regression learns
-which joints move which fingertips from the tree's transitions. The paper's pi_l, on
-random Fourier features of the 156-d input, acts small there (median RMS 0.17 against
-0.58 for uniform random actions): its mean seems to stay near 0 for inputs unlike
-those seen, and 0 is the middle of every joint's range. Measured by ``benchmarks/hand_reach.py``
-(goal bias 0.05, seeds 0-9, 20k timesteps): with ``goal_subspace`` and ``goal_tries=10``
-it solves 9 of 10 (median 4055 timesteps), with ``goal_subspace`` alone 5 of 10; the
-paper's planner and pi_l, and the paper's pi_l or random actions with those options,
-solve none. It is no help where actions are not targets: on Fetch Reach (relative
-motion) it takes 1180 timesteps against 293 for random actions with the same options
-(20 seeds, 50k, ``table1.py``).
+brought the tree to the node being extended: ``a = a_node + W^T [delta[dims], s, 1] +
+noise``, a Bayesian linear regression on the steering delta's goal coordinates and the
+state (:class:`DeltaFeatures`). It is for position-controlled tasks such as Hand Reach,
+where an action is a set of joint targets: the node's own action holds the hand where
+it is, and the regression learns which joints move which fingertips from the tree's
+transitions. The paper's pi_l, on random Fourier features of the 156-d input, acts
+small there (median RMS 0.17 against 0.58 for uniform random actions): its mean seems
+to stay near 0 for inputs unlike those seen, and 0 is the middle of every joint's
+range. The state term matters: a step's motion is the action's push plus the motion
+the node already has (Hand's 24 joint velocities), and regressed on the motion alone
+the second's variance dilutes the learned push. Measured on Hand Reach with
+``goal_subspace`` and ``goal_tries=10`` (goal bias 0.05, 20 seeds, 50k timesteps,
+``benchmarks/table1.py``): features ``[delta[goal dims], s, 1]`` solve 20 of 20 (mean
+2800 timesteps, every run within 5.3k); ``[delta, 1]`` over all 78 coordinates (the
+first version) 18 of 20; ``[delta, s, 1]`` and ``[delta[goal dims], velocities, 1]``
+19 of 20 each (ad hoc). ``benchmarks/hand_reach.py`` (seeds 0-9, 20k) compares it with
+the paper's planner and pi_l, and the paper's pi_l or random actions with those
+options: 10 of 10 solved (mean 3294 timesteps), 10 of 10 without ``goal_tries`` (3995),
+the first version 9 of 10 with it; the others none. It is no help where actions are not targets: on Fetch Reach
+(relative motion) it takes 526 timesteps against 293 for random actions with the same
+options (20 seeds, 50k; the first version 1180).
 """
 
 from __future__ import annotations
@@ -108,21 +115,41 @@ class RandomFourierFeatures:
 
 
 class DeltaFeatures:
-    """The linear features ``[delta, 1]`` of a local policy's input ``x = [s, delta]``.
+    """The linear features ``[delta[dims], s, 1]`` of a local policy's input ``x = [s, delta]``.
 
     Args:
         state_dim: the size of ``s`` (and of ``delta``); ``in_dim`` is twice that.
+
+    Keyword Args:
+        dims: the coordinates of ``delta`` used (default: all of them), e.g. a task's
+            goal dimensions.
+        with_state: also the state ``s`` itself (default False: ``[delta[dims], 1]``).
     """
 
-    def __init__(self, state_dim: int) -> None:
+    def __init__(self, state_dim: int, *, dims: Any = None, with_state: bool = False) -> None:
         if state_dim < 1:
             raise ValueError(f"state_dim must be >= 1, got {state_dim}")
-        self.state_dim, self.in_dim, self.n_features = state_dim, 2 * state_dim, state_dim + 1
+        self.dims = None if dims is None else np.asarray(dims, dtype=np.int64).reshape(-1)
+        if self.dims is not None:
+            if self.dims.size == 0:
+                raise ValueError("dims must name at least one coordinate of delta (None: all)")
+            bad = self.dims[(self.dims < 0) | (self.dims >= state_dim)]
+            if bad.size:
+                raise ValueError(f"dims {bad.tolist()} are outside the {state_dim}-d state")
+            if np.unique(self.dims).size != self.dims.size:
+                raise ValueError(f"dims {self.dims.tolist()} repeat a coordinate")
+        self.with_state = bool(with_state)
+        self.state_dim, self.in_dim = state_dim, 2 * state_dim
+        n_delta = state_dim if self.dims is None else self.dims.size
+        self.n_features = n_delta + (state_dim if self.with_state else 0) + 1
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        """``x [..., 2 state_dim] -> [delta, 1] [..., state_dim + 1]``."""
+        """``x [..., 2 state_dim] -> [delta[dims], (s), 1] [..., n_features]``."""
         delta = x[..., self.state_dim:]
-        return np.concatenate([delta, np.ones((*delta.shape[:-1], 1))], axis=-1)
+        parts = [delta if self.dims is None else delta[..., self.dims]]
+        if self.with_state:
+            parts.append(x[..., :self.state_dim])
+        return np.concatenate([*parts, np.ones((*delta.shape[:-1], 1))], axis=-1)
 
     def state_dict(self) -> dict[str, Any]:
         return {}
@@ -443,6 +470,10 @@ class BLRLocalPolicy(LocalPolicy):
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        if np.shape(state["mu"]) != self.mu.shape:
+            raise ValueError(
+                f"the saved posterior mean has shape {np.shape(state['mu'])}, this policy's "
+                f"{self.mu.shape}: saved with other features or by another version")
         self.features.load_state_dict(state)
         self.cov = np.asfortranarray(state["cov"])
         self.mu = np.asfortranarray(state["mu"])
@@ -456,14 +487,17 @@ class BLRLocalPolicy(LocalPolicy):
 
 
 class ResidualBLRLocalPolicy(BLRLocalPolicy):
-    """``a = a_node + W^T [delta, 1] + noise``: a learned correction to the node's own action.
+    """``a = a_node + W^T [delta[dims], s, 1] + noise``: a learned correction to the node's action.
 
     ``a_node`` is the action that led to the node extended (the planner passes it:
     ``uses_node_action``). ``W`` is the posterior mean of a Bayesian linear regression
     (:class:`BLRLocalPolicy` on :class:`DeltaFeatures`) of ``a - a_node`` on the
-    transition's ``[s' - s, 1]``, updated after every transition. The noise is Gaussian,
-    ``noise_std`` times half the action range per dimension; the action is clipped to the
-    bounds. See the module docstring for what it is for and how it was measured.
+    transition's ``[(s' - s)[dims], s, 1]``, updated after every transition. The state
+    term lets the regression tell the push of the action apart from the motion the node
+    already has (its velocities); without it the motion's variance shrinks the learned
+    push (regression dilution). The noise is Gaussian, ``noise_std`` times half the
+    action range per dimension; the action is clipped to the bounds. See the module
+    docstring for what it is for and how it was measured.
 
     Args:
         state_dim: dimension of the (normalised) state.
@@ -475,6 +509,12 @@ class ResidualBLRLocalPolicy(BLRLocalPolicy):
         prior_precision: ``alpha`` (default 1.0).
         noise_precision: ``beta`` (default 1.0).
         refresh_every: as :class:`BLRLocalPolicy`'s.
+        delta_dims: the coordinates of ``delta`` regressed on (default None: all).
+            :func:`~r3l_torchrl.planning.make_local_policy` passes the task's goal
+            dimensions (Hand Reach: the fingertips), so that the policy steers what the
+            goal is about.
+        condition_on_state: include ``s`` in the features (default True; False is the
+            first version, ``[delta, 1]``).
         seed: unused (no random features); kept for the factory's signature.
 
     Without ``node_action`` the node's action is taken as zeros.
@@ -484,12 +524,14 @@ class ResidualBLRLocalPolicy(BLRLocalPolicy):
 
     def __init__(self, state_dim: int, action_low: np.ndarray, action_high: np.ndarray, *,
                  noise_std: float = 0.1, prior_precision: float = 1.0,
-                 noise_precision: float = 1.0, refresh_every: int = 5000, seed: int = 0) -> None:
+                 noise_precision: float = 1.0, refresh_every: int = 5000,
+                 delta_dims: Any = None, condition_on_state: bool = True, seed: int = 0) -> None:
         if not (np.isfinite(noise_std) and noise_std >= 0):
             raise ValueError(f"noise_std must be a finite number >= 0, got {noise_std}")
+        features = DeltaFeatures(state_dim, dims=delta_dims, with_state=condition_on_state)
         super().__init__(state_dim, action_low, action_high, prior_precision=prior_precision,
                          noise_precision=noise_precision, action_mode="mean", random_prob=0.0,
-                         refresh_every=refresh_every, seed=seed, features=DeltaFeatures(state_dim))
+                         refresh_every=refresh_every, seed=seed, features=features)
         self.noise_std = float(noise_std)
         self._noise_scale = self.noise_std * (self.high - self.low) / 2
 

@@ -28,10 +28,13 @@ def make_local_policy(arg: LocalPolicyArg, task: TaskSpec, action_space: Any, se
     """``"blr"`` (the paper's, seeded features), ``"random"``, ``"residual"``
     (:class:`~r3l_torchrl.modules.ResidualBLRLocalPolicy`), an instance, or a factory
     ``(state_dim, action_low, action_high, seed) -> LocalPolicy``. ``kwargs`` go to
-    the ``"blr"`` or ``"residual"`` constructor."""
+    the ``"blr"`` or ``"residual"`` constructor; ``"residual"`` regresses on the task's
+    goal dimensions of the delta (all of them for a task without), unless ``kwargs``
+    name ``delta_dims`` (``None``: all)."""
     if arg == "blr":
         return BLRLocalPolicy(task.state_dim, action_space.low, action_space.high, seed=seed, **kwargs)
     if arg == "residual":
+        kwargs.setdefault("delta_dims", list(task.goal_dims) or None)
         return ResidualBLRLocalPolicy(task.state_dim, action_space.low, action_space.high,
                                       seed=seed, **kwargs)
     if arg == "random":

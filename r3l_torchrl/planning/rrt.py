@@ -60,10 +60,12 @@ default.
 can take every goal-biased sample for the rest of a run. A goal sample's other
 dimensions no longer vary, so the node standing nearest the goal stays nearest, also
 when the horizon leaves it one step (its children end the episode and are not
-indexed). On Hand Reach (seed 2, 20k timesteps, the residual local policy) one node at
-depth 49 took 737 of the 980 goal-biased samples. ``benchmarks/hand_reach.py`` (seeds
-0-9, 20k timesteps, the residual policy and ``goal_subspace``): 5 of 10 solved without
-it, 9 of 10 with ``goal_tries=10``.
+indexed). On Hand Reach (seed 2, 20k timesteps, the residual local policy's first
+version) one node at depth 49 took 737 of the 980 goal-biased samples.
+``benchmarks/hand_reach.py`` (seeds 0-9, 20k timesteps, ``goal_subspace``): with that
+first version 5 of 10 solved without it, 9 of 10 with ``goal_tries=10``; with the
+residual policy as it is now 10 of 10 either way (mean 3995 timesteps without, 3294
+with).
 
 The local policy may learn a correction to the action that brought the tree to the
 node it extends (``uses_node_action``, :class:`~r3l_torchrl.modules.ResidualBLRLocalPolicy`):

@@ -162,6 +162,38 @@ def test_looped_env_rows_are_the_task_env_and_resume_from_their_snapshots():
     np.testing.assert_array_equal(again.sim_state_dict()["snapshots"], end)
 
 
+def test_looped_env_checkpoints_before_its_first_reset():
+    # Fetch's and Hand's simulators draw their goal at reset: before it there is no
+    # snapshot to take, and the checkpoint after pretraining comes before RL's reset.
+    import gymnasium as gym
+
+    from r3l_torchrl.envs.batched import LoopedTaskEnv
+
+    task_id = "r3l/FetchReachSparse-v0"
+    with pytest.raises(RuntimeError, match="has no goal yet .* reset the env before saving"):
+        gym.make(task_id).unwrapped.save_snapshot()
+    env = LoopedTaskEnv(task_id, 2, seed=0)
+    early = env.sim_state_dict()
+    assert early["snapshots"] is None
+    first = env.reset()["observation"]
+    again = LoopedTaskEnv(task_id, 2, seed=7)
+    again.load_sim_state_dict(early)  # the reset-seed generator only
+    torch.testing.assert_close(again.reset()["observation"], first)
+    assert env.sim_state_dict()["snapshots"].shape[0] == 2
+
+
+def test_train_on_fetch_reach_writes_its_checkpoint_and_summary(tmp_path):
+    # A goal-in-the-simulator task end to end (its checkpoint after pretraining once
+    # failed: the RL env had not been reset).
+    cfg = _tiny(tmp_path, task="r3l/FetchReachSparse-v0", goal_subspace=True, n_demos=1,
+                total_timesteps=3000, num_envs=4, wandb="disabled")
+    summary = train(cfg)
+    out = tmp_path / "run"
+    assert (out / "checkpoint.pt").exists() and (out / "summary.json").exists()
+    assert summary["explore_timesteps"] > 0 and summary["total_timesteps"] <= 3000
+    assert np.isfinite(summary["final_eval_return"])
+
+
 def _csv_values(path):
     """The values column of a CSV metric file."""
     return [float(line.split(",")[-1]) for line in path.read_text().splitlines() if line]
@@ -560,7 +592,8 @@ def test_every_config_file_is_a_valid_train_config():
 
     files = sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.toml"))
     names = {f.name for f in files}
-    for task in ("mountaincar", "pendulum", "acrobot", "cartpoleswingup", "reacher"):  # Figure 3
+    for task in ("mountaincar", "pendulum", "acrobot", "cartpoleswingup", "reacher",  # Figure 3
+                 "fetchreach", "handreach"):
         assert {f"{task}-trpo.toml", f"{task}-ddpg.toml"} <= names
     for f in files:
         settings = tomllib.loads(f.read_text())

@@ -188,6 +188,7 @@ class LoopedTaskEnv(EnvBase):
         self._rng = np.random.default_rng(seed)
         self._obs = np.zeros((num_envs, self.task.state_dim), dtype=np.float32)
         self._goal = np.zeros(num_envs, dtype=bool)
+        self._started = np.zeros(num_envs, dtype=bool)  # rows reset at least once
 
     def _set_seed(self, seed: int | None) -> None:
         self._rng = np.random.default_rng(seed)
@@ -204,6 +205,7 @@ class LoopedTaskEnv(EnvBase):
         for i in rows:
             self._obs[i], info = self.envs[i].reset(seed=int(self._rng.integers(2**31)))
             self._goal[i] = info["is_goal"]
+            self._started[i] = True
         return self._observe()
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -221,12 +223,19 @@ class LoopedTaskEnv(EnvBase):
         return out
 
     def sim_state_dict(self) -> dict[str, Any]:
-        """Every row's snapshot and the reset-seed generator, for checkpoints."""
-        return {"snapshots": np.stack([e.save_snapshot() for e in self.envs]),
+        """Every row's snapshot and the reset-seed generator, for checkpoints.
+
+        Before the first reset there is no episode to keep (and Fetch's and Hand's
+        simulators have no goal to save): ``"snapshots"`` is then ``None``.
+        """
+        started = bool(self._started.all())
+        return {"snapshots": np.stack([e.save_snapshot() for e in self.envs]) if started else None,
                 "rng": self._rng.bit_generator.state}
 
     def load_sim_state_dict(self, saved: dict[str, Any]) -> None:
-        for i, (env, snap) in enumerate(zip(self.envs, saved["snapshots"], strict=True)):
-            self._obs[i] = env.restore_snapshot(snap)
-            self._goal[i] = self.task.is_goal(self._obs[i].astype(np.float64))
+        if saved["snapshots"] is not None:
+            for i, (env, snap) in enumerate(zip(self.envs, saved["snapshots"], strict=True)):
+                self._obs[i] = env.restore_snapshot(snap)
+                self._goal[i] = self.task.is_goal(self._obs[i].astype(np.float64))
+            self._started[:] = True
         self._rng.bit_generator.state = saved["rng"]

@@ -85,7 +85,11 @@ class _MujocoTask(SparseTaskEnv):
         out = np.empty(self._physics_state_size(), dtype=np.float64)
         mujoco.mj_getState(self._sim.model, self._sim.data, out[: self._mj_size], _STATE_KIND)
         if self.goal_size:
-            out[self._mj_size :] = self._sim.goal
+            goal = np.asarray(self._sim.goal)
+            if goal.shape != (self.goal_size,):
+                raise RuntimeError(f"{self.task_id} has no goal yet (shape {goal.shape}): "
+                                   "reset the env before saving or changing its state")
+            out[self._mj_size :] = goal
         return out
 
     def _set_physics_state(self, payload: np.ndarray, observe: bool = True) -> None:

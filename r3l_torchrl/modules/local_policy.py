@@ -39,9 +39,9 @@ first version) 18 of 20; ``[delta, s, 1]`` and ``[delta[goal dims], velocities, 
 19 of 20 each (ad hoc). ``benchmarks/hand_reach.py`` (seeds 0-9, 20k) compares it with
 the paper's planner and pi_l, and the paper's pi_l or random actions with those
 options: 10 of 10 solved (mean 3294 timesteps), 10 of 10 without ``goal_tries`` (3995),
-the first version 9 of 10 with it; the others none. It is no help where actions are not targets: on Fetch Reach
-(relative motion) it takes 526 timesteps against 293 for random actions with the same
-options (20 seeds, 50k; the first version 1180).
+the first version 9 of 10 with it; the others none. It is no help where actions are
+not targets: on Fetch Reach (relative motion) it takes 526 timesteps against 293 for
+random actions with the same options (20 seeds, 50k; the first version 1180).
 """
 
 from __future__ import annotations

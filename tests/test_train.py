@@ -592,8 +592,8 @@ def test_every_config_file_is_a_valid_train_config():
 
     files = sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.toml"))
     names = {f.name for f in files}
-    for task in ("mountaincar", "pendulum", "acrobot", "cartpoleswingup", "reacher",  # Figure 3
-                 "fetchreach", "handreach"):
+    for task in ("mountaincar", "pendulum", "acrobot", "cartpoleswingup", "reacher",  # Figure 3's
+                 "fetchreach", "handreach"):  # and the two robotics tasks (no paper curves)
         assert {f"{task}-trpo.toml", f"{task}-ddpg.toml"} <= names
     for f in files:
         settings = tomllib.loads(f.read_text())

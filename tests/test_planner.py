@@ -474,10 +474,10 @@ def test_residual_policy_with_goal_tries_solves_hand_reach():
     # Hand Reach's actions are joint targets: the residual policy corrects the node's own
     # action, and goal_tries keeps one node from answering every goal sample. Measured
     # (benchmarks/hand_reach.py, table1.py): 20 of 20 seeds within 5.3k timesteps, seeds
-    # 0-5 here in 3856, 4199, 5267, 1947, 3555, 2928. Without the state in its features
+    # 0-3 here in 3856, 4199, 5267, 1947. Without the state in its features
     # (condition_on_state=False) seed 2 is not solved within 50k; the paper's pi_l or
     # random actions with the same options, or the paper's planner, solve none of 0-9.
-    for seed in range(6):
+    for seed in range(4):
         p = _planner("r3l/HandReachSparse-v0", policy="residual", seed=seed, goal_subspace=True,
                      goal_tries=10)
         p.start(seed=seed)

@@ -317,7 +317,8 @@ class BLRLocalPolicy(LocalPolicy):
         self.n_updates = 0
 
     def _phi(self, state: np.ndarray, delta: np.ndarray) -> np.ndarray:
-        return self.features(np.concatenate([state, delta]))
+        """The features of ``[s, delta]``: one input, or ``[B, .]`` batches."""
+        return self.features(np.concatenate([state, delta], axis=-1))
 
     def mean(self, state: np.ndarray, delta: np.ndarray) -> np.ndarray:
         """The posterior mean action (unclipped)."""
@@ -357,7 +358,7 @@ class BLRLocalPolicy(LocalPolicy):
         Row ``i`` is distributed as ``act(states[i], deltas[i], rng)`` (the random
         stream is drawn in another order, so the values differ from a loop's).
         """
-        phi = self.features(np.concatenate([states, deltas], axis=-1))
+        phi = self._phi(states, deltas)
         a = phi @ self.mu
         if self.action_mode == "sample":
             var = 1.0 / self.beta + np.einsum("bi,bi->b", phi, blas.dsymm(1.0, self.cov, phi.T).T)
@@ -384,7 +385,7 @@ class BLRLocalPolicy(LocalPolicy):
         if n == 1:
             BLRLocalPolicy.update(self, states[0], deltas[0], actions[0])
             return
-        phi = self.features(np.concatenate([states, deltas], axis=-1))
+        phi = self._phi(states, deltas)
         y = np.asarray(actions, dtype=np.float64).reshape(n, -1)
         if 6 * n >= self.n_features:
             self._add_pending(phi, y)
@@ -558,7 +559,7 @@ class ResidualBLRLocalPolicy(BLRLocalPolicy):
                   node_actions: np.ndarray | None = None) -> np.ndarray:
         shape = (len(states), *self.low.shape)
         a = (self._base(node_actions, shape)
-             + self.features(np.concatenate([states, deltas], axis=-1)) @ self.mu
+             + self._phi(states, deltas) @ self.mu
              + self._noise_scale * rng.standard_normal(shape))
         return np.clip(a, self.low, self.high)
 

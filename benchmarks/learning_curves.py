@@ -8,7 +8,8 @@ folder under ``benchmarks/results/learning_curves/`` and is skipped when already
 so an interrupted benchmark resumes; the figures and ``learning_curves.json`` are
 rewritten from all finished runs, and ``learning_curves.md`` tabulates every stored
 entry (``--markdown-only`` rewrites it from the JSON alone; ``--refresh`` also derives
-the stored entries' comparisons again from their curves, as every run does).
+the stored entries' comparisons again from their curves, as every run does, and draws
+their figures again).
 
     python benchmarks/learning_curves.py --tasks r3l/MountainCarSparse-v0 --seeds 10 --budget 2000000
     python benchmarks/learning_curves.py --algos trpo ddpg --budget 300000 --seeds 5 --workers 2
@@ -39,6 +40,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import textwrap
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -198,11 +200,32 @@ def plot(task: str, algo: str, stats: dict, offsets: list[int], demo_return: flo
         ax.set_ylim(min(low, demo_return - pad), max(high, demo_return + pad))
     ax.set_xlabel("timesteps")
     ax.set_ylabel("undiscounted return")
-    ax.set_title(f"{task} (R3L: {label})" if label else task)
+    # the label on lines of its own: long labels ran past the figure's edge in one line
+    title = task + "".join(f"\n{line}" for line in textwrap.wrap(f"R3L: {label}", 60)) if label else task
+    ax.set_title(title, fontsize=10)
     ax.legend(loc="lower right")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def _label_of(key: str, entry: dict) -> str:
+    """The ``--label`` of a stored entry: its key's name less the algorithm and budget tag."""
+    name = key.split("|")[1]
+    algo, _, rest = name.partition("-")
+    tag = f"{entry['budget'] // 1000}k"
+    if rest == tag or rest.startswith(tag + "-"):
+        rest = rest[len(tag) + 1:]
+    return rest
+
+
+def replot(key: str, entry: dict) -> Path:
+    """Draws a stored entry's figure again from its curves (``entry["figure"]``)."""
+    task, name = key.split("|")
+    path = RESULTS / entry["figure"]
+    plot(task, name.split("-")[0], entry["curves"], entry["exploration_offsets"], entry["demo_return"],
+         path, _label_of(key, entry))
+    return path
 
 
 def _end(stats: dict | None) -> str:
@@ -307,7 +330,7 @@ def main() -> None:
                         help="rewrite results/learning_curves.md from the stored JSON; run nothing")
     parser.add_argument("--refresh", action="store_true",
                         help="derive every stored entry's comparisons again from its curves and "
-                             "rewrite the JSON and the table; run nothing")
+                             "rewrite the JSON, the table and the figures; run nothing")
     args = parser.parse_args()
     if args.markdown_only or args.refresh:
         flag = "--refresh" if args.refresh else "--markdown-only"
@@ -316,6 +339,9 @@ def main() -> None:
         entries = _stored_entries()
         if args.refresh:
             print(f"wrote {write_result('learning_curves', {'runs': entries})}")
+            for key, entry in sorted(entries.items()):
+                replot(key, entry)
+            print(f"redrew {len(entries)} figures under {OUT}")
         print(f"wrote {write_markdown(entries)}")
         return
     if bool(args.r3l_config or args.base_config) != bool(args.label):

@@ -108,6 +108,10 @@ class TrainConfig:
     baseline: str = field(default="linear", metadata={
         "help": "TRPO baseline: the paper's linear features, or a value network (use with "
                 "--gae-lambda 0.95)", "choices": ["linear", "value"]})
+    value_normalize: bool = field(default=False, metadata={
+        "help": "--baseline value: the network regresses standardised targets, its output "
+                "layer rescaled at each fit so predictions are kept (PopArt's step; off: it "
+                "climbs from 0 to the returns' scale over many batches)"})
     max_kl: float = field(default=0.01, metadata={"help": "TRPO trust region"})
     skip_flat_batches: bool = field(default=False, metadata={
         "help": "TRPO: no policy step on a batch whose rewards are all equal and whose episodes "
@@ -158,6 +162,9 @@ class TrainConfig:
         task = get_task(self.task)
         if self.baseline not in ("linear", "value"):
             raise ValueError(f"--baseline must be 'linear' or 'value', got {self.baseline!r}")
+        if self.value_normalize and self.baseline != "value":
+            raise ValueError("--value-normalize goes with --baseline value (the linear baseline "
+                             "is a closed-form fit; it has nothing to normalise)")
         if self.algo not in ALGOS:
             raise ValueError(f"--algo must be one of {ALGOS}, got {self.algo!r}")
         if self.algo == "vime-trpo":
@@ -441,7 +448,8 @@ def refine_trpo(cfg: TrainConfig, task: Any, env: Any, actor: Any, state: dict, 
     )
 
     baseline = (LinearFeatureBaseline() if cfg.baseline == "linear"
-                else ValueNetworkBaseline(task.state_low, task.state_high))
+                else ValueNetworkBaseline(task.state_low, task.state_high,
+                                          normalize_targets=cfg.value_normalize))
     loss = TRPOLoss(actor, max_kl=cfg.max_kl, damping=cfg.cg_damping, cg_iters=cfg.cg_iters)
     objects: dict[str, Any] = {"actor": actor, "baseline": baseline}
     vime = None

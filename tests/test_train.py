@@ -266,6 +266,7 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
     ({"ddpg_bc_weight": -1.0}, "ddpg-bc-weight must be >= 0, got -1.0"),
     ({"trpo_bc_weight": -1.0}, "trpo-bc-weight must be >= 0 and --trpo-bc-decay in"),
     ({"trpo_bc_decay": 0.0}, r"trpo-bc-decay in \(0, 1\], got 0.0 and 0.0"),
+    ({"value_normalize": True}, "value-normalize goes with --baseline value"),
 ])
 def test_bad_train_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -428,10 +429,24 @@ def test_a_bounded_mean_stays_in_the_action_range_where_a_critic_pushes_it_out()
         ActionSquash(torch.tensor([1.0]), torch.tensor([-1.0]))
 
 
-def test_trpo_with_a_value_network_and_gae_runs(tmp_path):
+@pytest.mark.parametrize("normalize", [False, True])
+def test_trpo_with_a_value_network_and_gae_runs(tmp_path, monkeypatch, normalize):
+    import r3l_torchrl.objectives as objectives
+
+    made, real = [], objectives.ValueNetworkBaseline
+
+    def spy(*args, **kwargs):
+        made.append(real(*args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(objectives, "ValueNetworkBaseline", spy)
     summary = train(_tiny(tmp_path, wandb="disabled", baseline="value", gae_lambda=0.95,
-                          total_timesteps=12_000))
+                          value_normalize=normalize, total_timesteps=12_000))
     assert summary["iterations"] >= 1 and all(math.isfinite(r) for _, r in summary["eval_curve"])
+    [baseline] = made
+    assert baseline.normalize_targets is normalize
+    # MountainCar's returns are -1 per step: the normalised baseline has their scale
+    assert (baseline.loc < -10) if normalize else (baseline.loc == 0.0)
 
 
 def _csv(run, name):

@@ -176,3 +176,31 @@ def test_value_network_baseline_fits_a_function_of_state():
     b.fit(obs, None, target)
     after = ((b.predict(obs, None).double() - target) ** 2).mean()
     assert after < 0.05 * before and after < 0.01
+
+
+def test_value_network_baseline_normalised_targets_keep_predictions_and_reach_the_scale():
+    """PopArt's step keeps every prediction through a change of statistics; the fit then
+    reaches a sparse task's return scale in one batch, where the plain network is far off."""
+    from r3l_torchrl.objectives import ValueNetworkBaseline
+
+    torch.manual_seed(0)
+    obs = torch.rand(4000, 2) * 2 - 1
+    target = (-250 + 30 * torch.sin(2 * obs[:, :1]) + 10 * obs[:, 1:]).double()
+    err = {}
+    for norm in (False, True):
+        torch.manual_seed(1)
+        b = ValueNetworkBaseline(torch.tensor([-1.0, -1.0]), torch.tensor([1.0, 1.0]),
+                                 normalize_targets=norm)
+        b.fit(obs, None, target)
+        err[norm] = float(((b.predict(obs, None).double() - target) ** 2).mean().sqrt())
+    assert err[True] < 10 and err[False] > 100, err
+    before = b.predict(obs, None)
+    b._rescale(3 * target + 7)  # new statistics, same function
+    torch.testing.assert_close(b.predict(obs, None), before, rtol=1e-5, atol=1e-3)
+    assert abs(b.loc - float((3 * target + 7).mean())) < 1e-3
+    fresh = ValueNetworkBaseline(torch.tensor([-1.0, -1.0]), torch.tensor([1.0, 1.0]), normalize_targets=True)
+    fresh.load_state_dict(b.state_dict())
+    torch.testing.assert_close(fresh.predict(obs, None), before, rtol=1e-5, atol=1e-3)
+    plain = ValueNetworkBaseline(torch.tensor([-1.0, -1.0]), torch.tensor([1.0, 1.0]))
+    with pytest.raises(ValueError, match="normalize_targets"):
+        plain.load_state_dict(b.state_dict())

@@ -61,6 +61,17 @@ class ValueNetworkBaseline:
     GAE (``gae_lambda`` below 1, e.g. 0.95). An MLP on the observation normalised by
     the task's bounds, trained by Adam for ``epochs`` passes over each batch.
 
+    With ``normalize_targets=True`` the network regresses standardised targets and
+    predicts ``out * scale + loc``. Each :meth:`fit` first sets ``loc`` and ``scale`` to
+    the mean and standard deviation of its targets and, from the second fit on,
+    rescales the output layer so that every prediction stays what it was (PopArt's
+    output-preserving step, van Hasselt et al., 2016; garage's baselines normalise
+    their outputs too). Without it
+    the network starts near 0 and climbs to sparse tasks' returns (-100 to -500) by
+    small Adam steps: measured on a constant-like target of -250 with 20k samples a
+    fit, the prediction was still at -145 after 12 fits, so for the first hundreds of
+    thousands of timesteps GAE's advantages are mostly the baseline's bias.
+
     Args:
         obs_low: lower observation bounds (for the normaliser).
         obs_high: upper observation bounds.
@@ -68,10 +79,12 @@ class ValueNetworkBaseline:
         lr: Adam learning rate.
         epochs: passes over the batch per ``fit``.
         batch_size: minibatch size.
+        normalize_targets: standardise the targets (above; default False, the
+            behaviour the committed value-baseline curves were made with).
     """
 
     def __init__(self, obs_low, obs_high, *, hidden: tuple[int, ...] = (32, 32), lr: float = 1e-3,
-                 epochs: int = 5, batch_size: int = 256) -> None:
+                 epochs: int = 5, batch_size: int = 256, normalize_targets: bool = False) -> None:
         from torch import nn
 
         from r3l_torchrl.modules.actor import ObservationNormalizer
@@ -85,10 +98,31 @@ class ValueNetworkBaseline:
         self.net = nn.Sequential(*layers)
         self.optim = torch.optim.Adam(self.net.parameters(), lr=lr)
         self.epochs, self.batch_size = int(epochs), int(batch_size)
+        self.normalize_targets = bool(normalize_targets)
+        self.loc, self.scale = 0.0, 1.0  # predictions are net(x) * scale + loc
+        self.fitted = False
+
+    @torch.no_grad()
+    def _rescale(self, y: torch.Tensor) -> None:
+        """Sets ``loc``/``scale`` to ``y``'s statistics, keeping every prediction unchanged.
+
+        Except at the first fit: the untrained network's predictions (near 0) are worth
+        nothing, and kept they would put its normalised output ``|loc| / scale`` away
+        from the targets, the very climb the normalisation is for.
+        """
+        loc, scale = float(y.mean()), max(float(y.std()), 1e-6)
+        if self.fitted:
+            out = self.net[-1]
+            out.weight.mul_(self.scale / scale)
+            out.bias.mul_(self.scale).add_(self.loc - loc).div_(scale)
+        self.loc, self.scale, self.fitted = loc, scale, True
 
     def fit(self, obs: torch.Tensor, step: torch.Tensor, returns: torch.Tensor) -> None:
         x = obs.reshape(-1, obs.shape[-1]).float()
         y = returns.reshape(-1, 1).float()
+        if self.normalize_targets:
+            self._rescale(y)
+            y = (y - self.loc) / self.scale
         for _ in range(self.epochs):
             for idx in torch.randperm(x.shape[0]).split(self.batch_size):
                 loss = torch.nn.functional.mse_loss(self.net(x[idx]), y[idx])
@@ -98,11 +132,19 @@ class ValueNetworkBaseline:
 
     @torch.no_grad()
     def predict(self, obs: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
-        return self.net(obs.float())
+        return self.net(obs.float()) * self.scale + self.loc
 
     def state_dict(self) -> dict:
-        return {"net": self.net.state_dict(), "optim": self.optim.state_dict()}
+        state = {"net": self.net.state_dict(), "optim": self.optim.state_dict()}
+        if self.normalize_targets:
+            state.update(loc=self.loc, scale=self.scale, fitted=self.fitted)
+        return state
 
     def load_state_dict(self, state: dict) -> None:
+        if self.normalize_targets != ("loc" in state):
+            raise ValueError(f"this baseline has normalize_targets={self.normalize_targets}; the saved "
+                             f"state was made with normalize_targets={'loc' in state}")
         self.net.load_state_dict(state["net"])
         self.optim.load_state_dict(state["optim"])
+        self.loc, self.scale = state.get("loc", 0.0), state.get("scale", 1.0)
+        self.fitted = state.get("fitted", False)

@@ -43,14 +43,22 @@ def machine() -> dict[str, Any]:
     }
 
 
+def stamp() -> dict[str, str]:
+    """This invocation's command and the date (UTC), for a result and for each row that
+    one invocation of a benchmark adds to a file that others wrote."""
+    return {"command": " ".join(shlex.quote(a) for a in [sys.executable.rsplit("/", 1)[-1], *sys.argv]),
+            "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+
+
 def write_result(name: str, figures: dict[str, Any]) -> Path:
     """Writes ``benchmarks/results/<name>.json`` with the command and machine."""
+    now = stamp()
     payload = {
         "benchmark": name,
-        "command": " ".join(shlex.quote(a) for a in [sys.executable.rsplit("/", 1)[-1], *sys.argv]),
+        "command": now["command"],
         "machine": machine(),
         "code": code_version(),
-        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "date": now["date"],
         **figures,
     }
     return write_json(RESULTS / f"{name}.json", payload)

@@ -7,8 +7,10 @@ against TorchRL's single ``GymEnv`` with the same actor (target at least 10x). M
 single-env simulator rate (``env.unwrapped.step``, no policy; target at least 0.5).
 Reference and collection are measured in alternating windows and the fastest window of
 each is compared (the medians are recorded beside); tasks not rerun keep their rows.
+``--num-envs N`` other than the task's config writes the row ``<task>|num_envs=N``.
 
     python benchmarks/rl_collection.py
+    python benchmarks/rl_collection.py --tasks r3l/AcrobotSparse-v0 --num-envs 40
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from r3l_torchrl.envs.batched import BATCHED_TASKS
 from r3l_torchrl.modules.actor import GaussianRolloutActor, make_actor
 from r3l_torchrl.train import make_rl_env
 
-from _common import RESULTS, config_path, write_result
+from _common import RESULTS, config_path, stamp, write_result
 from env_throughput import raw_rate
 
 MUJOCO_TASKS = ("r3l/ReacherSparse-v0", "r3l/FetchReachSparse-v0", "r3l/HandReachSparse-v0")
@@ -65,6 +67,8 @@ def main() -> None:
     for task_id in args.tasks:
         task = get_task(task_id)
         num_envs = args.num_envs or _config_num_envs(task_id)
+        # the config's num_envs is the task's row; another num_envs gets a row of its own
+        key = task_id if num_envs == _config_num_envs(task_id) else f"{task_id}|num_envs={num_envs}"
         env = make_rl_env(task_id, num_envs, seed=0)
         actor = GaussianRolloutActor(make_actor(task, env.action_spec.shape[-1]))
         name = "torchrl_gymenv" if task_id in BATCHED_TASKS else "raw_single_env"
@@ -77,7 +81,7 @@ def main() -> None:
         # The fastest window of each: interference on this VM only slows a window down
         # (timeit's argument for the minimum time); the medians are kept beside.
         reference, rate_ = max(refs), max(collected)
-        rows[task_id] = {f"{name}_steps_per_s": round(reference, 1),
+        rows[key] = {**stamp(), f"{name}_steps_per_s": round(reference, 1),
                          "collection_steps_per_s": round(rate_, 1), "num_envs": num_envs,
                          f"ratio_over_{name}": round(rate_ / reference, 3), "windows": args.windows,
                          f"median_{name}_steps_per_s": round(float(np.median(refs)), 1),

@@ -41,7 +41,6 @@ import argparse
 import json
 import math
 import os
-import sys
 import time
 from typing import Any
 
@@ -52,7 +51,7 @@ import r3l_torchrl  # noqa: F401  (registers the tasks)
 from r3l_torchrl.envs import get_task
 from r3l_torchrl.planning import MinReturn, make_planner
 
-from _common import RESULTS, write_result
+from _common import RESULTS, stamp, write_result
 from env_throughput import raw_rate, step_restore_rate
 
 CLASSIC = ["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0", "r3l/AcrobotSparse-v0",
@@ -217,8 +216,7 @@ def main() -> None:
     if path.exists():
         old = json.loads(path.read_text())
         figures = {k: old[k] for k in ("throughput", "floor", "efficiency", "workers") if k in old}
-    stamp = {"command": " ".join(["python", *sys.argv]),
-             "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    now = stamp()
 
     def save() -> None:  # after every part: an interrupted run keeps the parts it finished
         write_result("scaling", figures)
@@ -229,15 +227,15 @@ def main() -> None:
         old = figures.get(part, {})
         old_stamp = {k: old[k] for k in ("command", "date") if k in old}
         rows = {k: {**old_stamp, **v} for k, v in old.items() if k.startswith("r3l/")}
-        rows.update({k: {**stamp, **v} for k, v in new.items() if k.startswith("r3l/")})
-        return {**stamp, **rows}
+        rows.update({k: {**now, **v} for k, v in new.items() if k.startswith("r3l/")})
+        return {**now, **rows}
 
     if "throughput" in args.parts:
         figures["throughput"] = merged("throughput", throughput(args.tasks, args.batches, steps,
                                                                 1 if args.quick else 3))
         save()
     if "floor" in args.parts:
-        figures["floor"] = {**stamp, **floor(args.tasks, [b for b in args.batches if b > 1])}
+        figures["floor"] = {**now, **floor(args.tasks, [b for b in args.batches if b > 1])}
         save()
     if "efficiency" in args.parts:
         eff_batches = sorted({1, *(args.efficiency_batches or [b for b in args.batches if b <= 64])})
@@ -248,7 +246,7 @@ def main() -> None:
     if "workers" in args.parts:
         cores = os.cpu_count() or 1
         counts = sorted({1, 2, *([4] if cores >= 4 else []), *([cores] if cores >= 8 else [])})
-        figures["workers"] = {**stamp, **workers(args.workers_task, counts, args.backends,
+        figures["workers"] = {**now, **workers(args.workers_task, counts, args.backends,
                                                  4 if args.quick else 16, 50_000)}
         save()
     print(RESULTS / "scaling.json")

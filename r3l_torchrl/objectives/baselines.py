@@ -66,11 +66,11 @@ class ValueNetworkBaseline:
     the mean and standard deviation of its targets and, from the second fit on,
     rescales the output layer so that every prediction stays what it was (PopArt's
     output-preserving step, van Hasselt et al., 2016; garage's baselines normalise
-    their outputs too). Without it
-    the network starts near 0 and climbs to sparse tasks' returns (-100 to -500) by
-    small Adam steps: measured on a constant-like target of -250 with 20k samples a
-    fit, the prediction was still at -145 after 12 fits, so for the first hundreds of
-    thousands of timesteps GAE's advantages are mostly the baseline's bias.
+    their outputs too). Without it the network starts near 0 and climbs to sparse
+    tasks' returns (-100 to -500) by small Adam steps: measured on a target of -250 +-
+    50 with 20k samples a fit, the prediction was still at -145 after 12 fits, so for
+    the first hundreds of thousands of timesteps GAE's advantages are mostly the
+    baseline's bias.
 
     Args:
         obs_low: lower observation bounds (for the normaliser).

@@ -66,9 +66,10 @@ def main() -> None:
     rows = json.loads(path.read_text()).get("tasks", {}) if path.exists() else {}  # other tasks kept
     for task_id in args.tasks:
         task = get_task(task_id)
-        num_envs = args.num_envs or _config_num_envs(task_id)
+        configured = _config_num_envs(task_id)
+        num_envs = args.num_envs or configured
         # the config's num_envs is the task's row; another num_envs gets a row of its own
-        key = task_id if num_envs == _config_num_envs(task_id) else f"{task_id}|num_envs={num_envs}"
+        key = task_id if num_envs == configured else f"{task_id}|num_envs={num_envs}"
         env = make_rl_env(task_id, num_envs, seed=0)
         actor = GaussianRolloutActor(make_actor(task, env.action_spec.shape[-1]))
         name = "torchrl_gymenv" if task_id in BATCHED_TASKS else "raw_single_env"

@@ -39,14 +39,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import textwrap
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-from _common import RESULTS, config_path, write_result, write_text
+from _common import RESULTS, config_path, stamp, write_result, write_text
 
 OUT = RESULTS / "learning_curves"
 STORED = RESULTS / "learning_curves.json"  # every entry so far (write_result's file)
@@ -399,7 +398,7 @@ def main() -> None:
             plot(task, algo, stats, offsets, demo, png, args.label)
             key = f"{task}|{algo}{tag}"
             figures[key] = _refresh(key, {  # + the comparisons, derived from the curves
-                "command": "python " + " ".join(sys.argv),
+                "command": stamp()["command"],
                 "r3l_config": str(args.r3l_config) if args.r3l_config else None,
                 "base_config": str(args.base_config) if args.base_config else None,
                 "base_label": args.base_label,

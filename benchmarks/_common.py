@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from r3l_torchrl._io import atomic_file, code_version, write_json  # write_json re-exported
+from r3l_torchrl.utils import atomic_file, code_version, write_json  # write_json re-exported
 
 __all__ = ["CONFIGS", "RESULTS", "config_path", "machine", "write_json", "write_result",
            "write_text"]

@@ -18,7 +18,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP
+from r3l_torchrl.planning import DEFAULT_STEER_STEP
 
 from _common import write_result
 from table1 import one_run

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from concurrent.futures import ProcessPoolExecutor
 
-from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP
+from r3l_torchrl.planning import DEFAULT_STEER_STEP
 
 from _common import write_result
 from goal_connect import check_seeds, seeded_parser, seeded_row

@@ -97,7 +97,7 @@ def one_run(task: str, algo: str, variant: str, seed: int, budget: int, config: 
     if variant == "vime":
         settings.update(intrinsic="vime", vime_updates=vime_updates)
     resume = (out / "checkpoint.pt").exists()
-    return train(TrainConfig(**settings), resume=resume)
+    return train(TrainConfig.from_dict(settings), resume=resume)
 
 
 def _curve_stats(summaries: list[dict], grid: np.ndarray) -> dict:

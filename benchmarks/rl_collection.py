@@ -29,7 +29,7 @@ import r3l_torchrl  # noqa: F401
 from r3l_torchrl.envs import get_task
 from r3l_torchrl.envs.batched import BATCHED_TASKS
 from r3l_torchrl.modules.actor import GaussianRolloutActor, make_actor
-from r3l_torchrl.train import make_rl_env
+from r3l_torchrl.envs import make_rl_env
 
 from _common import RESULTS, config_path, stamp, write_result
 from env_throughput import raw_rate

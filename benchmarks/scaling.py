@@ -99,7 +99,7 @@ def throughput(tasks: list[str], batches: list[int], steps: int, windows: int) -
 
 
 def floor(tasks: list[str], batches: list[int], repeats: int = 30) -> dict[str, Any]:
-    from r3l_torchrl._threads import single_blas_thread
+    from r3l_torchrl.utils import single_blas_thread
     from r3l_torchrl.modules.local_policy import BLRLocalPolicy
 
     rng = np.random.default_rng(0)

@@ -25,7 +25,7 @@ counts success only at a goal state whose velocities are all within ``V`` of zer
 ``--goal-lookahead L`` (with it) ``-laL``, a non-default ``--steer-step S``
 ``-steerS``, ``--lengthscale L`` and ``--random-prob P`` (the learned pi_l's;
 random-pi_l cells are unaffected) ``-lsL`` and ``-rpP``, ``--goal-tries K`` (with
-``--goal-subspace``) ``-triesK``, and ``--learned-policy residual`` (the learned cells
+``--goal-subspace``) ``-triesK``, and ``--local-policy residual`` (the learned cells
 then run :class:`r3l_torchrl.modules.ResidualBLRLocalPolicy` instead of the paper's
 pi_l; beside the paper's learned column) ``-residual``; the options combine
 (``table1-connect10-subspace``, ``table1-subspace-la1-batch32``,
@@ -35,6 +35,7 @@ pi_l; beside the paper's learned column) ``-residual``; the options combine
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -43,11 +44,10 @@ import gymnasium as gym
 import numpy as np
 
 import r3l_torchrl
+from r3l_torchrl.config import add_dataclass_arguments, config_from_args
 from r3l_torchrl.envs import get_task
-from r3l_torchrl.explore import check_exploration_options
 from r3l_torchrl.modules.local_policy import BLRLocalPolicy
-from r3l_torchrl.planning import make_planner, task_success
-from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP
+from r3l_torchrl.planning import DEFAULT_STEER_STEP, OptionError, PlannerConfig, make_planner
 
 from _common import RESULTS, write_json, write_result, write_text
 
@@ -72,22 +72,12 @@ PAPER = {
 CONFIGS = [(0.05, "blr"), (0.05, "random"), (0.0, "blr"), (0.0, "random")]
 
 
-def one_run(task_id: str, p_g: float, policy: str, seed: int, budget: int,
-            steer_step: float | None, goal_subspace: bool = False, goal_connect: int = 0,
-            goal_at_rest: float = 0.0, expand_batch: int = 1,
-            policy_kwargs: dict | None = None, goal_lookahead: float = 0.0,
-            goal_tries: int = 0) -> dict:
+def one_run(task_id: str, planner: PlannerConfig, seed: int) -> dict:
     env = gym.make(task_id).unwrapped
-    task = get_task(task_id)
-    planner = make_planner(env, task, p_g=p_g, local_policy=policy, seed=seed,
-                           steer_step=steer_step, goal_subspace=goal_subspace,
-                           goal_connect=goal_connect, goal_lookahead=goal_lookahead,
-                           goal_tries=goal_tries, success=task_success(task, goal_at_rest),
-                           expand_batch=expand_batch,
-                           local_policy_kwargs=policy_kwargs if policy != "random" else None)
-    planner.start(seed=seed)
+    planner_ = make_planner(env, get_task(task_id), planner, seed=seed)
+    planner_.start(seed=seed)
     t = time.perf_counter()
-    res = planner.solve(budget)
+    res = planner_.solve(planner.budget)
     wall = time.perf_counter() - t
     return {"seed": seed, "success": res.solved, "timesteps": res.timesteps,
             "trajectory_length": res.trajectory_length, "wall_seconds": round(wall, 3)}
@@ -161,55 +151,40 @@ def main() -> None:
                         help="runs per cell for Fetch and Hand (1 ms per step)")
     parser.add_argument("--robotics-configs", type=int, default=2,
                         help="how many of the four configs to run on Fetch and Hand (biased first)")
-    parser.add_argument("--budget", type=int, default=50_000)
-    parser.add_argument("--steer-step", type=lambda s: None if s == "none" else float(s), default=DEFAULT_STEER_STEP)
-    parser.add_argument("--goal-subspace", action="store_true",
-                        help="goal-biased samples: nearest node and steering in the goal dims only")
-    parser.add_argument("--goal-lookahead", type=float, default=0.0,
-                        help="with --goal-subspace: goal-biased samples pick the node whose "
-                             "extrapolation s + L (s - s_parent) is nearest (0: s itself)")
-    parser.add_argument("--goal-connect", type=int, default=0,
-                        help="RRT-Connect's greedy goal extension, up to K steps (0: the paper's planner)")
-    parser.add_argument("--goal-at-rest", type=float, default=0.0,
-                        help="success only at a goal state with every velocity within this of "
-                             "zero (0: the task's goal set, the paper's)")
-    parser.add_argument("--expand-batch", type=int, default=1,
-                        help="nodes expanded per iteration (1: the paper's planner)")
+    # The planner's options, as r3l explore takes them (p_g and pi_l are the cells';
+    # --local-policy names the learned cells' pi_l).
+    add_dataclass_arguments(parser, PlannerConfig, exclude=("p_g",))
     parser.add_argument("--lengthscale", type=float, default=None,
                         help="the learned pi_l's feature lengthscale (default 0.3, the paper's)")
     parser.add_argument("--random-prob", type=float, default=None,
                         help="the learned pi_l's share of uniform random actions (default 0.2)")
-    parser.add_argument("--goal-tries", type=int, default=0,
-                        help="with --goal-subspace: a node answers at most this many goal-biased "
-                             "samples (0: no limit)")
-    parser.add_argument("--learned-policy", choices=["blr", "residual"], default="blr",
-                        help="the learned cells' pi_l (blr: the paper's; residual: the node's "
-                             "action plus a learned linear correction)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--fresh", action="store_true", help="ignore cached cells")
     parser.add_argument("--cached-only", action="store_true",
                         help="report the cached cells and run nothing (cells not run are listed)")
     args = parser.parse_args()
 
-    if args.expand_batch < 1:
-        parser.error(f"--expand-batch must be >= 1, got {args.expand_batch}")
+    try:
+        base = config_from_args(PlannerConfig, args)
+    except OptionError as e:
+        parser.error(e.as_flags())
+    if base.local_policy == "random":
+        parser.error("--local-policy names the learned cells' pi_l: blr or residual")
     policy_kwargs = {k: v for k, v in (("lengthscale", args.lengthscale),
                                        ("random_prob", args.random_prob)) if v is not None}
     try:  # the learned pi_l's own checks, here rather than in every worker
         BLRLocalPolicy(1, np.array([-1.0]), np.array([1.0]), **policy_kwargs)
     except ValueError as e:
         parser.error(f"--lengthscale / --random-prob: {e}")
-    if policy_kwargs and args.learned_policy != "blr":
+    if policy_kwargs and base.local_policy != "blr":
         parser.error("--lengthscale / --random-prob are the paper's pi_l's: not with "
-                     f"--learned-policy {args.learned_policy}")
+                     f"--local-policy {base.local_policy}")
     for task_id in args.tasks:  # the options r3l explore checks, with its messages
         try:
-            check_exploration_options(get_task(task_id), p_g=0.05, goal_connect=args.goal_connect,
-                                      expand_batch=args.expand_batch, hindsight=0,
-                                      goal_at_rest=args.goal_at_rest, goal_subspace=args.goal_subspace,
-                                      goal_lookahead=args.goal_lookahead, goal_tries=args.goal_tries)
-        except ValueError as e:
-            parser.error(f"{task_id}: {e}")
+            base.check_task(get_task(task_id))
+        except OptionError as e:
+            parser.error(f"{task_id}: {e.as_flags()}")
+    args.learned_policy = base.local_policy
     settings = {"budget": args.budget, "steer_step": args.steer_step,
                 "goal_subspace": args.goal_subspace}
     name = "table1"
@@ -264,11 +239,9 @@ def main() -> None:
                     missing.append(key)
                     continue
                 t = time.perf_counter()
-                runs = list(pool.map(one_run, *zip(*[
-                    (task_id, p_g, policy, seed, args.budget, args.steer_step, args.goal_subspace,
-                     args.goal_connect, args.goal_at_rest, args.expand_batch, policy_kwargs,
-                     args.goal_lookahead, args.goal_tries)
-                    for seed in range(n_runs)])))
+                planner = dataclasses.replace(base, p_g=p_g, local_policy=policy,
+                                              local_policy_kwargs=policy_kwargs if policy != "random" else {})
+                runs = list(pool.map(one_run, [task_id] * n_runs, [planner] * n_runs, range(n_runs)))
                 cells[key] = {**summarise(runs), "per_run": runs}
                 cache[key] = cells[key]
                 write_json(partial, {"settings": settings, "cells": cache})

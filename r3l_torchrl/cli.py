@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -81,20 +82,48 @@ def _demo(task_id: str, seed: int) -> int:
 
 
 def _apply_config_file(parser: argparse.ArgumentParser, subparser: argparse.ArgumentParser,
-                       path: str) -> None:
-    """Makes a TOML file's settings the subcommand's defaults (flags still override them)."""
+                       path: str, cls: type) -> None:
+    """Makes a TOML file's settings the subcommand's defaults (flags still override them);
+    ``[planner]`` holds the exploration options."""
     import tomllib
+
+    from r3l_torchrl.config import flat_settings
 
     try:
         with open(path, "rb") as f:
-            settings = tomllib.load(f)
-    except (OSError, tomllib.TOMLDecodeError) as err:
+            settings = flat_settings(cls, tomllib.load(f))
+    except (OSError, tomllib.TOMLDecodeError, TypeError) as err:
         parser.error(f"--config {path}: {err}")
-    known = {a.dest for a in subparser._actions}
-    unknown = sorted(set(settings) - known)
-    if unknown:
-        parser.error(f"--config {path}: unknown settings {', '.join(unknown)}")
     subparser.set_defaults(**settings)
+
+
+#: What ``--resume DIR`` takes beside it: the rest of the settings are the folder's.
+_RESUME_FLAGS = ("total_timesteps", "progress")
+
+
+def _resume_config(parser: argparse.ArgumentParser, subparser: argparse.ArgumentParser,
+                   args: argparse.Namespace) -> Any:
+    """The run folder's config, with ``--total-timesteps`` (to extend a run) and
+    ``--progress`` applied; any other flag given beside ``--resume`` is refused by name."""
+    import dataclasses
+
+    from r3l_torchrl.train import load_config
+
+    given = [a for a in subparser._actions if a.dest not in ("help", "resume", "config")
+             and getattr(args, a.dest, a.default) != a.default]
+    refused = [a.option_strings[0] for a in given if a.dest not in _RESUME_FLAGS]
+    if refused or args.config:
+        parser.error(f"--resume {args.resume} continues the folder's own settings; it takes "
+                     f"--total-timesteps and --progress beside it, not {', '.join(refused or ['--config'])}")
+    try:
+        cfg = load_config(args.resume)
+    except SystemExit as err:
+        parser.error(str(err))
+    changes = {a.dest: getattr(args, a.dest) for a in given}
+    try:
+        return dataclasses.replace(cfg, **changes) if changes else cfg
+    except ValueError as err:
+        parser.error(str(err))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -103,6 +132,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import r3l_torchrl.explore as explore_module
     import r3l_torchrl.train as train_module
     from r3l_torchrl.config import add_dataclass_arguments, config_from_args
+    from r3l_torchrl.planning.config import OptionError
 
     explore = sub.add_parser("explore", help="R3L exploration: trees and demonstrations",
                              description=explore_module.__doc__,
@@ -121,13 +151,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     demo.add_argument("--task", default="r3l/MountainCarSparse-v0", help="task id")
     demo.add_argument("--seed", type=int, default=0, help="seed of the episode and actions")
     args = parser.parse_args(argv)
-    if getattr(args, "config", None):
-        _apply_config_file(parser, sub.choices[args.command], args.config)
+    if getattr(args, "config", None) and not getattr(args, "resume", None):
+        _apply_config_file(parser, sub.choices[args.command], args.config, train_module.TrainConfig)
         args = parser.parse_args(argv)
 
     if args.command == "explore":
         try:
             cfg = config_from_args(explore_module.ExploreConfig, args)
+        except OptionError as err:
+            parser.error(err.as_flags())
         except ValueError as err:
             parser.error(str(err))
         summary = explore_module.explore(cfg)
@@ -136,17 +168,15 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"demonstrations in {cfg.out}/demos; {summary['wall_seconds']} s")
         return 0 if summary["demos_found"] else 1
     if args.command == "train":
-        import json
-        from pathlib import Path
-
-        try:
-            if args.resume:
-                saved = json.loads((Path(args.resume) / "config.json").read_text())
-                cfg = train_module.TrainConfig(**saved)
-            else:
+        if args.resume:
+            cfg = _resume_config(parser, sub.choices["train"], args)
+        else:
+            try:
                 cfg = config_from_args(train_module.TrainConfig, args)
-        except (ValueError, FileNotFoundError) as err:
-            parser.error(str(err))
+            except OptionError as err:
+                parser.error(err.as_flags())
+            except ValueError as err:
+                parser.error(str(err))
         summary = train_module.train(cfg, resume=bool(args.resume))
         print(f"{summary['algo']} on {summary['task']}: success {summary['final_eval_success_rate']:.0%}, "
               f"return {summary['final_eval_return']:.1f}, {summary['total_timesteps']} timesteps")

@@ -1,22 +1,49 @@
-"""Config dataclasses to command lines: each field's doc becomes its ``--help``."""
+"""Config dataclasses to command lines and files: each field's doc becomes its ``--help``.
+
+A field whose type is itself a config dataclass (``planner: PlannerConfig``) gives its
+fields as flags of their own (``--p-g``), and its own table in a TOML file
+(``[planner]``).
+"""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+from collections.abc import Mapping
 from typing import Any, get_type_hints
 
-__all__ = ["add_dataclass_arguments", "config_from_args"]
+__all__ = ["add_dataclass_arguments", "config_from_args", "config_from_dict", "flat_settings",
+           "nested_fields"]
 
 
 def _parse_optional_float(text: str) -> float | None:
     return None if text.lower() in ("none", "null") else float(text)
 
 
-def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
-    """Adds one ``--field-name`` option per dataclass field (help from ``metadata["help"]``)."""
+def _parse_int_tuple(text: str) -> tuple[int, ...]:
+    return tuple(int(x) for x in text.replace(" ", "").split(",") if x)
+
+
+def nested_fields(cls: type) -> dict[str, type]:
+    """The fields of ``cls`` that are config dataclasses themselves: name -> class."""
     hints = get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)
+            if isinstance(hints[f.name], type) and dataclasses.is_dataclass(hints[f.name])}
+
+
+def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *,
+                            exclude: tuple[str, ...] = ()) -> None:
+    """Adds one ``--field-name`` option per dataclass field (help from ``metadata["help"]``)
+    but those in ``exclude``; a nested config dataclass adds its fields' options (those
+    without ``cli: False``)."""
+    hints = get_type_hints(cls)
+    nested = nested_fields(cls)
     for f in dataclasses.fields(cls):
+        if f.name in nested:
+            add_dataclass_arguments(parser, nested[f.name], exclude=exclude)
+            continue
+        if not f.metadata.get("cli", True) or f.name in exclude:
+            continue
         flag = "--" + f.name.replace("_", "-")
         kind = hints[f.name]
         help_text = f.metadata.get("help", "")
@@ -29,6 +56,9 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
             continue
         if kind == (float | None):
             kwargs["type"] = _parse_optional_float
+        elif kind == (tuple[int, ...] | None):
+            kwargs["type"] = _parse_int_tuple
+            kwargs["metavar"] = "N,N,..."
         elif kind == (str | None):
             kwargs["type"] = str
         elif kind in (int, float, str):
@@ -37,4 +67,63 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
 
 
 def config_from_args(cls: type, args: argparse.Namespace) -> Any:
-    return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)})
+    """``cls`` from parsed flags; nested configs from their own flags."""
+    nested = nested_fields(cls)
+    values = {}
+    for f in dataclasses.fields(cls):
+        if f.name in nested:
+            values[f.name] = config_from_args(nested[f.name], args)
+        elif hasattr(args, f.name):
+            values[f.name] = getattr(args, f.name)
+    return cls(**values)
+
+
+def config_from_dict(cls: type, d: Mapping[str, Any]) -> Any:
+    """``cls`` from a dict (as ``dataclasses.asdict`` writes it, or a TOML file's tables).
+
+    Raises:
+        TypeError: a key that is no field, by name (``planner.goal_try``).
+    """
+    nested = nested_fields(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise TypeError(f"unknown settings {', '.join(unknown)}")
+    values = dict(d)
+    for name, sub in nested.items():
+        if name in values:
+            if not isinstance(values[name], Mapping):
+                raise TypeError(f"{name} must be a table of settings, got {values[name]!r}")
+            try:
+                values[name] = config_from_dict(sub, values[name])
+            except TypeError as err:
+                raise TypeError(str(err).replace("settings ", f"settings {name}.", 1)) from None
+    return cls(**values)
+
+
+def flat_settings(cls: type, d: Mapping[str, Any]) -> dict[str, Any]:
+    """A TOML file's settings as the flags' destinations (nested tables flattened).
+
+    Raises:
+        TypeError: a key that is no field (``planner.goal_try``), or a nested table
+            given as a plain value.
+    """
+    nested = nested_fields(cls)
+    names = {f.name for f in dataclasses.fields(cls)} - set(nested)
+    out: dict[str, Any] = {}
+    unknown = []
+    for key, value in d.items():
+        if key in nested:
+            if not isinstance(value, Mapping):
+                raise TypeError(f"{key} must be a table of settings ([{key}]), got {value!r}")
+            sub = {f.name for f in dataclasses.fields(nested[key])}
+            unknown += [f"{key}.{k}" for k in value if k not in sub]
+            out.update({k: v for k, v in value.items() if k in sub})
+        elif key in names:
+            out[key] = value
+        else:
+            unknown.append(key)
+    if unknown:
+        raise TypeError(f"unknown settings {', '.join(sorted(unknown))}")
+    return out
+

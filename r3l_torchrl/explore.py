@@ -35,48 +35,38 @@ import torch
 from tensordict import TensorDict
 
 from r3l_torchrl._io import atomic_dir, code_version, write_json
-from r3l_torchrl.planning.factory import LOCAL_POLICIES
-from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP, check_goal_lookahead, check_goal_tries
+from r3l_torchrl.planning.config import OptionError, PlannerConfig
 
-__all__ = ["ExploreConfig", "RunWriter", "explore", "plot_tree"]
+__all__ = ["FORMAT", "ExploreConfig", "RunWriter", "check_hindsight", "check_identity", "check_planner",
+           "explore", "plot_tree"]
 
 
-def check_exploration_options(task: Any, *, p_g: float, goal_connect: int, expand_batch: int,
-                              hindsight: int, goal_at_rest: float, goal_subspace: bool = False,
-                              goal_lookahead: float = 0.0, goal_tries: int = 0,
-                              batch_flag: str = "--expand-batch", relabels: bool = True) -> None:
-    """The exploration options ``r3l explore`` and ``r3l train`` share, checked alike.
+#: The version of the run-folder layout ``r3l explore`` and ``r3l train`` write; a
+#: folder of another version is refused, not converted.
+FORMAT = 1
 
-    Args:
-        task: the :class:`~r3l_torchrl.envs.TaskSpec` explored.
-        batch_flag: the command's name for ``expand_batch``, for the message.
-        relabels: whether hindsight relabelling will run (``r3l train --no-explore``
-            explores nothing, so its ``hindsight`` needs no goal in the state).
+
+def check_hindsight(task: Any, hindsight: int, *, relabels: bool = True) -> None:
+    """``--hindsight`` against the task: a count >= 0, on a task that keeps its goal in the
+    state (``relabels``: whether relabelling will run; ``r3l train --no-explore``
+    explores nothing).
 
     Raises:
         ValueError: naming the option and the value it got.
     """
-    from r3l_torchrl.planning import task_success
-
-    if not 0.0 <= p_g <= 1.0:
-        raise ValueError(f"--p-g must be in [0, 1], got {p_g}")
-    if goal_connect < 0:
-        raise ValueError(f"--goal-connect must be >= 0, got {goal_connect}")
-    if goal_connect and expand_batch > 1:
-        raise ValueError(f"--goal-connect needs {batch_flag} 1 (one extension at a time)")
-    check_goal_lookahead(goal_lookahead, goal_subspace, names=("--goal-lookahead", "--goal-subspace"))
-    check_goal_tries(goal_tries, goal_subspace, names=("--goal-tries", "--goal-subspace"))
-    if goal_tries and expand_batch > 1:
-        raise ValueError(f"--goal-tries needs {batch_flag} 1 (the serial planner)")
-    if hindsight < 0:
+    if isinstance(hindsight, bool) or not isinstance(hindsight, int) or hindsight < 0:
         raise ValueError(f"--hindsight must be >= 0, got {hindsight}")
-    try:
-        task_success(task, goal_at_rest)
-    except ValueError as e:
-        raise ValueError(f"--goal-at-rest: {e}") from None
     if hindsight and relabels and task.hindsight is None:
         raise ValueError(f"--hindsight: {task.id} keeps no goal in its state, so its paths "
                          "cannot be relabelled")
+
+
+def check_planner(planner: PlannerConfig, task: Any) -> None:
+    """The planner's task-dependent checks, with the command line's names in the message."""
+    try:
+        planner.check_task(task)
+    except OptionError as err:
+        raise ValueError(err.as_flags()) from None
 
 
 @dataclass
@@ -87,37 +77,10 @@ class ExploreConfig:
     seed: int = field(default=0, metadata={"help": "base seed; run r uses seed + r"})
     out: str | None = field(default=None, metadata={
         "help": "output folder (default runs/explore/<task>-seed<seed>)"})
-    budget: int = field(default=50_000, metadata={
-        "help": "timesteps per run (the paper's k), discarded steps included"})
-    p_g: float = field(default=0.05, metadata={"help": "goal sampling probability"})
-    local_policy: str = field(default="blr", metadata={
-        "help": "local policy pi_l (residual: the node's own action plus a learned linear "
-                "correction, for position-controlled Hand Reach)", "choices": list(LOCAL_POLICIES)})
-    steer_step: float | None = field(default=DEFAULT_STEER_STEP, metadata={
-        "help": "steering step toward s_rand in normalised space ('none': to s_rand)"})
-    goal_subspace: bool = field(default=False, metadata={
-        "help": "goal-biased samples: nearest node and steering in the goal dimensions only"})
-    goal_connect: int = field(default=0, metadata={
-        "help": "after a goal-biased extension, up to this many more toward the same sample "
-                "while they get closer (0: the paper's one)"})
-    goal_lookahead: float = field(default=0.0, metadata={
-        "help": "with --goal-subspace: goal-biased samples pick the node whose extrapolation "
-                "s + L (s - s_parent) is nearest in the goal dimensions (0: s itself; "
-                "1 helps Reacher)"})
-    goal_tries: int = field(default=0, metadata={
-        "help": "with --goal-subspace: a node answers at most this many goal-biased samples, "
-                "then leaves the goal-dimension index (0: no limit; 10 for Hand Reach)"})
-    goal_at_rest: float = field(default=0.0, metadata={
-        "help": "success only at a goal state whose velocities are all within this of zero, in "
-                "the env's units (for goals that must be held: Pendulum, Cartpole Swingup; "
-                "0: the task's goal set, the paper's)"})
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
     hindsight: int = field(default=0, metadata={
         "help": "also relabel up to this many demonstrations from each run's tree for goals it "
                 "reached, into DIR/hindsight_demos (tasks that keep the goal in the state: Reacher)"})
-    expand_batch: int = field(default=1, metadata={
-        "help": "nodes expanded per planner iteration through batched dynamics (1: the paper's)"})
-    expand_device: str | None = field(default=None, metadata={
-        "help": "device of the batched classic-control dynamics (default NumPy; e.g. cuda)"})
     n_demos: int = field(default=1, metadata={"help": "demonstrations wanted"})
     max_runs: int | None = field(default=None, metadata={"help": "most runs (default 2 * n-demos)"})
     workers: int = field(default=1, metadata={
@@ -132,36 +95,39 @@ class ExploreConfig:
         from r3l_torchrl.envs import get_task
 
         task = get_task(self.task)
-        if self.budget <= 0:
-            raise ValueError(f"--budget must be a positive number of timesteps, got {self.budget}")
         if self.n_demos <= 0:
             raise ValueError(f"--n-demos must be > 0, got {self.n_demos}")
         if self.max_runs is None:
             self.max_runs = 2 * self.n_demos
         if self.max_runs < self.n_demos:
             raise ValueError(f"--max-runs ({self.max_runs}) must be >= --n-demos ({self.n_demos})")
-        if self.expand_batch < 1:
-            raise ValueError(f"--expand-batch must be >= 1, got {self.expand_batch}")
         if self.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
-        check_exploration_options(task, p_g=self.p_g, goal_connect=self.goal_connect,
-                                  expand_batch=self.expand_batch, hindsight=self.hindsight,
-                                  goal_at_rest=self.goal_at_rest, goal_subspace=self.goal_subspace,
-                                  goal_lookahead=self.goal_lookahead, goal_tries=self.goal_tries)
+        check_planner(self.planner, task)
+        check_hindsight(task, self.hindsight)
         if self.out is None:
             name = self.task.split("/")[-1]
             self.out = f"runs/explore/{name}-seed{self.seed}"
 
     def identity(self) -> dict[str, Any]:
-        """The settings that make runs what they are (a resumed folder must match them)."""
-        d = dataclasses.asdict(self)
-        # (hindsight relabels the saved trees afterwards: it does not change the runs)
-        for k in ("out", "progress", "n_demos", "max_runs", "workers", "backend", "hindsight"):
-            d.pop(k)
-        for k in ("goal_connect", "goal_at_rest", "goal_lookahead", "goal_tries"):
-            if not d[k]:
-                d.pop(k)  # so that folders written before the option still resume
-        return d
+        """The settings that make runs what they are (a resumed folder must match them).
+
+        Hindsight relabels the saved trees afterwards, so it does not change the runs.
+        """
+        return {"format": FORMAT, "task": self.task, "seed": self.seed, "planner": self.planner.to_dict()}
+
+
+def check_identity(out: Path, saved: dict[str, Any], cfg: ExploreConfig) -> None:
+    """Refuses a folder whose runs were made with other settings, naming the fields that differ."""
+    if saved.get("format") != FORMAT:
+        raise SystemExit(f"{out} was written by another version of r3l_torchrl (format "
+                         f"{saved.get('format', 'none')}, this one writes {FORMAT}); use another "
+                         "--out or remove it")
+    differ = [k for k in ("task", "seed") if saved.get(k) != getattr(cfg, k)]
+    differ += [f"planner.{k}" for k in cfg.planner.differences(saved.get("planner") or {})]
+    if differ:
+        raise SystemExit(f"{out} holds runs made with other settings ({', '.join(differ)} differ); "
+                         "use another --out or remove it")
 
 
 def plot_tree(tree_td: TensorDict, task: Any, path: np.ndarray, out: Path) -> None:
@@ -259,19 +225,13 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
     """Runs ``r3l explore``; returns the summary written to ``summary.json``."""
     from r3l_torchrl.collectors import collect_demonstrations
     from r3l_torchrl.envs import get_task
-    from r3l_torchrl.planning import task_success
 
     t0 = time.perf_counter()
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     identity_file = out / "config.json"
     if identity_file.exists():
-        previous = json.loads(identity_file.read_text())
-        if previous != cfg.identity():
-            raise SystemExit(
-                f"{out} holds runs made with other settings ({previous}); "
-                "use another --out or remove it"
-            )
+        check_identity(out, json.loads(identity_file.read_text()), cfg)
     else:
         write_json(identity_file, cfg.identity())
     task = get_task(cfg.task)
@@ -281,12 +241,7 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
     if solved < cfg.n_demos and pending:
         collect_demonstrations(
             cfg.task, n_demos=cfg.n_demos - solved, run_ids=pending, num_workers=cfg.workers,
-            backend=cfg.backend, seed=cfg.seed, budget=cfg.budget, p_g=cfg.p_g,
-            local_policy=cfg.local_policy, steer_step=cfg.steer_step,
-            goal_subspace=cfg.goal_subspace, goal_connect=cfg.goal_connect,
-            goal_lookahead=cfg.goal_lookahead, goal_tries=cfg.goal_tries,
-            success=task_success(task, cfg.goal_at_rest),
-            expand_batch=cfg.expand_batch, expand_device=cfg.expand_device,
+            backend=cfg.backend, seed=cfg.seed, planner=cfg.planner,
             run_hook=RunWriter(out, cfg.progress), progress=cfg.progress)
         finished = _load_finished(out)
     # The first n_demos solved runs (workers may finish a few more runs than needed).

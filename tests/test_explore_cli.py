@@ -82,7 +82,7 @@ def test_goal_at_rest_demonstrations_end_in_the_goal_set_at_rest(tmp_path):
     for r in ids.unique():
         last = demos["next", "observation"][ids == r][-1].double().numpy()
         assert task.is_goal(last) and abs(last[1]) <= 0.5
-    assert json.loads((out / "config.json").read_text())["goal_at_rest"] == 0.5
+    assert json.loads((out / "config.json").read_text())["planner"]["goal_at_rest"] == 0.5
 
 
 def test_resuming_with_other_settings_is_refused(tmp_path):
@@ -94,7 +94,7 @@ def test_resuming_with_other_settings_is_refused(tmp_path):
 
 @pytest.mark.parametrize("args, named", [
     (["--p-g", "2"], "--p-g"), (["--budget", "0"], "budget"), (["--task", "r3l/Nope-v0"], "unknown task"),
-    (["--goal-connect", "-1"], "--goal-connect must be >= 0"),
+    (["--goal-connect", "-1"], "--goal-connect must be an integer >= 0"),
     (["--goal-connect", "2", "--expand-batch", "4"], "--goal-connect needs --expand-batch 1"),
     (["--goal-lookahead", "1"], "--goal-lookahead needs --goal-subspace"),
     (["--goal-subspace", "--goal-lookahead", "nan"], "--goal-lookahead must be a finite number >= 0"),
@@ -103,7 +103,7 @@ def test_resuming_with_other_settings_is_refused(tmp_path):
     (["--goal-subspace", "--goal-tries", "3", "--expand-batch", "4"], "--goal-tries needs --expand-batch 1"),
     (["--local-policy", "greedy"], "invalid choice: 'greedy'"),
     (["--hindsight", "-1"], "--hindsight must be >= 0"),
-    (["--goal-at-rest", "-1"], "--goal-at-rest: goal_at_rest must be >= 0"),
+    (["--goal-at-rest", "-1"], "--goal-at-rest must be >= 0, got -1"),
     (["--hindsight", "3"], "MountainCarSparse-v0 keeps no goal in its state"),
 ])
 def test_bad_arguments_are_named(tmp_path, args, named, capsys):

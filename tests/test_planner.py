@@ -539,7 +539,7 @@ def test_task_that_does_not_match_the_env():
 def test_bad_goal_connect():
     with pytest.raises(ValueError, match="goal_connect must be an integer >= 0, got -1"):
         _planner("r3l/PendulumSparse-v0", goal_connect=-1)
-    with pytest.raises(ValueError, match="goal_connect needs the serial planner"):
+    with pytest.raises(ValueError, match="goal_connect needs expand_batch 1 .one extension at a time"):
         _planner("r3l/PendulumSparse-v0", goal_connect=2, expand_batch=4)
 
 
@@ -559,5 +559,5 @@ def test_bad_goal_tries():
         _planner("r3l/ReacherSparse-v0", goal_subspace=True, goal_tries=2.5)
     with pytest.raises(ValueError, match="goal_tries needs goal_subspace=True"):
         _planner("r3l/ReacherSparse-v0", goal_tries=3)
-    with pytest.raises(ValueError, match="goal_tries needs the serial planner"):
+    with pytest.raises(ValueError, match="goal_tries needs expand_batch 1 .the serial planner"):
         _planner("r3l/ReacherSparse-v0", goal_subspace=True, goal_tries=3, expand_batch=4)

@@ -50,3 +50,16 @@ def test_code_version_names_this_checkout(tmp_path, monkeypatch):
     monkeypatch.setattr(_io, "_ROOT", tmp_path)  # an installed package: no checkout
     assert _io.code_version() == {"version": r3l_torchrl.__version__, "git_commit": None,
                                   "git_dirty": None}
+
+
+def test_no_module_of_the_package_is_over_500_lines():
+    big = {str(p.relative_to(ROOT)): n for p in (ROOT / "r3l_torchrl").rglob("*.py")
+           if (n := len(p.read_text().splitlines())) > 500}
+    assert not big, f"modules over 500 lines: {big}"
+
+
+def test_benchmarks_import_public_names_only():
+    private = re.compile(r"^\s*(?:from\s+r3l_torchrl(?:\.\w+)*\._\w*|import\s+r3l_torchrl(?:\.\w+)*\._\w*"
+                         r"|from\s+r3l_torchrl[\w.]*\s+import\s+.*\b_\w+)", re.M)
+    found = {p.name: private.findall(p.read_text()) for p in (ROOT / "benchmarks").glob("*.py")}
+    assert not {k: v for k, v in found.items() if v}, found

@@ -18,7 +18,10 @@ from r3l_torchrl.envs import get_task
 from r3l_torchrl.envs.batched import BatchedClassicEnv
 from r3l_torchrl.modules.actor import make_actor
 from r3l_torchrl.pretrain import pretrain_bc
+from r3l_torchrl.planning import PlannerConfig
 from r3l_torchrl.train import TrainConfig, evaluate, is_flat_batch, train
+
+PLANNER_FIELDS = {f.name for f in dataclasses.fields(PlannerConfig)}
 
 MC = "r3l/MountainCarSparse-v0"
 
@@ -56,7 +59,7 @@ def test_rollout_actor_writes_what_the_probabilistic_actor_writes(task_id):
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from r3l_torchrl.modules.actor import GaussianRolloutActor
-    from r3l_torchrl.train import make_rl_env
+    from r3l_torchrl.envs import make_rl_env
 
     task = get_task(task_id)
     torch.manual_seed(0)
@@ -202,7 +205,9 @@ def _csv_values(path):
 def _tiny(tmp_path, **kw):
     settings = dict(out=str(tmp_path / "run"), total_timesteps=20_000, n_demos=2, bc_steps=50,
                     num_envs=10, eval_every=2, eval_episodes=5, wandb="offline", progress=False)
-    return TrainConfig(**{**settings, **kw})
+    kw = {**settings, **kw}
+    planner = {k: kw.pop(k) for k in list(kw) if k in PLANNER_FIELDS}
+    return TrainConfig(**kw, planner=PlannerConfig(**planner))
 
 
 def test_end_to_end_tiny_run_writes_summary_metrics_and_an_offline_wandb_run(tmp_path):
@@ -239,7 +244,7 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
         train(cfg)
     newer = {**first["code"][0], "git_commit": "newer"}
     del newer["from_timestep"]
-    monkeypatch.setattr(r3l_torchrl.train, "code_version", lambda: newer)
+    monkeypatch.setattr(r3l_torchrl.train.pipeline, "code_version", lambda: newer)
     resumed = train(cfg, resume=True)
     assert resumed["explore_timesteps"] == first["explore_timesteps"]  # no second exploration
     assert resumed["eval_curve"] == whole["eval_curve"]
@@ -255,14 +260,17 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
     ({"task": "r3l/Nope-v0"}, "unknown task"),
     ({"baseline": "critic"}, "baseline"),
     ({"total_timesteps": 0}, "total-timesteps"),
-    ({"p_g": 3.0}, "p-g"),
+    ({"planner": {"p_g": 3.0}}, "p_g must be in"),
     ({"algo": "ppo"}, "algo"),
-    ({"goal_connect": -1}, "goal-connect must be >= 0"),
+    ({"algo": "vime-trpo"}, "algo"),  # (the alias is gone: --algo trpo --intrinsic vime)
+    ({"planner": {"goal_connect": -1}}, "goal_connect must be an integer >= 0"),
     ({"explore_seed_stride": 0}, "explore-seed-stride must be > 0"),
-    ({"goal_at_rest": -0.5}, "goal-at-rest: goal_at_rest must be >= 0, got -0.5"),
-    ({"goal_connect": 3, "explore_expand_batch": 8}, "goal-connect needs --explore-expand-batch 1"),
-    ({"goal_lookahead": 1.0}, "goal-lookahead needs --goal-subspace"),
-    ({"goal_tries": 10}, "goal-tries needs --goal-subspace"),
+    ({"planner": {"goal_at_rest": -0.5}}, "goal_at_rest must be >= 0, got -0.5"),
+    ({"planner": {"goal_connect": 3, "expand_batch": 8}}, "goal_connect needs expand_batch 1"),
+    ({"planner": {"goal_lookahead": 1.0}}, "goal_lookahead needs goal_subspace=True"),
+    ({"planner": {"goal_tries": 10}}, "goal_tries needs goal_subspace=True"),
+    ({"hidden_sizes": (64, 0)}, "hidden-sizes must be positive integers"),
+    ({"activation": "gelu"}, "activation must be tanh or relu"),
     ({"ddpg_bc_weight": -1.0}, "ddpg-bc-weight must be >= 0, got -1.0"),
     ({"trpo_bc_weight": -1.0}, "trpo-bc-weight must be >= 0 and --trpo-bc-decay in"),
     ({"trpo_bc_decay": 0.0}, r"trpo-bc-decay in \(0, 1\], got 0.0 and 0.0"),
@@ -270,7 +278,7 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
 ])
 def test_bad_train_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        TrainConfig(**kwargs)
+        TrainConfig.from_dict(kwargs)
 
 
 def test_discount_defaults_follow_the_paper():
@@ -431,7 +439,7 @@ def test_a_bounded_mean_stays_in_the_action_range_where_a_critic_pushes_it_out()
 
 @pytest.mark.parametrize("normalize", [False, True])
 def test_trpo_with_a_value_network_and_gae_runs(tmp_path, monkeypatch, normalize):
-    import r3l_torchrl.objectives as objectives
+    import r3l_torchrl.train.trpo as objectives  # where the TRPO loop finds its baseline
 
     made, real = [], objectives.ValueNetworkBaseline
 
@@ -469,7 +477,7 @@ def test_a_flat_batch_has_equal_rewards_and_no_episode_that_ended_early():
 
 @pytest.mark.parametrize("skip", [False, True])
 def test_skip_flat_batches_takes_no_step_on_a_flat_batch(tmp_path, monkeypatch, skip):
-    import r3l_torchrl.objectives as objectives
+    import r3l_torchrl.train.trpo as objectives  # where the TRPO loop finds its step
 
     calls, step = [], objectives.trpo_step
     monkeypatch.setattr(objectives, "trpo_step", lambda *a: calls.append(1) or step(*a))
@@ -485,8 +493,6 @@ def test_skip_flat_batches_takes_no_step_on_a_flat_batch(tmp_path, monkeypatch, 
 
 def test_training_seeds_explore_with_disjoint_runs_unless_the_stride_says_otherwise(tmp_path,
                                                                                      monkeypatch):
-    import r3l_torchrl.collectors as collectors
-
     class Stop(Exception):
         pass
 
@@ -496,7 +502,7 @@ def test_training_seeds_explore_with_disjoint_runs_unless_the_stride_says_otherw
         seen.append(kwargs["seed"])
         raise Stop  # the seed is all this test needs
 
-    monkeypatch.setattr(collectors, "collect_demonstrations", spy)
+    monkeypatch.setattr(r3l_torchrl.train.pipeline, "collect_demonstrations", spy)
     for seed, stride in ((2, None), (3, None), (2, 1)):
         extra = {} if stride is None else {"explore_seed_stride": stride}
         with pytest.raises(Stop):
@@ -513,16 +519,16 @@ def test_goal_options_and_the_seed_stride_reach_the_exploration(tmp_path, monkey
     seen, collect = [], collectors.collect_demonstrations
 
     def spy(*args, **kwargs):
-        seen.append((kwargs.get("goal_connect"), kwargs.get("goal_subspace"), kwargs.get("goal_lookahead"),
-                     kwargs.get("goal_tries"), kwargs.get("local_policy"), kwargs.get("seed"),
-                     kwargs.get("success")))
+        p = kwargs["planner"]
+        seen.append((p.goal_connect, p.goal_subspace, p.goal_lookahead, p.goal_tries, p.local_policy,
+                     kwargs.get("seed"), p.success(get_task(MC))))
         return collect(*args, **kwargs)
 
-    monkeypatch.setattr(collectors, "collect_demonstrations", spy)
+    monkeypatch.setattr(r3l_torchrl.train.pipeline, "collect_demonstrations", spy)
     # (MountainCar's velocity never exceeds 0.07: at rest within 0.07 is its goal set)
     summary = train(_tiny(tmp_path, wandb="disabled", total_timesteps=3000, goal_connect=3, seed=2,
                           explore_seed_stride=1000, goal_at_rest=0.07, goal_subspace=True,
-                          goal_lookahead=1.0, goal_tries=50, explore_local_policy="random"))
+                          goal_lookahead=1.0, goal_tries=50, local_policy="random"))
     # run r of training seed 2 is exploration seed 2000 + r: no run shared with seed 1 or 3
     assert seen == [(3, True, 1.0, 50, "random", 2000, GoalAtRest((1,), 0.07))]
     assert summary["exploration"]["demos"] == 2
@@ -567,7 +573,7 @@ def test_ddpg_evaluates_once_per_eval_every_iterations_from_the_exploration_offs
 
 def test_interrupted_ddpg_run_resumes_exactly(tmp_path, monkeypatch):
     """The replay buffer, the envs' episodes and the noise schedule come back with it."""
-    import r3l_torchrl.train as train_module
+    import r3l_torchrl.train.pipeline as train_module
 
     cfg = _tiny(tmp_path, algo="ddpg", wandb="disabled", total_timesteps=14_000, eval_every=1,
                 ddpg_warmup=1000, ddpg_updates_per_step=1, ddpg_bc_weight=1.0)  # demos drawn too
@@ -612,8 +618,8 @@ def test_every_config_file_is_a_valid_train_config():
         assert {f"{task}-trpo.toml", f"{task}-ddpg.toml"} <= names
     for f in files:
         settings = tomllib.loads(f.read_text())
-        cfg = TrainConfig(**settings)
-        assert cfg.algo in f.name and cfg.max_kl == 0.01 and cfg.p_g == 0.05
+        cfg = TrainConfig.from_dict(settings)
+        assert cfg.algo in f.name and cfg.max_kl == 0.01 and cfg.planner.p_g == 0.05
 
 
 def test_cli_config_file_with_overrides(tmp_path, monkeypatch):
@@ -634,7 +640,7 @@ def test_cli_config_file_with_overrides(tmp_path, monkeypatch):
 
 
 def test_wandb_mode_auto_is_offline_without_an_account(monkeypatch, tmp_path):
-    from r3l_torchrl.train import _wandb_mode
+    from r3l_torchrl.train import wandb_mode as _wandb_mode
 
     monkeypatch.delenv("WANDB_MODE", raising=False)
     monkeypatch.delenv("WANDB_API_KEY", raising=False)
@@ -650,7 +656,7 @@ def test_wandb_mode_auto_is_offline_without_an_account(monkeypatch, tmp_path):
 def test_mujoco_tasks_train_through_a_vector_env():
     from torchrl.envs.utils import check_env_specs
 
-    from r3l_torchrl.train import make_rl_env
+    from r3l_torchrl.envs import make_rl_env
 
     env = make_rl_env("r3l/ReacherSparse-v0", 3, seed=0)
     check_env_specs(env, seed=0)
@@ -663,7 +669,7 @@ def test_mujoco_tasks_train_through_a_vector_env():
 
 
 def test_evaluation_is_the_same_with_a_reused_env():
-    from r3l_torchrl.train import make_rl_env
+    from r3l_torchrl.envs import make_rl_env
 
     torch.manual_seed(0)
     actor = make_actor(get_task("r3l/PendulumSparse-v0"), 1)
@@ -680,7 +686,7 @@ def test_hindsight_demonstrations_join_the_pretraining_and_the_saved_demos(tmp_p
     from r3l_torchrl.collectors import HINDSIGHT_KEY
 
     summary = train(_tiny(tmp_path, task="r3l/ReacherSparse-v0", wandb="disabled", hindsight=5,
-                          explore_budget=20_000, total_timesteps=20_000, num_envs=4))
+                          budget=20_000, total_timesteps=20_000, num_envs=4))
     explored = summary["exploration"]
     assert explored["demos"] == 2 and 2 < explored["hindsight_demos"] <= 5 * explored["runs"]
     saved = TensorDict.load_memmap(tmp_path / "run" / "demos")

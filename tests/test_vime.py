@@ -95,7 +95,7 @@ def test_second_order_kl_matches_autograd_for_one_row():
 
 
 def test_vime_trpo_trains_and_resumes(tmp_path):
-    cfg = TrainConfig(algo="vime-trpo", explore=False, total_timesteps=8000, num_envs=10,
+    cfg = TrainConfig(algo="trpo", intrinsic="vime", explore=False, total_timesteps=8000, num_envs=10,
                       vime_updates=20, eval_every=1, eval_episodes=3, wandb="disabled",
                       progress=False, out=str(tmp_path / "run"))
     assert cfg.algo == "trpo" and cfg.intrinsic == "vime"
@@ -104,8 +104,9 @@ def test_vime_trpo_trains_and_resumes(tmp_path):
     bonus = (tmp_path / "run" / "csv" / "run" / "scalars" / "train" / "vime_bonus.csv").read_text()
     values = [float(line.split(",")[-1]) for line in bonus.splitlines() if line]
     assert values[0] == 0.0 and all(v >= 0 for v in values) and any(v > 0 for v in values)
-    more = train(TrainConfig(**{**json.loads((tmp_path / "run" / "config.json").read_text()),
-                                "total_timesteps": 12_000, "algo": "vime-trpo"}), resume=True)
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    saved.pop("format")
+    more = train(TrainConfig.from_dict({**saved, "total_timesteps": 12_000}), resume=True)
     assert more["total_timesteps"] == 12_000
     with pytest.raises(ValueError, match="intrinsic vime goes with"):
         TrainConfig(algo="ddpg", intrinsic="vime")

@@ -34,7 +34,7 @@ from tensordict import TensorDict
 from torchrl.collectors import BaseCollector
 
 from r3l_torchrl.collectors.hindsight import HINDSIGHT_KEY
-from r3l_torchrl.collectors.r3l import R3LCollector, RunSummary
+from r3l_torchrl.collectors.r3l import R3LCollector, RunSummary, check_collector_kwargs
 from r3l_torchrl.envs.tasks import get_task
 
 __all__ = ["BACKENDS", "DemoSet", "collect_demonstrations", "make_demo_buffer",
@@ -116,9 +116,12 @@ def make_parallel_collector(
             (default: join the cluster at ``RAY_ADDRESS`` when set, else start a
             local instance with ``num_workers`` CPUs).
         **r3l_kwargs: :class:`R3LCollector` settings, the same for every worker
-            (``run_ids`` may hold one list per worker).
+            (``planner=PlannerConfig(...)`` or its fields; ``run_ids`` may hold one list
+            per worker). An unknown one raises ``TypeError`` here, before any worker
+            starts.
     """
     _check_backend(backend, num_workers)
+    check_collector_kwargs(r3l_kwargs)
     envs = [create_env_fn] * num_workers
     if backend == "process":
         from torchrl.collectors import MultiAsyncCollector, MultiSyncCollector
@@ -191,12 +194,17 @@ def collect_demonstrations(
     ``hindsight=k`` relabels up to ``k`` more demonstrations from every finished run's
     tree (see :class:`R3LCollector`), returned in ``DemoSet.hindsight``.
 
+    ``r3l_kwargs`` are :class:`R3LCollector`'s (``planner=PlannerConfig(...)``, or its
+    fields).
+
     Raises:
+        TypeError: an unknown keyword argument, before any worker starts.
         ValueError, ImportError: bad settings, before any worker starts.
         RuntimeError: a process worker failed (TorchRL's error; the worker's traceback
             is on stderr). Ray raises its ``RayTaskError``, which carries it.
     """
     _check_backend(backend, num_workers)
+    check_collector_kwargs(r3l_kwargs)
     if n_demos <= 0:
         raise ValueError(f"n_demos must be > 0, got {n_demos}")
     ids = list(range(2 * n_demos if max_runs is None else max_runs)) if run_ids is None else list(run_ids)

@@ -13,6 +13,8 @@ TorchRL's per-step machinery; TensorDicts are built per batch, from the tree's a
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Iterator, Sequence
@@ -22,25 +24,20 @@ from typing import Any
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.collectors import BaseCollector
+from torchrl.collectors import BaseCollector, Collector
 from torchrl.data.utils import CloudpickleWrapper
 
 from r3l_torchrl.collectors._transitions import tree_transitions
 from r3l_torchrl.collectors.hindsight import HINDSIGHT_KEY, hindsight_demonstrations, hindsight_rng
 from r3l_torchrl.envs.snapshot import check_snapshot_env
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
-from r3l_torchrl.planning.factory import LOCAL_POLICIES, LocalPolicyArg, make_planner
-from r3l_torchrl.planning.rrt import (
-    DEFAULT_STEER_STEP,
-    PlannerStatus,
-    R3LPlanner,
-    check_goal_lookahead,
-    check_goal_tries,
-)
+from r3l_torchrl.planning.config import PlannerConfig
+from r3l_torchrl.planning.factory import make_planner, planner_config
+from r3l_torchrl.planning.rrt import PlannerStatus, R3LPlanner
 from r3l_torchrl.planning.samplers import GoalBiasedSampler, SuccessCriterion
 from r3l_torchrl.planning.tree import SearchTree
 
-__all__ = ["R3LCollector", "RunSummary"]
+__all__ = ["R3LCollector", "RunSummary", "check_collector_kwargs"]
 
 
 @dataclass
@@ -78,6 +75,12 @@ def _edges_tensordict(tree: SearchTree, start: int, stop: int, run: int) -> Tens
     return tree_transitions(tree, par, ids, run)
 
 
+_PLANNER_FIELDS = frozenset(f.name for f in dataclasses.fields(PlannerConfig))
+# What TorchRL's Collector takes, and so what its multi-process and Ray collectors pass
+# to each worker (plus the worker's trajectory pool).
+_TORCHRL_KWARGS = (frozenset(inspect.signature(Collector.__init__).parameters) - {"self", "kwargs"}
+                   | {"traj_pool"})
+
 RunHook = Callable[[RunSummary, SearchTree, "TensorDict | None"], None]
 _IDLE_SLEEP = 0.05  # seconds an exhausted worker waits before each empty batch
 
@@ -97,6 +100,18 @@ def _run_ids(run_ids: Any, first_run: int, max_runs: int, worker_idx: int | None
     return [int(r) for r in run_ids]
 
 
+def check_collector_kwargs(kwargs: dict[str, Any]) -> None:
+    """Raises ``TypeError`` naming any keyword argument :class:`R3LCollector` does not take,
+    and an :class:`~r3l_torchrl.planning.OptionError` for a bad planner option (so a
+    parent finds both before it starts workers)."""
+    own = set(inspect.signature(R3LCollector.__init__).parameters) - {"self", "kwargs"}
+    unknown = sorted(set(kwargs) - own - _PLANNER_FIELDS - _TORCHRL_KWARGS)
+    if unknown:
+        raise TypeError(f"R3LCollector got unexpected keyword argument{'s' * (len(unknown) > 1)} "
+                        f"{', '.join(map(repr, unknown))}")
+    planner_config(kwargs.get("planner"), **{k: v for k, v in kwargs.items() if k in _PLANNER_FIELDS})
+
+
 class R3LCollector(BaseCollector):
     """R3L exploration (Algorithm 1) as a TorchRL collector.
 
@@ -110,27 +125,13 @@ class R3LCollector(BaseCollector):
     Keyword Args:
         frames_per_batch: tree transitions per yielded batch.
         total_frames: transitions to yield in all (``-1``: until the runs are done).
+        planner: the exploration options (:class:`~r3l_torchrl.planning.PlannerConfig`:
+            ``budget`` per run, ``p_g``, the local policy, the ``goal_*`` options,
+            ``expand_batch``). Its fields may also be given as keyword arguments, which
+            replace ``planner``'s: ``R3LCollector(task, p_g=0.1)``.
         n_demos: demonstrations wanted; runs go on (new seeds, new start states) until
             this many succeed, or ``max_runs`` runs have been made.
         max_runs: the most runs (default ``2 * n_demos``), counted from ``first_run``.
-        budget: timesteps per run (the paper's ``k``), discarded steps included.
-        p_g: goal sampling probability (default 0.05).
-        local_policy: ``"blr"`` (default), ``"random"``, ``"residual"``
-            (:class:`~r3l_torchrl.modules.ResidualBLRLocalPolicy`), a :class:`LocalPolicy`
-            instance, or a factory ``(state_dim, action_low, action_high, seed) ->
-            LocalPolicy`` called per run.
-        local_policy_kwargs: passed to the ``"blr"`` or ``"residual"`` policy's constructor.
-        steer_step: the planner's steering step (``None``: steer to ``s_rand``).
-        goal_subspace: for goal-biased samples, nearest node and steering in the goal
-            dimensions only (see :class:`~r3l_torchrl.planning.R3LPlanner`).
-        goal_connect: after a goal-biased extension, up to this many more toward the same
-            sample while they get closer (default 0: the paper's Algorithm 1; see
-            :class:`~r3l_torchrl.planning.R3LPlanner`).
-        goal_lookahead: with ``goal_subspace``, goal-biased samples find the node whose
-            one-step extrapolation ``s + L (s - s_parent)`` is nearest (default 0: ``s``;
-            see :class:`~r3l_torchrl.planning.R3LPlanner`).
-        goal_tries: with ``goal_subspace``, a node answers at most this many goal-biased
-            samples (default 0: no limit; see :class:`~r3l_torchrl.planning.R3LPlanner`).
         hindsight: relabelled demonstrations wanted from each run's tree, solved or not
             (default 0; tasks with ``TaskSpec.hindsight``, i.e. Reacher; see
             :mod:`r3l_torchrl.collectors.hindsight`). They go to
@@ -138,14 +139,9 @@ class R3LCollector(BaseCollector):
             ``replay_buffer``; every demonstration then carries
             ``("collector", "hindsight")`` (0 for the planner's own, ``j`` for the
             ``j``-th relabelled one of its run).
-        expand_batch: nodes expanded per planner iteration (``B``; default 1, the
-            paper's). ``B > 1`` steps ``B`` snapshots at once through the task's batched
-            dynamics (see :mod:`r3l_torchrl.planning.batched`).
-        expand_device: where batched classic-control dynamics run (``None``: NumPy;
-            else a PyTorch device such as ``"cuda"``).
-        success: a success criterion (default: the goal set is reached; see
-            :func:`~r3l_torchrl.planning.task_success` for
-            :class:`~r3l_torchrl.planning.GoalAtRest`, goals that must be held).
+        success: a success criterion (default ``planner.success(task)``: the goal set
+            is reached, or held at rest with ``goal_at_rest``; see
+            :func:`~r3l_torchrl.planning.task_success`).
         task: the :class:`TaskSpec`, for an env that does not carry ``env.task``.
         seed: the base seed; run ``r`` uses ``seed + r``.
         first_run: the index of the first run (to continue a set of runs elsewhere).
@@ -168,18 +164,22 @@ class R3LCollector(BaseCollector):
             states), and once they are done it yields empty batches instead of ending:
             a TorchRL worker cannot stop on its own, its parent decides (see
             :func:`r3l_torchrl.collectors.collect_demonstrations`).
-        **kwargs: other TorchRL collector arguments, accepted and ignored.
+        **kwargs: :class:`~r3l_torchrl.planning.PlannerConfig` fields, or the keyword
+            arguments of TorchRL's ``Collector`` (its multi-process and Ray collectors
+            pass them to every worker), which are accepted and ignored.
 
     Raises:
-        ValueError: ``p_g`` outside ``[0, 1]``, a non-positive budget, frames, demos;
-            ``hindsight`` on a task that keeps no goal in its state.
-        TypeError: an env without snapshots (or, with ``hindsight``, without
-            ``relabel_snapshot``).
+        ValueError: a bad option (:class:`~r3l_torchrl.planning.OptionError`), a
+            non-positive frames or demos; ``hindsight`` on a task that keeps no goal in
+            its state.
+        TypeError: a keyword argument that is neither; an env without snapshots (or,
+            with ``hindsight``, without ``relabel_snapshot``).
 
     Examples:
         >>> from r3l_torchrl.collectors import R3LCollector
+        >>> from r3l_torchrl.planning import PlannerConfig
         >>> collector = R3LCollector("r3l/MountainCarSparse-v0", frames_per_batch=500,
-        ...                          n_demos=1, budget=5000, seed=0)
+        ...                          n_demos=1, planner=PlannerConfig(budget=5000), seed=0)
         >>> batch = next(iter(collector))
         >>> batch.batch_size, batch["next", "observation"].shape
         (torch.Size([500]), torch.Size([500, 2]))
@@ -198,22 +198,12 @@ class R3LCollector(BaseCollector):
         create_env_fn: Any = None,
         policy: Any = None,
         *,
+        planner: PlannerConfig | None = None,
         frames_per_batch: int = 1000,
         total_frames: int = -1,
         n_demos: int = 1,
         max_runs: int | None = None,
-        budget: int = 50_000,
-        p_g: float = 0.05,
-        local_policy: LocalPolicyArg = "blr",
-        local_policy_kwargs: dict[str, Any] | None = None,
-        steer_step: float | None = DEFAULT_STEER_STEP,
-        goal_subspace: bool = False,
-        goal_connect: int = 0,
-        goal_lookahead: float = 0.0,
-        goal_tries: int = 0,
         hindsight: int = 0,
-        expand_batch: int = 1,
-        expand_device: Any = None,
         success: SuccessCriterion | None = None,
         task: TaskSpec | str | None = None,
         seed: int = 0,
@@ -226,28 +216,16 @@ class R3LCollector(BaseCollector):
         **kwargs: Any,
     ) -> None:
         super().__init__()
+        check_collector_kwargs(kwargs)
+        self.planner = planner_config(planner, **{k: v for k, v in kwargs.items() if k in _PLANNER_FIELDS})
         if create_env_fn is None:
             raise ValueError("R3LCollector needs create_env_fn: a task id or a snapshot-capable env")
-        if not 0.0 <= p_g <= 1.0:
-            raise ValueError(f"p_g (goal sampling probability) must be in [0, 1], got {p_g}")
-        if budget <= 0:
-            raise ValueError(f"budget must be a positive number of timesteps, got {budget}")
         if frames_per_batch <= 0:
             raise ValueError(f"frames_per_batch must be > 0, got {frames_per_batch}")
         if total_frames == 0 or total_frames < -1:
             raise ValueError(f"total_frames must be > 0 or -1 (unbounded), got {total_frames}")
         if n_demos <= 0:
             raise ValueError(f"n_demos must be > 0, got {n_demos}")
-        if expand_batch < 1:
-            raise ValueError(f"expand_batch must be >= 1, got {expand_batch}")
-        if int(goal_connect) != goal_connect or goal_connect < 0:
-            raise ValueError(f"goal_connect must be an integer >= 0, got {goal_connect}")
-        if goal_connect and expand_batch > 1:
-            raise ValueError("goal_connect needs expand_batch = 1 (one extension at a time)")
-        check_goal_lookahead(goal_lookahead, goal_subspace)
-        check_goal_tries(goal_tries, goal_subspace)
-        if goal_tries and expand_batch > 1:
-            raise ValueError("goal_tries needs expand_batch = 1 (the serial planner)")
         if int(hindsight) != hindsight or hindsight < 0:
             raise ValueError(f"hindsight must be an integer >= 0, got {hindsight}")
         max_runs = 2 * n_demos if max_runs is None else max_runs
@@ -257,9 +235,6 @@ class R3LCollector(BaseCollector):
             raise ValueError(f"first_run must be >= 0, got {first_run}")
         self.worker_idx = None if worker_idx is None else int(worker_idx)
         self.run_ids = _run_ids(run_ids, first_run, max_runs, self.worker_idx)
-        if isinstance(local_policy, str) and local_policy not in LOCAL_POLICIES:
-            raise ValueError(f"local_policy must be one of {LOCAL_POLICIES}, a LocalPolicy or a "
-                             f"factory, got {local_policy!r}")
         env_like = create_env_fn
         if isinstance(env_like, (list, tuple)):  # RayCollector passes [create_env_fn]
             if len(env_like) != 1:
@@ -282,27 +257,21 @@ class R3LCollector(BaseCollector):
         if hindsight and not callable(getattr(self.env, "relabel_snapshot", None)):
             raise TypeError(f"hindsight={hindsight} needs an env with relabel_snapshot(snapshot, goal); "
                             f"{type(self.env).__name__} has none")
-        # Checks that fail before any step: the goal sampler against the state size.
+        # Checks that fail before any step: the options against the task, the goal
+        # sampler against the state size.
+        self._success = self.planner.success(self.task) if success is None else success
         obs, _ = self.env.reset(seed=seed)
-        GoalBiasedSampler(self.task, p_g).set_root(obs.astype(np.float64))
+        GoalBiasedSampler(self.task, self.planner.p_g).set_root(obs.astype(np.float64))
 
         self.frames_per_batch = self.requested_frames_per_batch = int(frames_per_batch)
         self.total_frames = int(total_frames)
-        self.n_demos, self.max_runs, self.budget = int(n_demos), len(self.run_ids), int(budget)
-        self.p_g, self.steer_step, self.seed = float(p_g), steer_step, int(seed)
-        self.goal_subspace, self.goal_connect = bool(goal_subspace), int(goal_connect)
-        self.goal_lookahead = float(goal_lookahead)
-        self.goal_tries = int(goal_tries)
+        self.n_demos, self.max_runs, self.seed = int(n_demos), len(self.run_ids), int(seed)
+        self.budget = self.planner.budget
         self.hindsight = int(hindsight)
-        self.expand_batch, self.expand_device = int(expand_batch), expand_device
         self.first_run = self.run_ids[0] if self.run_ids else int(first_run)
         self.run_hook = run_hook
-        self.local_policy_arg = local_policy
-        self.local_policy_kwargs = dict(local_policy_kwargs or {})
         self.replay_buffer = replay_buffer
         self.progress_board = progress_board
-        self._success = success
-        del kwargs  # other collectors' arguments (TorchRL's multi-process collectors pass ~30)
         self._planner: R3LPlanner | None = None
         self._reset_progress()
 
@@ -320,13 +289,8 @@ class R3LCollector(BaseCollector):
         self._planner = None
 
     def _new_planner(self) -> R3LPlanner:
-        return make_planner(self.env, self.task, p_g=self.p_g, local_policy=self.local_policy_arg,
-                            seed=self.seed + self._run, steer_step=self.steer_step,
-                            success=self._success, local_policy_kwargs=self.local_policy_kwargs,
-                            goal_subspace=self.goal_subspace, goal_connect=self.goal_connect,
-                            goal_lookahead=self.goal_lookahead, goal_tries=self.goal_tries,
-                            expand_batch=self.expand_batch,
-                            expand_device=self.expand_device)
+        return make_planner(self.env, self.task, self.planner, seed=self.seed + self._run,
+                            success=self._success)
 
     @property
     def exhausted(self) -> bool:

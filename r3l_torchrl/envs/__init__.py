@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from r3l_torchrl.envs.factory import make_env
+from r3l_torchrl.envs.factory import make_env, make_rl_env
 from r3l_torchrl.envs.snapshot import (
     SnapshotEnv,
     SnapshotLayout,
@@ -27,6 +27,7 @@ __all__ = [
     "check_snapshot_env",
     "get_task",
     "make_env",
+    "make_rl_env",
     "missing_snapshot_methods",
     "step_from_function",
 ]

@@ -248,6 +248,7 @@ register_task(
         reward=sparse_reward,
         goal_text="tip height -cos(th0) - cos(th0 + th1) > 1.9 (terminates)",
         reward_text="-1 per step",
+        discount=0.999,
         velocity_dims=(2, 3),
     )
 )
@@ -320,6 +321,7 @@ register_task(
         reward=_cartpole_reward,
         goal_text="cos(theta) > 0.9 (no termination)",
         reward_text="cos(theta) in the goal set, else -1",
+        discount=0.999,
         velocity_dims=(2, 3),
     )
 )

@@ -1,4 +1,5 @@
-"""``make_env``: a task id (or a protocol env) to a snapshot-capable TorchRL env."""
+"""``make_env``: a task id (or a protocol env) to a snapshot-capable TorchRL env;
+``make_rl_env``: a task id to a batch of its envs for RL."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from torchrl.envs import TransformedEnv
 from r3l_torchrl.envs.snapshot import check_snapshot_env
 from r3l_torchrl.envs.transforms import DEFAULT_SNAPSHOT_KEY, SnapshotGymWrapper, SnapshotTransform
 
-__all__ = ["make_env"]
+__all__ = ["make_env", "make_rl_env"]
 
 
 def make_env(
@@ -56,3 +57,20 @@ def make_env(
     check_snapshot_env(env)
     base = SnapshotGymWrapper(env, snapshot_key=snapshot_key, device=device)
     return TransformedEnv(base, SnapshotTransform(snapshot_key=snapshot_key))
+
+
+def make_rl_env(task_id: str, num_envs: int, seed: int) -> Any:
+    """``num_envs`` copies of a task for RL, as one batched TorchRL env with ``step_count``.
+
+    Classic-control tasks: :class:`~r3l_torchrl.envs.batched.BatchedClassicEnv` (one
+    array operation per step). The MuJoCo tasks:
+    :class:`~r3l_torchrl.envs.batched.LoopedTaskEnv` (the task's envs stepped in a
+    loop; gymnasium's ``SyncVectorEnv`` in a TorchRL ``GymWrapper`` collected Reacher at
+    0.74x its rate, and TorchRL's ``GymEnv(num_envs=...)`` starts a process per env, a
+    poor fit for a 2-core machine). Both have the same keys and partial resets.
+    """
+    from r3l_torchrl.envs.batched import BATCHED_TASKS, BatchedClassicEnv, LoopedTaskEnv
+
+    if task_id in BATCHED_TASKS:
+        return BatchedClassicEnv(task_id, num_envs, seed=seed)
+    return LoopedTaskEnv(task_id, num_envs, seed=seed)

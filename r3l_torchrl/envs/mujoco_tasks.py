@@ -182,6 +182,8 @@ register_task(
         reward=sparse_reward,
         goal_text="fingertip (forward kinematics) within 0.01 of the target (terminates)",
         reward_text="-1 per step",
+        hidden_sizes=(128, 128, 128, 128),
+        activation="relu",
         velocity_dims=(4, 5),
         hindsight=HindsightGoal(dims=(2, 3), sample=_reacher_targets),
     )
@@ -292,6 +294,7 @@ register_task(
             "per axis, random sign (terminates)"
         ),
         reward_text="-1 per step",
+        hidden_sizes=(128, 128, 128, 128),
         velocity_dims=(5, 6, 7, 8, 9),
     )
 )
@@ -382,6 +385,7 @@ register_task(
         reward=sparse_reward,
         goal_text="every fingertip within 0.02 of its target (terminates)",
         reward_text="-1 per step",
+        hidden_sizes=(128, 128, 128, 128),
         velocity_dims=tuple(range(24, 48)),
     )
 )

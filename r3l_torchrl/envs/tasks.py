@@ -12,7 +12,7 @@ leading dimensions.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -73,6 +73,10 @@ class TaskSpec:
             paths with the goal they reached (``None``: the task cannot).
         velocity_dims: the dimensions that are velocities (for
             :class:`~r3l_torchrl.planning.GoalAtRest`; empty: none named).
+        discount: the RL discount ``r3l train`` uses by default (the paper's per task).
+        hidden_sizes: the policy's hidden layers by default (the paper's per task; the
+            DDPG critic takes the same sizes).
+        activation: the policy's activation by default, ``"tanh"`` or ``"relu"``.
     """
 
     id: str
@@ -88,9 +92,11 @@ class TaskSpec:
     static_dims: tuple[int, ...] = ()
     goal_text: str = ""
     reward_text: str = ""
-    extra: dict = field(default_factory=dict)
     hindsight: HindsightGoal | None = None
     velocity_dims: tuple[int, ...] = ()
+    discount: float = 0.99
+    hidden_sizes: tuple[int, ...] = (32, 32)
+    activation: str = "tanh"
 
     def __post_init__(self) -> None:
         d = len(self.state_names)
@@ -109,6 +115,12 @@ class TaskSpec:
             raise ValueError(f"{self.id}: static_dims {self.static_dims} outside 0..{d - 1}")
         if any(not 0 <= i < d for i in self.velocity_dims):
             raise ValueError(f"{self.id}: velocity_dims {self.velocity_dims} outside 0..{d - 1}")
+        if not 0.0 < self.discount <= 1.0:
+            raise ValueError(f"{self.id}: discount must be in (0, 1], got {self.discount}")
+        if not self.hidden_sizes or any(int(h) != h or h <= 0 for h in self.hidden_sizes):
+            raise ValueError(f"{self.id}: hidden_sizes must be positive integers, got {self.hidden_sizes}")
+        if self.activation not in ("tanh", "relu"):
+            raise ValueError(f"{self.id}: activation must be 'tanh' or 'relu', got {self.activation!r}")
         if set(self.static_dims) & set(self.goal_dims):
             raise ValueError(f"{self.id}: a dimension cannot be both a goal and a static dimension")
         if self.hindsight is not None and not set(self.hindsight.dims) <= set(self.static_dims):

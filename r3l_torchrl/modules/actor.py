@@ -30,7 +30,7 @@ __all__ = [
     "deterministic_actor",
     "make_actor",
     "make_critic",
-    "network_for_task",
+    "ACTIVATIONS",
 ]
 
 
@@ -95,17 +95,20 @@ class GaussianPolicyNet(nn.Module):
         return loc, self.log_std.exp().expand_as(loc)
 
 
-def network_for_task(task_id: str) -> tuple[tuple[int, ...], type[nn.Module]]:
-    """The paper's policy size: (32, 32) tanh; Reacher (128,) x 4 relu; Fetch/Hand (128,) x 4."""
-    if "Reacher" in task_id:
-        return (128, 128, 128, 128), nn.ReLU
-    if "Fetch" in task_id or "Hand" in task_id:
-        return (128, 128, 128, 128), nn.Tanh
-    return (32, 32), nn.Tanh
+#: The activations a task or a config names (``TaskSpec.activation``).
+ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
+
+
+def _activation(name: str | type[nn.Module]) -> type[nn.Module]:
+    if isinstance(name, str):
+        if name not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {name!r}")
+        return ACTIVATIONS[name]
+    return name
 
 
 def make_actor(task: TaskSpec, action_dim: int, *, hidden: Sequence[int] | None = None,
-               activation: type[nn.Module] | None = None, init_std: float = 0.3,
+               activation: str | type[nn.Module] | None = None, init_std: float = 0.3,
                observation_key: str = "observation",
                action_bounds: tuple[torch.Tensor, torch.Tensor] | None = None) -> ProbabilisticActor:
     """A ``ProbabilisticActor`` (independent Normal) for a task, normalising inside.
@@ -115,6 +118,8 @@ def make_actor(task: TaskSpec, action_dim: int, *, hidden: Sequence[int] | None 
     action is the mean (evaluation, behaviour cloning). ``action_bounds=(low, high)``
     squashes the mean into the bounds (``tanh``; used for DDPG, whose deterministic
     actor is this mean); without, the mean is unbounded and the env clips.
+    ``hidden`` and ``activation`` default to the task's (``TaskSpec.hidden_sizes``,
+    ``TaskSpec.activation``).
 
     Examples:
         >>> import torch
@@ -124,11 +129,10 @@ def make_actor(task: TaskSpec, action_dim: int, *, hidden: Sequence[int] | None 
         >>> actor(TensorDict({"observation": torch.zeros(4, 2)}, [4]))["action"].shape
         torch.Size([4, 1])
     """
-    default_hidden, default_act = network_for_task(task.id)
     net = GaussianPolicyNet(
         torch.as_tensor(task.state_low), torch.as_tensor(task.state_high), action_dim,
-        hidden=default_hidden if hidden is None else hidden,
-        activation=default_act if activation is None else activation, init_std=init_std,
+        hidden=task.hidden_sizes if hidden is None else hidden,
+        activation=_activation(task.activation if activation is None else activation), init_std=init_std,
         action_bounds=action_bounds,
     )
     module = TensorDictModule(net, in_keys=[observation_key], out_keys=["loc", "scale"])
@@ -201,11 +205,12 @@ class QNetwork(nn.Module):
         return self.net(torch.cat([self.normalize(observation), action], dim=-1))
 
 
-def make_critic(task: TaskSpec, action_dim: int) -> TensorDictModule:
-    """The DDPG critic of the paper's size: (32, 32) relu, (128,) x 4 for the larger tasks."""
+def make_critic(task: TaskSpec, action_dim: int, *, hidden: Sequence[int] | None = None) -> TensorDictModule:
+    """The DDPG critic, relu, of the task's policy sizes by default (the paper's: (32, 32),
+    (128,) x 4 for the larger tasks)."""
     from torchrl.modules import ValueOperator
 
-    hidden = network_for_task(task.id)[0]  # the policy's sizes; the critic always uses relu
+    hidden = task.hidden_sizes if hidden is None else hidden
     net = QNetwork(torch.as_tensor(task.state_low), torch.as_tensor(task.state_high), action_dim,
                    hidden=hidden)
     return ValueOperator(net, in_keys=["observation", "action"], out_keys=["state_action_value"])

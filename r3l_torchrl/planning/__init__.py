@@ -9,7 +9,8 @@ from r3l_torchrl.planning.batched import (
     EnvPropagator,
     make_propagator,
 )
-from r3l_torchrl.planning.factory import make_local_policy, make_planner
+from r3l_torchrl.planning.config import DEFAULT_STEER_STEP, LOCAL_POLICIES, OptionError, PlannerConfig
+from r3l_torchrl.planning.factory import make_local_policy, make_planner, planner_config
 from r3l_torchrl.planning.nearest import BruteForceIndex, KDForestIndex, KDTreeIndex, NearestNeighbors
 from r3l_torchrl.planning.rrt import PlannerResult, PlannerStatus, R3LPlanner
 from r3l_torchrl.planning.samplers import (
@@ -25,6 +26,11 @@ from r3l_torchrl.planning.samplers import (
 from r3l_torchrl.planning.tree import SearchTree
 
 __all__ = [
+    "DEFAULT_STEER_STEP",
+    "LOCAL_POLICIES",
+    "OptionError",
+    "PlannerConfig",
+    "planner_config",
     "BatchPropagator",
     "BatchedR3LPlanner",
     "BruteForceIndex",

@@ -27,6 +27,7 @@ import numpy as np
 from r3l_torchrl.envs.snapshot import check_snapshot_env, step_from_function, task_tag
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
 from r3l_torchrl.planning.nearest import KDForestIndex
+from r3l_torchrl.planning.config import PlannerConfig
 from r3l_torchrl.planning.rrt import PlannerStatus, R3LPlanner
 
 __all__ = ["BatchPropagator", "BatchedR3LPlanner", "ClassicBatchPropagator", "EnvPropagator",
@@ -169,10 +170,11 @@ class BatchedR3LPlanner(R3LPlanner):
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         kwargs.setdefault("nn_factory", KDForestIndex)
-        if kwargs.get("goal_connect"):
+        config = kwargs.get("config") or PlannerConfig()
+        if config.goal_connect:
             raise ValueError("goal_connect needs the serial planner: one extension at a time "
                              "(expand_batch = 1)")
-        if kwargs.get("goal_tries"):
+        if config.goal_tries:
             raise ValueError("goal_tries needs the serial planner (expand_batch = 1): the "
                              "batched planner's KDForestIndex cannot remove nodes")
         super().__init__(env, task, local_policy, sampler, **kwargs)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any, Literal
 
@@ -12,15 +13,31 @@ from r3l_torchrl.modules.local_policy import (
     RandomLocalPolicy,
     ResidualBLRLocalPolicy,
 )
-from r3l_torchrl.planning.rrt import DEFAULT_STEER_STEP, R3LPlanner
+from r3l_torchrl.planning.config import LOCAL_POLICIES, PlannerConfig
+from r3l_torchrl.planning.rrt import R3LPlanner
 from r3l_torchrl.planning.samplers import GoalBiasedSampler, SuccessCriterion
 
-__all__ = ["LOCAL_POLICIES", "LocalPolicyArg", "make_local_policy", "make_planner"]
+__all__ = ["LOCAL_POLICIES", "LocalPolicyArg", "make_local_policy", "make_planner", "planner_config"]
 
 LocalPolicyArg = Literal["blr", "random", "residual"] | LocalPolicy | Callable[..., LocalPolicy]
 
-#: The local policies by name (``r3l explore --local-policy``).
-LOCAL_POLICIES = ("blr", "random", "residual")
+
+def planner_config(config: PlannerConfig | None = None, **options: Any) -> PlannerConfig:
+    """``config`` (default :class:`PlannerConfig`'s defaults) with ``options`` replaced.
+
+    Raises:
+        TypeError: an option that is not a :class:`PlannerConfig` field, by name.
+        OptionError: a bad value.
+    """
+    base = PlannerConfig() if config is None else config
+    if not isinstance(base, PlannerConfig):
+        raise TypeError(f"planner must be a PlannerConfig, got {type(base).__name__}")
+    fields = {f.name for f in dataclasses.fields(PlannerConfig)}
+    unknown = sorted(set(options) - fields)
+    if unknown:
+        raise TypeError(f"unknown planner option{'s' * (len(unknown) > 1)} {', '.join(map(repr, unknown))}; "
+                        f"PlannerConfig has {', '.join(sorted(fields))}")
+    return dataclasses.replace(base, **options) if options else base
 
 
 def make_local_policy(arg: LocalPolicyArg, task: TaskSpec, action_space: Any, seed: int,
@@ -48,14 +65,13 @@ def make_local_policy(arg: LocalPolicyArg, task: TaskSpec, action_space: Any, se
     )
 
 
-def make_planner(env: Any, task: TaskSpec, *, p_g: float = 0.05,
-                 local_policy: LocalPolicyArg = "blr", seed: int = 0,
-                 steer_step: float | None = DEFAULT_STEER_STEP, success: SuccessCriterion | None = None,
-                 local_policy_kwargs: dict[str, Any] | None = None,
-                 goal_subspace: bool = False, goal_connect: int = 0, goal_lookahead: float = 0.0,
-                 goal_tries: int = 0, expand_batch: int = 1, expand_device: Any = None) -> R3LPlanner:
+def make_planner(env: Any, task: TaskSpec, config: PlannerConfig | None = None, *, seed: int = 0,
+                 success: SuccessCriterion | None = None, **options: Any) -> R3LPlanner:
     """An :class:`R3LPlanner` with a goal-biased sampler and a local policy for ``seed``.
 
+    ``config`` holds the options (:class:`~r3l_torchrl.planning.PlannerConfig`);
+    ``options`` are its fields, replacing ``config``'s (an unknown one raises
+    ``TypeError``). ``success`` defaults to ``config.success(task)``.
     ``expand_batch > 1`` gives a :class:`~r3l_torchrl.planning.batched.BatchedR3LPlanner`
     (``expand_batch`` nodes per iteration, through the task's batched dynamics on
     ``expand_device``: NumPy for ``None``, else a PyTorch device).
@@ -70,16 +86,15 @@ def make_planner(env: Any, task: TaskSpec, *, p_g: float = 0.05,
         >>> planner.solve(5000).solved
         True
     """
-    if expand_batch < 1:
-        raise ValueError(f"expand_batch must be >= 1, got {expand_batch}")
+    config = planner_config(config, **options)
     inner = getattr(env, "unwrapped", env)
-    pi = make_local_policy(local_policy, task, inner.action_space, seed, **(local_policy_kwargs or {}))
-    parts = dict(success=success, steer_step=steer_step, goal_subspace=goal_subspace,
-                 goal_connect=goal_connect, goal_lookahead=goal_lookahead, goal_tries=goal_tries)
-    if expand_batch > 1 or expand_device is not None:
+    pi = make_local_policy(config.local_policy, task, inner.action_space, seed, **config.local_policy_kwargs)
+    success = config.success(task) if success is None else success
+    sampler = GoalBiasedSampler(task, config.p_g)
+    if config.expand_batch > 1 or config.expand_device is not None:
         from r3l_torchrl.planning.batched import BatchedR3LPlanner, make_propagator
 
-        return BatchedR3LPlanner(inner, task, pi, GoalBiasedSampler(task, p_g),
-                                 batch_size=expand_batch,
-                                 propagator=make_propagator(inner, task, expand_device), **parts)
-    return R3LPlanner(inner, task, pi, GoalBiasedSampler(task, p_g), **parts)
+        return BatchedR3LPlanner(inner, task, pi, sampler, batch_size=config.expand_batch,
+                                 propagator=make_propagator(inner, task, config.expand_device),
+                                 config=config, success=success)
+    return R3LPlanner(inner, task, pi, sampler, config=config, success=success)

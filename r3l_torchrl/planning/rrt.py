@@ -4,22 +4,16 @@ Shaped like OMPL's kinodynamic planners: everything the loop depends on is passe
 (the propagator is the env through its snapshot protocol; the state sampler, the
 success criterion, the local policy and the nearest-neighbour index are objects of
 their own), and a planner has a fixed lifecycle (``start`` a tree, ``run`` until solved
-or out of budget) with a status.
+or out of budget) with a status. Its options are one
+:class:`~r3l_torchrl.planning.PlannerConfig`.
 
 One iteration:
 
 1. ``s_rand`` from the state sampler (normalised space; goal-biased with ``p_g``);
 2. ``s_near``: the nearest expandable node;
 3. the local policy's action to move ``s_near`` by ``steer_step`` toward ``s_rand``
-   in normalised space (``steer_step=None`` steers to ``s_rand`` itself). The authors
-   used a fixed step of 0.1; we default to 0.3. Screened with the learned pi_l and
-   goal bias 0.05 (mean timesteps; MountainCar and Pendulum 10 seeds, Acrobot and
-   Cartpole 5, Reacher 20): a step of 0.1 gives 820, 990, 19755, 3158, 1309 on
-   MountainCar, Pendulum, Acrobot, Cartpole, Reacher; 0.3 gives 789, 789, 7483, 3154,
-   1353; steering to ``s_rand`` gives 1150, 869, 7322, 5299, 912; 0.5 gives 1047, 916,
-   5961, 3823 (and 889 on Reacher, 10 seeds). Only 0.3 is at or below the paper's
-   learned-pi_l means (896, 1109, 15422, 17503, 1446) on all five;
-   ``benchmarks/table1.py`` reruns the 20-seed table;
+   in normalised space (``steer_step=None`` steers to ``s_rand`` itself; the authors
+   used 0.1, the default is 0.3, screened in ``docs/planner.md``);
 4. restore ``s_near``'s snapshot (skipped when the simulator already stands there)
    and take one real env step (``env.step_from(snapshot, action)`` where the env has
    it: both in one call): one timestep, whatever comes of it;
@@ -27,50 +21,9 @@ One iteration:
    other becomes a node, and trains the local policy on ``([s, s' - s], a)``;
 6. stop when the success criterion holds for the new node.
 
-``goal_connect=K`` (off by default: Algorithm 1 as published) adds RRT-Connect's greedy
-extension for goal-biased samples: after extending toward one, up to ``K`` more
-iterations extend the newest node toward the same sample, for as long as each new node
-is closer to it in the goal dimensions. Every such step is an iteration of its own (one
-timestep, the local policy updated), so budgets, resumption and batching of ``run``
-calls are unaffected. Measured by ``benchmarks/goal_connect.py`` (learned pi_l, goal
-bias 0.05, mean timesteps, seeds 0-19; Reacher 0-199): ``K=10`` gives 825, 552, 6785, 2542, 880 on
-MountainCar, Pendulum, Acrobot, Cartpole, Reacher against 838, 738, 6971, 2979, 1076
-without; ``K=3`` gives 827, 614, 6808, 2639, 812 (``K=5``, an earlier screen: 939 on
-Reacher).
-
-``goal_subspace=True`` (off by default) finds the nearest node for a goal-biased sample,
-and steers from it, in the goal dimensions only: the sample's other dimensions are
-random and would otherwise decide which node is nearest. With it, ``goal_lookahead=L``
-(default 0) indexes each node at ``s + L (s - s_parent)`` in those dimensions, where the
-node heads if it keeps its last motion, instead of where it stands. That is a
-dynamics-aware distance for the last step into the goal: on Reacher the fingertip moves
-about 0.06 a step near the target, six times the goal's radius, so the node standing
-nearest the target is often one about to overshoot it. Measured by
-``benchmarks/goal_lookahead.py`` (learned pi_l, goal bias 0.05, seeds 0-199, mean
-timesteps +- standard error): Reacher 1076 +- 81 with the paper's planner, 1058 +- 87
-with ``goal_subspace``, 680 +- 56 with ``goal_lookahead=1`` (0.5: 875, 2: 689). It
-helps where a step's motion is large beside the goal set, not elsewhere (20 seeds):
-MountainCar 882 against 838 and Pendulum 713 against 738 (level within the noise),
-Acrobot 8235 against 6971 and Cartpole Swingup 3501 against 2979 (worse); Fetch Reach
-942 against 2062 (but ``goal_subspace`` alone 679). So it is an option per task, not a
-default.
-
-``goal_tries=K`` (with ``goal_subspace``; off by default) lets a node answer at most
-``K`` goal-biased samples: then it leaves the goal-dimension index. Without it one node
-can take every goal-biased sample for the rest of a run. A goal sample's other
-dimensions no longer vary, so the node standing nearest the goal stays nearest, also
-when the horizon leaves it one step (its children end the episode and are not
-indexed). On Hand Reach (seed 2, 20k timesteps, the residual local policy's first
-version) one node at depth 49 took 737 of the 980 goal-biased samples.
-``benchmarks/hand_reach.py`` (seeds 0-9, 20k timesteps, ``goal_subspace``): with that
-first version 5 of 10 solved without it, 9 of 10 with ``goal_tries=10``; with the
-residual policy as it is now 10 of 10 either way (mean 3995 timesteps without, 3294
-with).
-
-The local policy may learn a correction to the action that brought the tree to the
-node it extends (``uses_node_action``, :class:`~r3l_torchrl.modules.ResidualBLRLocalPolicy`):
-the planner then passes that action as ``node_action`` (the root's: the env's
-``rest_action()`` where it has one, else zeros) to ``act`` and ``update``.
+The options beyond Algorithm 1 (``goal_connect``, ``goal_subspace``, ``goal_lookahead``,
+``goal_tries``, a local policy that corrects the node's own action) are described,
+with where each is measured, in ``docs/planner.md``.
 
 A node where the env ends the episode (terminated, or truncated at the horizon) is in
 the tree but never expanded, so every root-to-node path is a feasible episode.
@@ -89,38 +42,12 @@ from r3l_torchrl._threads import single_blas_thread
 from r3l_torchrl.envs.snapshot import SnapshotEnv, check_snapshot_env, step_from_function
 from r3l_torchrl.envs.tasks import TaskSpec
 from r3l_torchrl.modules.local_policy import LocalPolicy
+from r3l_torchrl.planning.config import DEFAULT_STEER_STEP, PlannerConfig
 from r3l_torchrl.planning.nearest import KDTreeIndex, NearestNeighbors
 from r3l_torchrl.planning.samplers import GoalReached, StateSampler, SuccessCriterion
 from r3l_torchrl.planning.tree import SearchTree
 
-__all__ = ["DEFAULT_STEER_STEP", "PlannerResult", "PlannerStatus", "R3LPlanner", "check_goal_lookahead",
-           "check_goal_tries"]
-
-#: Length of the steering step toward ``s_rand`` in normalised space (see above).
-DEFAULT_STEER_STEP = 0.3
-
-
-def check_goal_lookahead(goal_lookahead: float, goal_subspace: bool, *,
-                         names: tuple[str, str] = ("goal_lookahead", "goal_subspace=True")) -> None:
-    """Raises ``ValueError`` unless ``goal_lookahead`` is finite, >= 0, and 0 without
-    ``goal_subspace`` (``names``: how the message calls the two options)."""
-    if not (np.isfinite(goal_lookahead) and goal_lookahead >= 0):
-        raise ValueError(f"{names[0]} must be a finite number >= 0, got {goal_lookahead}")
-    if goal_lookahead and not goal_subspace:
-        raise ValueError(f"{names[0]} needs {names[1]}: it moves the nodes of the "
-                         "goal-dimension index, which only that option builds")
-
-
-def check_goal_tries(goal_tries: int, goal_subspace: bool, *,
-                     names: tuple[str, str] = ("goal_tries", "goal_subspace=True")) -> None:
-    """Raises ``ValueError`` unless ``goal_tries`` is an integer >= 0, and 0 without
-    ``goal_subspace`` (``names``: how the message calls the two options)."""
-    if isinstance(goal_tries, bool) or int(goal_tries) != goal_tries or goal_tries < 0:
-        raise ValueError(f"{names[0]} must be an integer >= 0, got {goal_tries}")
-    if goal_tries and not goal_subspace:
-        raise ValueError(f"{names[0]} needs {names[1]}: it takes nodes out of the "
-                         "goal-dimension index, which only that option builds")
-
+__all__ = ["DEFAULT_STEER_STEP", "PlannerResult", "PlannerStatus", "R3LPlanner"]
 
 class PlannerStatus(enum.Enum):
     """Where a planner stands (after OMPL's ``PlannerStatus``)."""
@@ -182,31 +109,18 @@ class R3LPlanner:
         sampler: the state sampler (:class:`~r3l_torchrl.planning.samplers.GoalBiasedSampler`).
 
     Keyword Args:
+        config: the options (:class:`~r3l_torchrl.planning.PlannerConfig`; its
+            ``p_g``, ``local_policy``, ``budget`` and ``expand_*`` are the sampler's, the
+            policy's, the caller's and the batched planner's: this class reads
+            ``steer_step`` and the ``goal_*`` options).
         success: the success criterion (default: the goal set is reached).
         nn_factory: ``dim -> NearestNeighbors`` (default :class:`KDTreeIndex`).
-        steer_step: length of the step toward ``s_rand`` in normalised space, or
-            ``None`` to steer to ``s_rand`` itself.
         min_move: transitions moving less than this (normalised) are discarded.
-        goal_subspace: for a goal-biased sample, find the nearest node and steer in the
-            goal dimensions only (the other dimensions of such a sample are random, and
-            would otherwise decide which node is nearest).
-        goal_connect: after an extension toward a goal-biased sample, up to this many
-            more extensions of the newest node toward it while they bring the tree
-            closer in the goal dimensions (see the module docstring); 0 for none.
-        goal_lookahead: with ``goal_subspace``, index each node for goal-biased samples
-            by ``s + goal_lookahead * (s - s_parent)`` in the goal dimensions: where the
-            node heads if it kept its last motion, rather than where it stands (see the
-            module docstring). 0 (the default) indexes ``s``.
-        goal_tries: with ``goal_subspace``, a node answers at most this many
-            goal-biased samples, then leaves the goal-dimension index (see the module
-            docstring; the index must support ``remove``); 0 (the default): no limit.
 
     Raises:
         TypeError: the env lacks the snapshot protocol.
-        ValueError: the task's state size differs from the env's observation, a
-            non-positive ``steer_step``, a negative ``goal_connect``, or a
-            ``goal_lookahead`` that is negative, not finite, or set without
-            ``goal_subspace``, or a ``goal_tries`` that is negative or set without it.
+        ValueError: the task's state size differs from the env's observation or the
+            sampler's.
     """
 
     def __init__(
@@ -216,14 +130,10 @@ class R3LPlanner:
         local_policy: LocalPolicy,
         sampler: StateSampler,
         *,
+        config: PlannerConfig | None = None,
         success: SuccessCriterion | None = None,
         nn_factory: Callable[[int], NearestNeighbors] = KDTreeIndex,
-        steer_step: float | None = DEFAULT_STEER_STEP,
         min_move: float = 1e-10,
-        goal_subspace: bool = False,
-        goal_connect: int = 0,
-        goal_lookahead: float = 0.0,
-        goal_tries: int = 0,
     ) -> None:
         inner = check_snapshot_env(env)
         obs_shape = getattr(getattr(inner, "observation_space", None), "shape", None)
@@ -232,12 +142,7 @@ class R3LPlanner:
                 f"{task.id}: the task's state has {task.state_dim} dimensions, "
                 f"the env's observation has shape {obs_shape}"
             )
-        if steer_step is not None and not steer_step > 0:
-            raise ValueError(f"steer_step must be > 0 or None, got {steer_step}")
-        if int(goal_connect) != goal_connect or goal_connect < 0:
-            raise ValueError(f"goal_connect must be an integer >= 0, got {goal_connect}")
-        check_goal_lookahead(goal_lookahead, goal_subspace)
-        check_goal_tries(goal_tries, goal_subspace)
+        config = PlannerConfig() if config is None else config
         if sampler.dim != task.state_dim:
             raise ValueError(
                 f"sampler draws {sampler.dim}-d states, the task's state has {task.state_dim}"
@@ -245,11 +150,10 @@ class R3LPlanner:
         self.env: SnapshotEnv = inner
         self.task, self.local_policy, self.sampler = task, local_policy, sampler
         self.success = success if success is not None else GoalReached()
-        self.nn_factory, self.steer_step, self.min_move = nn_factory, steer_step, min_move
-        self.goal_subspace = bool(goal_subspace)
-        self.goal_connect = int(goal_connect)
-        self.goal_lookahead = float(goal_lookahead)
-        self.goal_tries = int(goal_tries)
+        self.config = config
+        self.nn_factory, self.steer_step, self.min_move = nn_factory, config.steer_step, min_move
+        self.goal_subspace, self.goal_connect = config.goal_subspace, config.goal_connect
+        self.goal_lookahead, self.goal_tries = config.goal_lookahead, config.goal_tries
         self._uses_node_action = bool(getattr(local_policy, "uses_node_action", False))
         self._goal_dims = np.asarray(task.goal_dims, dtype=np.int64)
         space = inner.action_space

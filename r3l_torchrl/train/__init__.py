@@ -1,0 +1,45 @@
+"""``r3l train``: explore -> pretrain -> refine, the whole R3L pipeline.
+
+The package, a file a job: :mod:`~r3l_torchrl.train.config` (``TrainConfig``),
+:mod:`~r3l_torchrl.train.tracking` (wandb and CSV), :mod:`~r3l_torchrl.train.checkpoint`
+(``RunState`` and atomic checkpoints), :mod:`~r3l_torchrl.train.evaluation`,
+:mod:`~r3l_torchrl.train.trpo` and :mod:`~r3l_torchrl.train.ddpg` (the refinement loops),
+and :mod:`~r3l_torchrl.train.pipeline`, the linear script ``train(cfg)``:
+
+1. Explore: :class:`~r3l_torchrl.collectors.R3LCollector` grows trees until ``n_demos``
+   are solved (``--explore-workers N``: N at once, on TorchRL's multi-process or Ray
+   collectors) and their demonstrations go into a TorchRL replay buffer. Its timesteps
+   start the run's timestep axis (the paper's dashed offset). ``--no-explore`` skips
+   steps 1 and 2: the vanilla baseline (same algorithm, Gaussian exploration noise,
+   random init).
+2. Pretrain: behaviour cloning of the Gaussian MLP actor on the demonstrations.
+3. Refine: TRPO (:class:`~r3l_torchrl.objectives.TRPOLoss`, :func:`~r3l_torchrl.objectives.trpo_step`)
+   with the linear feature baseline and GAE, or DDPG (TorchRL's ``DDPGLoss`` and
+   ``SoftUpdate``, the demonstrations mixed into the replay buffer, Gaussian action
+   noise decaying from 0.3 to 0.05, the actor's mean network BC-pretrained; with
+   ``--ddpg-bc-weight``, a Q-filtered behaviour-cloning term on the demonstrations in
+   the actor's loss, not the paper's), on batched environments. ``--trpo-bc-weight``
+   gives TRPO DAPG's augmented gradient on the demonstrations (not the paper's either).
+
+Tracking: wandb (``--wandb auto``: online when an account is configured, offline
+otherwise; ``wandb sync`` uploads later) and CSV beside it; the whole config is logged;
+metrics are grouped ``explore/``, ``pretrain/``, ``train/``, ``eval/``. Evaluation is
+deterministic (the policy's mean): undiscounted return and goal success rate.
+A checkpoint is written (atomically) after every evaluation; ``--resume DIR``
+continues from it. ``DIR/summary.json`` holds the results and the evaluation curve.
+"""
+
+from __future__ import annotations
+
+from r3l_torchrl.train.checkpoint import BufferState, Checkpoint, RunState
+from r3l_torchrl.train.config import ALGOS, TrainConfig
+from r3l_torchrl.train.ddpg import ddpg_update, refine_ddpg
+from r3l_torchrl.train.evaluation import evaluate, rollout_policy
+from r3l_torchrl.train.pipeline import load_config, seed_everything, train
+from r3l_torchrl.train.run import Run
+from r3l_torchrl.train.tracking import Tracker, wandb_mode
+from r3l_torchrl.train.trpo import advantages, is_flat_batch, refine_trpo
+
+__all__ = ["ALGOS", "BufferState", "Checkpoint", "Run", "RunState", "Tracker", "TrainConfig",
+           "advantages", "ddpg_update", "evaluate", "is_flat_batch", "load_config", "refine_ddpg",
+           "refine_trpo", "rollout_policy", "seed_everything", "train", "wandb_mode"]

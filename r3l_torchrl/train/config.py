@@ -1,0 +1,173 @@
+"""``TrainConfig``: the settings of ``r3l train``, each with its default and ``--help``."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from r3l_torchrl.config import config_from_dict
+from r3l_torchrl.planning.config import PlannerConfig
+
+__all__ = ["ALGOS", "TrainConfig"]
+
+ALGOS = ("trpo", "ddpg")
+
+
+@dataclass
+class TrainConfig:
+    """Settings of ``r3l train`` (defaults: R3L-TRPO on sparse MountainCar, minutes on a CPU)."""
+
+    task: str = field(default="r3l/MountainCarSparse-v0", metadata={"help": "task id"})
+    algo: str = field(default="trpo", metadata={"help": "RL algorithm", "choices": list(ALGOS)})
+    seed: int = field(default=0, metadata={"help": "seeds torch, numpy, exploration and the envs"})
+    out: str | None = field(default=None, metadata={
+        "help": "output folder (default runs/train/<task>-<algo>-seed<seed>)"})
+    explore: bool = field(default=True, metadata={
+        "help": "R3L exploration and pretraining first (--no-explore: the vanilla baseline)"})
+    total_timesteps: int = field(default=200_000, metadata={
+        "help": "timestep budget, exploration included (one axis, as the paper plots it)"})
+    n_demos: int = field(default=10, metadata={"help": "demonstrations from R3L exploration"})
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    hindsight: int = field(default=0, metadata={
+        "help": "exploration: demonstrations relabelled from each run's tree for goals it reached "
+                "(tasks that keep the goal in the state: Reacher; 0: the paper's demonstrations only)"})
+    explore_seed_stride: int = field(default=1000, metadata={
+        "help": "exploration run r of training seed s is seeded s * STRIDE + r (1000: no two "
+                "training seeds share a run while each takes fewer than 1000 runs; 1: "
+                "consecutive seeds share most runs, as the committed stride-1 learning curves "
+                "did, whose configs pin it)"})
+    explore_workers: int = field(default=1, metadata={
+        "help": "parallel R3L exploration workers (TorchRL's multi-process or Ray collectors)"})
+    explore_backend: str = field(default="process", metadata={
+        "help": "where exploration workers run (ray: local, or the cluster at RAY_ADDRESS)",
+        "choices": ["process", "ray"]})
+    bc_steps: int = field(default=1000, metadata={"help": "behaviour-cloning gradient steps"})
+    bc_lr: float = field(default=1e-3, metadata={"help": "behaviour-cloning Adam learning rate"})
+    bc_batch_size: int = field(default=256, metadata={"help": "behaviour-cloning minibatch"})
+    num_envs: int = field(default=20, metadata={
+        "help": "parallel envs; a TRPO batch is num_envs x horizon steps"})
+    gamma: float | None = field(default=None, metadata={
+        "help": "discount (default: the task's, TaskSpec.discount: 0.99; 0.999 for Acrobot and "
+                "Cartpole Swingup)"})
+    hidden_sizes: tuple[int, ...] | None = field(default=None, metadata={
+        "help": "policy (and DDPG critic) hidden layers, e.g. 64,64 (default: the task's, "
+                "TaskSpec.hidden_sizes)"})
+    activation: str | None = field(default=None, metadata={
+        "help": "policy activation (default: the task's, TaskSpec.activation)",
+        "choices": ["tanh", "relu"]})
+    gae_lambda: float = field(default=1.0, metadata={"help": "GAE lambda (1: Monte Carlo returns)"})
+    baseline: str = field(default="linear", metadata={
+        "help": "TRPO baseline: the paper's linear features, or a value network (use with "
+                "--gae-lambda 0.95)", "choices": ["linear", "value"]})
+    value_normalize: bool = field(default=False, metadata={
+        "help": "--baseline value: the network regresses standardised targets, its output "
+                "layer rescaled at each fit so predictions are kept (PopArt's step; off: it "
+                "climbs from 0 to the returns' scale over many batches)"})
+    max_kl: float = field(default=0.01, metadata={"help": "TRPO trust region"})
+    skip_flat_batches: bool = field(default=False, metadata={
+        "help": "TRPO: no policy step on a batch whose rewards are all equal and whose episodes "
+                "all ran to the horizon (a sparse task's batch that never reached the goal; off: "
+                "the paper's TRPO steps on it)"})
+    trpo_bc_weight: float = field(default=0.0, metadata={
+        "help": "TRPO: every demonstrated step joins each batch as a sample with advantage "
+                "W x DECAY^k x the batch's largest advantage at TRPO iteration k (DAPG, "
+                "Rajeswaran et al., 2018; 0: the paper's TRPO)"})
+    trpo_bc_decay: float = field(default=0.95, metadata={
+        "help": "TRPO: DECAY, the per-iteration decay of --trpo-bc-weight (DAPG's lambda_1)"})
+    cg_iters: int = field(default=10, metadata={"help": "conjugate-gradient iterations"})
+    cg_damping: float = field(default=0.1, metadata={"help": "Fisher damping"})
+    init_std: float = field(default=0.3, metadata={"help": "initial policy standard deviation"})
+    ddpg_actor_lr: float = field(default=1e-5, metadata={"help": "DDPG actor learning rate"})
+    ddpg_critic_lr: float = field(default=1e-3, metadata={"help": "DDPG critic learning rate"})
+    ddpg_tau: float = field(default=1e-3, metadata={"help": "DDPG soft target update rate"})
+    ddpg_batch_size: int = field(default=256, metadata={"help": "DDPG minibatch"})
+    ddpg_buffer_size: int = field(default=1_000_000, metadata={"help": "DDPG replay buffer size"})
+    ddpg_warmup: int = field(default=10_000, metadata={"help": "transitions before DDPG updates start"})
+    ddpg_updates_per_step: int = field(default=4, metadata={
+        "help": "DDPG updates per vectorised step (of num_envs transitions)"})
+    ddpg_bc_weight: float = field(default=0.0, metadata={
+        "help": "DDPG: weight of a behaviour-cloning term on a minibatch of demonstrations in "
+                "the actor's loss, each update (Nair et al., 2018; 0: the paper's DDPG)"})
+    ddpg_q_filter: bool = field(default=True, metadata={
+        "help": "DDPG's behaviour-cloning term counts a demonstration step only where the "
+                "critic rates its action above the actor's (Nair et al.'s Q-filter)"})
+    noise_start: float = field(default=0.3, metadata={
+        "help": "DDPG Gaussian action noise at the start (times half the action range)"})
+    noise_end: float = field(default=0.05, metadata={"help": "DDPG action noise at the end"})
+    intrinsic: str = field(default="none", metadata={
+        "help": "intrinsic reward for TRPO: VIME's information gain (Houthooft et al., 2016)",
+        "choices": ["none", "vime"]})
+    vime_eta: float = field(default=1e-4, metadata={"help": "VIME bonus scale (authors: 1e-4)"})
+    vime_updates: int = field(default=5000, metadata={
+        "help": "VIME dynamics-model updates per TRPO batch (authors: 5000)"})
+    eval_every: int = field(default=5, metadata={"help": "TRPO iterations between evaluations"})
+    eval_episodes: int = field(default=20, metadata={"help": "episodes per evaluation"})
+    wandb: str = field(default="auto", metadata={
+        "help": "wandb mode", "choices": ["auto", "online", "offline", "disabled"]})
+    progress: bool = field(default=True, metadata={"help": "show progress bars"})
+
+    def __post_init__(self) -> None:
+        from r3l_torchrl.envs import get_task
+        from r3l_torchrl.explore import check_hindsight, check_planner
+
+        task = get_task(self.task)
+        if self.baseline not in ("linear", "value"):
+            raise ValueError(f"--baseline must be 'linear' or 'value', got {self.baseline!r}")
+        if self.value_normalize and self.baseline != "value":
+            raise ValueError("--value-normalize goes with --baseline value (the linear baseline "
+                             "is a closed-form fit; it has nothing to normalise)")
+        if self.algo not in ALGOS:
+            raise ValueError(f"--algo must be one of {ALGOS}, got {self.algo!r}")
+        if self.intrinsic not in ("none", "vime"):
+            raise ValueError(f"--intrinsic must be 'none' or 'vime', got {self.intrinsic!r}")
+        if self.intrinsic == "vime" and self.algo != "trpo":
+            raise ValueError("--intrinsic vime goes with --algo trpo (VIME-TRPO, the paper's baseline)")
+        if self.vime_eta < 0 or self.vime_updates < 0:
+            raise ValueError("--vime-eta and --vime-updates must be >= 0")
+        for name in ("total_timesteps", "n_demos", "explore_workers",
+                     "explore_seed_stride", "bc_steps", "num_envs",
+                     "eval_every", "eval_episodes", "cg_iters", "ddpg_batch_size",
+                     "ddpg_buffer_size", "ddpg_updates_per_step"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)}")
+        check_planner(self.planner, task)
+        check_hindsight(task, self.hindsight, relabels=self.explore)
+        if self.gamma is None:
+            self.gamma = task.discount
+        if self.hidden_sizes is not None:
+            self.hidden_sizes = tuple(self.hidden_sizes)
+            if not self.hidden_sizes or any(isinstance(h, bool) or not isinstance(h, int) or h <= 0
+                                            for h in self.hidden_sizes):
+                raise ValueError(f"--hidden-sizes must be positive integers, got {self.hidden_sizes}")
+        if self.activation is not None and self.activation not in ("tanh", "relu"):
+            raise ValueError(f"--activation must be tanh or relu, got {self.activation!r}")
+        if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
+            raise ValueError("--gamma must be in (0, 1] and --gae-lambda in [0, 1]")
+        if self.max_kl <= 0 or self.init_std <= 0:
+            raise ValueError("--max-kl and --init-std must be > 0")
+        if not 0 < self.ddpg_tau <= 1 or self.noise_start < 0 or self.noise_end < 0:
+            raise ValueError("--ddpg-tau must be in (0, 1] and the noise levels >= 0")
+        if self.ddpg_bc_weight < 0:
+            raise ValueError(f"--ddpg-bc-weight must be >= 0, got {self.ddpg_bc_weight}")
+        if self.trpo_bc_weight < 0 or not 0 < self.trpo_bc_decay <= 1:
+            raise ValueError(f"--trpo-bc-weight must be >= 0 and --trpo-bc-decay in (0, 1], got "
+                             f"{self.trpo_bc_weight} and {self.trpo_bc_decay}")
+        if self.out is None:
+            name = self.task.split("/")[-1]
+            prefix = "r3l-" if self.explore else ""
+            self.out = f"runs/train/{name}-{prefix}{self.label}-seed{self.seed}"
+
+    @property
+    def label(self) -> str:
+        """The algorithm as the paper names it: ``trpo``, ``ddpg`` or ``vime-trpo``."""
+        return "vime-trpo" if self.intrinsic == "vime" else self.algo
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> TrainConfig:
+        """A config from ``config.json`` or a TOML file's settings (``[planner]`` a table).
+
+        Raises:
+            TypeError: an unknown key, by name.
+        """
+        return config_from_dict(cls, d)

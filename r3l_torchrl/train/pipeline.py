@@ -1,0 +1,170 @@
+"""The pipeline, top to bottom: explore -> pretrain -> refine (see :mod:`r3l_torchrl.train`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import random
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from tqdm import tqdm
+
+from r3l_torchrl._io import code_version, write_json
+from r3l_torchrl.collectors import collect_demonstrations
+from r3l_torchrl.envs.factory import make_rl_env
+from r3l_torchrl.envs.tasks import get_task
+from r3l_torchrl.explore import FORMAT
+from r3l_torchrl.modules.actor import make_actor
+from r3l_torchrl.pretrain import pretrain_bc
+from r3l_torchrl.train.checkpoint import Checkpoint, RunState
+from r3l_torchrl.train.config import TrainConfig
+from r3l_torchrl.train.ddpg import refine_ddpg
+from r3l_torchrl.train.evaluation import evaluate
+from r3l_torchrl.train.run import Run
+from r3l_torchrl.train.tracking import Tracker
+from r3l_torchrl.train.trpo import refine_trpo
+
+__all__ = ["REFINE", "load_config", "seed_everything", "train"]
+
+#: The refinement step of each algorithm.
+REFINE = {"trpo": refine_trpo, "ddpg": refine_ddpg}
+
+
+def seed_everything(seed: int) -> None:
+    """Seeds Python's, NumPy's and torch's global generators."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def load_config(out: Path | str) -> TrainConfig:
+    """The config a run folder was made with (``DIR/config.json``), for ``--resume``.
+
+    Raises:
+        SystemExit: the folder has no config, a corrupt one, or one of another format
+            version; each names the file.
+    """
+    path = Path(out) / "config.json"
+    try:
+        saved = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise SystemExit(f"{path} not found: is {out} a run folder of r3l train?") from None
+    except (OSError, ValueError) as err:
+        raise SystemExit(f"{path} cannot be read: {err}") from None
+    if not isinstance(saved, dict) or saved.pop("format", None) != FORMAT:
+        raise SystemExit(f"{path} was written by another version of r3l_torchrl (this one reads "
+                         f"format {FORMAT}); start a new run with another --out")
+    try:
+        return TrainConfig.from_dict(saved)
+    except (TypeError, ValueError) as err:
+        raise SystemExit(f"{path}: {err}") from None
+
+
+def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
+    """Runs the pipeline; returns the summary written to ``summary.json``."""
+    t0 = time.perf_counter()
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if not resume and (out / "checkpoint.pt").exists():
+        raise SystemExit(f"{out} already holds a run; pass --resume {out} or another --out")
+    write_json(out / "config.json", {"format": FORMAT, **dataclasses.asdict(cfg)})
+    seed_everything(cfg.seed)
+    torch.set_num_threads(1)  # small MLPs: intra-op threads cost more than they bring
+    task = get_task(cfg.task)
+    env = make_rl_env(cfg.task, cfg.num_envs, cfg.seed)
+    # DDPG's actor is this policy's mean: bounded, as DDPG's actors are (Lillicrap et al.;
+    # garage's tanh output), since the critic's action gradient pushed an unbounded mean
+    # far out of the action range (|a| 2.5-21 on MountainCar), where the env's clipping
+    # made it a constant action.
+    space = env.action_spec.space  # [num_envs, action_dim]; every row has the same bounds
+    bounds = (space.low[0], space.high[0]) if cfg.algo == "ddpg" else None
+    actor = make_actor(task, env.action_spec.shape[-1], hidden=cfg.hidden_sizes, activation=cfg.activation,
+                       init_std=cfg.init_std, action_bounds=bounds)
+    eval_env = make_rl_env(cfg.task, cfg.eval_episodes, cfg.seed + 10_000)
+
+    def run_eval() -> dict[str, float]:  # the same start states at every evaluation
+        return evaluate(actor, cfg.task, cfg.eval_episodes, cfg.seed + 10_000, env=eval_env)
+
+    checkpoint = Checkpoint(out / "checkpoint.pt", env)
+    tracker = Tracker(cfg, out)
+    state = (checkpoint.load() if resume else None) or RunState()
+    # The code each stretch of the run ran (a resumed run may run newer code).
+    version = code_version()
+    codes = state.code
+    if not codes or {k: v for k, v in codes[-1].items() if k != "from_timestep"} != version:
+        codes.append({"from_timestep": state.timestep, **version})
+    say = (lambda msg: print(msg, file=sys.stderr)) if cfg.progress else (lambda msg: None)
+
+    # 1-2. explore and pretrain (skipped by --no-explore; resumed runs keep their demos)
+    demos = TensorDictReplayBuffer(storage=LazyTensorStorage(1_000_000), batch_size=cfg.bc_batch_size)
+    demo_path = out / "demos"
+    if cfg.explore and state.explore is None:
+        found = collect_demonstrations(
+            cfg.task, n_demos=cfg.n_demos, num_workers=cfg.explore_workers,
+            backend=cfg.explore_backend, frames_per_batch=2000, planner=cfg.planner,
+            hindsight=cfg.hindsight, seed=cfg.seed * cfg.explore_seed_stride, progress=cfg.progress)
+        used = {int(d["collector", "traj_ids"][0]) for d in found.demonstrations}
+        solved = [r for r in found.runs if r.run in used]
+        state.explore_timesteps = state.timestep = found.timesteps
+        state.explore = {
+            "runs": len(found.runs), "demos": len(solved), "timesteps": found.timesteps,
+            "demo_return": float(np.mean([r.demo_return for r in solved])) if solved else None,
+            "hindsight_demos": len(found.hindsight),
+        }
+        if solved or found.hindsight:
+            flat = torch.cat(found.demonstrations + found.hindsight)
+            demos.extend(flat)
+            flat.memmap(demo_path)
+        tracker.log({"explore/timesteps": found.timesteps, "explore/demos": len(solved),
+                     "explore/runs": len(found.runs), "explore/hindsight_demos": len(found.hindsight),
+                     **({"explore/demo_return": state.explore["demo_return"]} if solved else {})}, 0)
+        say(f"explore: {len(solved)}/{len(found.runs)} runs solved in {found.timesteps} timesteps"
+            + (f", {len(found.hindsight)} relabelled demonstrations" if cfg.hindsight else ""))
+        if len(demos):
+            history = pretrain_bc(actor, demos, steps=cfg.bc_steps, lr=cfg.bc_lr)
+            ev = run_eval()
+            state.pretrain = {"bc_loss": history[-1][1], "eval_return": ev["return"],
+                                 "eval_success_rate": ev["success_rate"]}
+            tracker.log({"pretrain/bc_loss": history[-1][1], "pretrain/eval_return": ev["return"],
+                         "pretrain/eval_success_rate": ev["success_rate"]}, state.timestep)
+            state.curve.append((state.timestep, ev["return"], ev["success_rate"]))
+            say(f"pretrain: BC loss {history[-1][1]:.4f}, success {ev['success_rate']:.0%}, "
+                f"return {ev['return']:.1f}")
+            checkpoint.save({"actor": actor}, state)
+    elif demo_path.exists():
+        demos.extend(TensorDict.load_memmap(demo_path).clone())
+
+    # 3. refine
+    bar = tqdm(total=cfg.total_timesteps, initial=min(state.timestep, cfg.total_timesteps),
+               unit="step", desc=cfg.algo, disable=not cfg.progress, file=sys.stderr)
+    REFINE[cfg.algo](Run(cfg, task, env, actor, state, tracker, checkpoint, demos, bar, run_eval))
+    bar.close()
+    final = run_eval()
+    if not state.curve or state.curve[-1][0] != state.timestep:
+        state.curve.append((state.timestep, final["return"], final["success_rate"]))
+        tracker.log({"eval/return": final["return"], "eval/success_rate": final["success_rate"]},
+                    state.timestep)
+    torch.save(actor.state_dict(), out / "policy.pt")
+    summary = {
+        "algo": cfg.label, "task": cfg.task,
+        "seed": cfg.seed, "explore": cfg.explore,
+        "total_timesteps": state.timestep, "explore_timesteps": state.explore_timesteps,
+        "iterations": state.iteration,
+        "final_eval_return": final["return"], "final_eval_success_rate": final["success_rate"],
+        "eval_curve": [[t, r] for t, r, _ in state.curve],
+        "eval_success_curve": [[t, s] for t, _, s in state.curve],
+        "exploration": state.explore, "pretrain": state.pretrain, "code": state.code,
+        "wandb_mode": tracker.wandb_mode, "wall_seconds": round(time.perf_counter() - t0, 2),
+    }
+    write_json(out / "summary.json", summary)
+    tracker.close()
+    say(f"final: success {final['success_rate']:.0%}, return {final['return']:.1f} "
+        f"after {state.timestep} timesteps ({summary['wall_seconds']} s); {out}/summary.json")
+    return summary

@@ -1,0 +1,105 @@
+"""TRPO refinement: batches of ``num_envs x horizon`` steps, GAE on a baseline, a trust-region step."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives.value.functional import generalized_advantage_estimate
+
+from r3l_torchrl.objectives import (
+    LinearFeatureBaseline,
+    TRPOLoss,
+    ValueNetworkBaseline,
+    dapg_demo_advantage,
+    trpo_step,
+)
+from r3l_torchrl.train.evaluation import rollout_policy
+from r3l_torchrl.train.run import Run
+
+__all__ = ["advantages", "is_flat_batch", "refine_trpo"]
+
+
+def is_flat_batch(batch: TensorDict) -> bool:
+    """Whether a rollout batch carries no policy gradient: every reward equal, no episode ended early.
+
+    Then every episode's return depends only on when it started, the policy gradient is
+    zero, and the advantages (normalised to unit variance) are the baseline's fitting
+    error, on which TRPO would take a full step at the KL bound: a random walk. A task
+    whose goal ends the episode (MountainCar, Acrobot, Reacher) pays -1 at every step,
+    goal or not, so there a ``("next", "terminated")`` step is what tells a success apart.
+    """
+    rewards = batch["next", "reward"]
+    return bool((rewards == rewards.reshape(-1)[0]).all() and not batch["next", "terminated"].any())
+
+
+def advantages(batch: TensorDict, baseline: Any, gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """GAE advantages and value targets of a rollout batch ``[num_envs, T]`` under ``baseline``."""
+    value = baseline.predict(batch["observation"], batch["step_count"])
+    next_value = baseline.predict(batch["next", "observation"], batch["next", "step_count"])
+    adv, target = generalized_advantage_estimate(
+        gamma, lam, value, next_value, batch["next", "reward"], batch["next", "done"],
+        batch["next", "terminated"], time_dim=-2)
+    return adv, target
+
+
+def refine_trpo(run: Run) -> None:
+    """TRPO iterations of ``num_envs x horizon`` steps until the budget is spent."""
+    cfg, task, env, actor, state = run.cfg, run.task, run.env, run.actor, run.state
+    tracker, checkpoint, demos, bar = run.tracker, run.checkpoint, run.demos, run.bar
+    baseline = (LinearFeatureBaseline() if cfg.baseline == "linear"
+                else ValueNetworkBaseline(task.state_low, task.state_high,
+                                          normalize_targets=cfg.value_normalize))
+    loss = TRPOLoss(actor, max_kl=cfg.max_kl, damping=cfg.cg_damping, cg_iters=cfg.cg_iters)
+    objects: dict[str, Any] = {"actor": actor, "baseline": baseline}
+    vime = None
+    if cfg.intrinsic == "vime":
+        from r3l_torchrl.modules.vime import VIME  # (imported only for VIME-TRPO)
+
+        vime = objects["vime"] = VIME(task.state_dim, env.action_spec.shape[-1], eta=cfg.vime_eta,
+                                      updates_per_batch=cfg.vime_updates, seed=cfg.seed)
+    checkpoint.restore(objects)
+    batch_steps = cfg.num_envs * task.horizon
+    policy = rollout_policy(actor)
+    dapg = None  # every demonstrated step, for DAPG's term
+    if cfg.trpo_bc_weight > 0 and demos is not None and len(demos) > 0:
+        dapg = demos[:].select("observation", "action")
+    while state.timestep + batch_steps <= cfg.total_timesteps:
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            batch = env.rollout(task.horizon, policy, break_when_any_done=False)
+        state.timestep += batch_steps
+        state.iteration += 1
+        extrinsic = float(batch["next", "reward"].sum())
+        if vime is not None:  # the bonus from the model before it sees this batch
+            bonus = vime.bonus(batch)
+            tracker.log({"train/vime_bonus": float(bonus.mean()),
+                         **{f"train/vime_{k}": v for k, v in vime.update(batch).items()}},
+                        state.timestep)
+            batch["next", "reward"] = batch["next", "reward"] + bonus.to(batch["next", "reward"].dtype)
+        adv, target = advantages(batch, baseline, cfg.gamma, cfg.gae_lambda)
+        baseline.fit(batch["observation"], batch["step_count"], target)
+        flat = batch.reshape(-1)
+        adv = adv.reshape(-1)
+        flat["advantage"] = (adv - adv.mean()) / (adv.std() + 1e-8)
+        flat_batch = is_flat_batch(batch)
+        if cfg.skip_flat_batches and flat_batch:
+            info = {"kl": 0.0, "improvement": 0.0, "accepted": False, "backtracks": 0}
+        elif dapg is not None:
+            w = dapg_demo_advantage(flat["advantage"], cfg.trpo_bc_weight, cfg.trpo_bc_decay,
+                                    state.iteration - 1)
+            info = {**trpo_step(loss, flat, demos=dapg, demo_advantage=w).to_dict(), "demo_advantage": w}
+        else:
+            info = trpo_step(loss, flat).to_dict()
+        episodes = max(int(batch["next", "done"].sum()), 1)
+        tracker.log({"train/kl": info["kl"], "train/improvement": info["improvement"],
+                     "train/accepted": info["accepted"], "train/backtracks": info["backtracks"],
+                     "train/flat_batch": flat_batch,
+                     "train/policy_std": float(actor.module[0].module.log_std.detach().exp().mean()),
+                     "train/batch_return": extrinsic / episodes,
+                     "train/episodes": episodes,
+                     **{f"train/{k}": info[k] for k in ("demo_advantage", "demo_log_prob") if k in info}},
+                    state.timestep)
+        bar.update(batch_steps)
+        run.maybe_evaluate(lambda: checkpoint.save(objects, state))

@@ -19,12 +19,11 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch
+from _common import write_result
 from torchrl.envs.utils import step_mdp
 
 import r3l_torchrl
 from r3l_torchrl.envs import make_env
-
-from _common import write_result
 
 STEPS = {"classic": 20000, "Reacher": 10000, "Fetch": 2000, "Hand": 2000}
 

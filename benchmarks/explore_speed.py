@@ -23,13 +23,12 @@ import time
 
 import gymnasium as gym
 import numpy as np
+from _common import write_result
+from env_throughput import step_restore_rate
 
 import r3l_torchrl
 from r3l_torchrl.envs import get_task
 from r3l_torchrl.planning import MinReturn, R3LPlanner, make_planner
-
-from _common import write_result
-from env_throughput import step_restore_rate
 
 AUTHORS_MS_PER_ITERATION = (2.0, 9.0)
 NEVER = MinReturn(float("inf"))

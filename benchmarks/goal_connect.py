@@ -17,11 +17,10 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
-
-from r3l_torchrl.planning import DEFAULT_STEER_STEP
-
 from _common import write_result
 from table1 import one_run
+
+from r3l_torchrl.planning import DEFAULT_STEER_STEP
 
 DEFAULT_SEEDS = {"r3l/ReacherSparse-v0": 200}
 TASKS = ["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0", "r3l/AcrobotSparse-v0",

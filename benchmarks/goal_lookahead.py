@@ -18,7 +18,6 @@ from __future__ import annotations
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
-
 from goal_connect import DEFAULT_SEEDS, TASKS, check_seeds, seeded_parser, seeded_row, write_seeded
 
 

@@ -17,10 +17,10 @@ from __future__ import annotations
 
 from concurrent.futures import ProcessPoolExecutor
 
-from r3l_torchrl.planning import DEFAULT_STEER_STEP
-
 from _common import write_result
 from goal_connect import check_seeds, seeded_parser, seeded_row
+
+from r3l_torchrl.planning import DEFAULT_STEER_STEP
 
 TASK = "r3l/HandReachSparse-v0"
 #: The residual policy's first version (session 17): features [delta, 1] over all of

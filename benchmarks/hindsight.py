@@ -18,7 +18,6 @@ import argparse
 import json
 
 import numpy as np
-
 from _common import RESULTS, write_json, write_result
 
 TASK = "r3l/ReacherSparse-v0"

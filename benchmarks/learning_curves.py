@@ -1,7 +1,8 @@
 """The paper's Figure 3: R3L-TRPO vs TRPO (and vs VIME-TRPO; R3L-DDPG vs DDPG) learning curves.
 
 For each task and algorithm, runs ``r3l train`` with and without R3L exploration over
-``--seeds`` seeds (``--vime``: also TRPO with VIME's bonus, no R3L), then plots the median and inter-quartile range of the deterministic
+``--seeds`` seeds (``--vime``: also TRPO with VIME's bonus, no R3L), then plots the median
+and inter-quartile range of the deterministic
 evaluation return against timesteps (exploration timesteps included, the dashed
 offset), with the mean return of the R3L demonstrations (orange). Every run is its own
 folder under ``benchmarks/results/learning_curves/`` and is skipped when already done,
@@ -44,7 +45,6 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
-
 from _common import RESULTS, config_path, stamp, write_result, write_text
 
 OUT = RESULTS / "learning_curves"

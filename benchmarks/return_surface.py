@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from _common import RESULTS, write_result
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
@@ -43,8 +44,6 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor
 from r3l_torchrl.envs import get_task
 from r3l_torchrl.envs.classic import MountainCarSparseEnv, mountain_car_step
 from r3l_torchrl.objectives import LinearFeatureBaseline, TRPOLoss, trpo_step
-
-from _common import RESULTS, write_result
 
 TASK = get_task("r3l/MountainCarSparse-v0")
 STD, GAMMA, HORIZON = 0.5, 0.99, TASK.horizon

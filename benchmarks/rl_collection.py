@@ -22,17 +22,15 @@ import tomllib
 
 import numpy as np
 import torch
+from _common import RESULTS, config_path, stamp, write_result
+from env_throughput import raw_rate
 from torchrl.envs import GymEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 import r3l_torchrl  # noqa: F401
-from r3l_torchrl.envs import get_task
+from r3l_torchrl.envs import get_task, make_rl_env
 from r3l_torchrl.envs.batched import BATCHED_TASKS
 from r3l_torchrl.modules.actor import GaussianRolloutActor, make_actor
-from r3l_torchrl.envs import make_rl_env
-
-from _common import RESULTS, config_path, stamp, write_result
-from env_throughput import raw_rate
 
 MUJOCO_TASKS = ("r3l/ReacherSparse-v0", "r3l/FetchReachSparse-v0", "r3l/HandReachSparse-v0")
 

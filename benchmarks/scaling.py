@@ -46,13 +46,12 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from _common import RESULTS, stamp, write_result
+from env_throughput import raw_rate, step_restore_rate
 
 import r3l_torchrl  # noqa: F401  (registers the tasks)
 from r3l_torchrl.envs import get_task
 from r3l_torchrl.planning import MinReturn, make_planner
-
-from _common import RESULTS, stamp, write_result
-from env_throughput import raw_rate, step_restore_rate
 
 CLASSIC = ["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0", "r3l/AcrobotSparse-v0",
            "r3l/CartpoleSwingupSparse-v0"]
@@ -99,8 +98,8 @@ def throughput(tasks: list[str], batches: list[int], steps: int, windows: int) -
 
 
 def floor(tasks: list[str], batches: list[int], repeats: int = 30) -> dict[str, Any]:
-    from r3l_torchrl.utils import single_blas_thread
     from r3l_torchrl.modules.local_policy import BLRLocalPolicy
+    from r3l_torchrl.utils import single_blas_thread
 
     rng = np.random.default_rng(0)
     update_us: dict[str, float] = {}
@@ -183,7 +182,7 @@ def workers(task_id: str, counts: list[int], backends: list[str], n_demos: int,
                             sum(r.timesteps for r in res.runs) / busy)}
             print(key, json.dumps(out[key]), flush=True)
     serial = out["serial"]["demos_per_minute"]
-    for k, v in out.items():
+    for _k, v in out.items():
         v["speedup_demos_per_minute"] = round(v["demos_per_minute"] / serial, 2)
     if "ray" in backends:
         import ray

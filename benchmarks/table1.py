@@ -42,14 +42,13 @@ from concurrent.futures import ProcessPoolExecutor
 
 import gymnasium as gym
 import numpy as np
+from _common import RESULTS, write_json, write_result, write_text
 
 import r3l_torchrl
 from r3l_torchrl.config import add_dataclass_arguments, config_from_args
 from r3l_torchrl.envs import get_task
 from r3l_torchrl.modules.local_policy import BLRLocalPolicy
 from r3l_torchrl.planning import DEFAULT_STEER_STEP, OptionError, PlannerConfig, make_planner
-
-from _common import RESULTS, write_json, write_result, write_text
 
 # (|tau| mean, std, timesteps mean, std) per (p_g, pi_l), from the paper's Table 1.
 PAPER = {
@@ -246,7 +245,8 @@ def main() -> None:
                 cache[key] = cells[key]
                 write_json(partial, {"settings": settings, "cells": cache})
                 c = cells[key]
-                print(f"{key:44s} success {c['success_rate']:.0%}  timesteps {_fmt(c['timesteps_mean'], c['timesteps_std'])}"
+                print(f"{key:44s} success {c['success_rate']:.0%}  "
+                      f"timesteps {_fmt(c['timesteps_mean'], c['timesteps_std'])}"
                       f"  length {_fmt(c['trajectory_length_mean'], c['trajectory_length_std'])}"
                       f"  ({time.perf_counter() - t:.0f} s)", flush=True)
     md = markdown(cells)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import CLASSIC_TASKS, random_actions, replay_demo
 
 from r3l_torchrl.collectors import R3LCollector
 from r3l_torchrl.envs import get_task
@@ -19,8 +20,6 @@ from r3l_torchrl.planning import (
     KDTreeIndex,
     make_planner,
 )
-
-from conftest import CLASSIC_TASKS, random_actions, replay_demo
 
 MC = "r3l/MountainCarSparse-v0"
 
@@ -124,7 +123,7 @@ def test_kd_forest_agrees_with_brute_force_across_merges_and_resume():
     rng = np.random.default_rng(1)
     forest, bf = KDForestIndex(4, leaf_size=8), BruteForceIndex(4)
     sizes = []
-    for step in range(120):  # batches of 1..40 points: leaves fill, trees merge in cascades
+    for _step in range(120):  # batches of 1..40 points: leaves fill, trees merge in cascades
         n = int(rng.integers(1, 41))
         pts = rng.uniform(-1, 1, (n, 4))
         items = np.arange(len(bf), len(bf) + n) * 7

@@ -6,13 +6,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from conftest import replay_demo
 from torchrl.collectors import BaseCollector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from r3l_torchrl.collectors import R3LCollector
 from r3l_torchrl.envs import make_env
-
-from conftest import replay_demo
 
 MC = "r3l/MountainCarSparse-v0"
 KEYS = [

@@ -7,6 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 import torch
+from conftest import ALL_TASKS, CLASSIC_TASKS, random_actions
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 import r3l_torchrl
@@ -18,8 +19,6 @@ from r3l_torchrl.envs.classic import (
     pendulum_step,
 )
 from r3l_torchrl.envs.mujoco_tasks import reacher_fingertip, reacher_inverse_kinematics
-
-from conftest import ALL_TASKS, CLASSIC_TASKS, random_actions
 
 
 def test_seven_ids_construct_and_match_their_specs(task_id):

@@ -10,6 +10,8 @@ import time
 import numpy as np
 import pytest
 import torch
+from _failing_env import make_failing_env
+from conftest import replay_demo
 from torchrl.collectors import MultiSyncCollector
 
 from r3l_torchrl.collectors import (
@@ -18,9 +20,6 @@ from r3l_torchrl.collectors import (
     make_demo_buffer,
     make_parallel_collector,
 )
-
-from _failing_env import make_failing_env
-from conftest import replay_demo
 
 MC = "r3l/MountainCarSparse-v0"
 TESTS_DIR = os.path.dirname(__file__)

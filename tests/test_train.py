@@ -17,8 +17,8 @@ from r3l_torchrl.collectors import R3LCollector
 from r3l_torchrl.envs import get_task
 from r3l_torchrl.envs.batched import BatchedClassicEnv
 from r3l_torchrl.modules.actor import make_actor
-from r3l_torchrl.pretrain import pretrain_bc
 from r3l_torchrl.planning import PlannerConfig
+from r3l_torchrl.pretrain import pretrain_bc
 from r3l_torchrl.train import TrainConfig, evaluate, is_flat_batch, train
 
 PLANNER_FIELDS = {f.name for f in dataclasses.fields(PlannerConfig)}
@@ -58,8 +58,8 @@ def test_bc_pretraining_warns_nothing():
 def test_rollout_actor_writes_what_the_probabilistic_actor_writes(task_id):
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from r3l_torchrl.modules.actor import GaussianRolloutActor
     from r3l_torchrl.envs import make_rl_env
+    from r3l_torchrl.modules.actor import GaussianRolloutActor
 
     task = get_task(task_id)
     torch.manual_seed(0)
@@ -315,8 +315,9 @@ def test_ddpg_update_changes_the_weights_and_soft_updates_the_targets():
     out = ddpg_update(loss, batch, opt_a, opt_c, update)
     assert all(map(math.isfinite, out.values()))
     online_after = loss.value_network_params
-    changed = [(a - b).abs().max() > 0 for a, b in zip(online_after.values(True, True), online_before.values(True, True))
-               if a.requires_grad]  # the observation normaliser's buffers are fixed
+    pairs = zip(online_after.values(True, True), online_before.values(True, True))
+    # (the observation normaliser's buffers are fixed)
+    changed = [(a - b).abs().max() > 0 for a, b in pairs if a.requires_grad]
     assert changed and all(changed)
     # The policy is the BC-pretrained mean network: its weights moved too (log-std is not DDPG's).
     moved = [(p.detach() - q).abs().max() > 0 for p, q in zip(actor.parameters(), actor_before)]

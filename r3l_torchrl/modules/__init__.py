@@ -6,8 +6,8 @@ from r3l_torchrl.modules.local_policy import (
     BLRLocalPolicy,
     DeltaFeatures,
     LocalPolicy,
-    RandomLocalPolicy,
     RandomFourierFeatures,
+    RandomLocalPolicy,
     ResidualBLRLocalPolicy,
     blr_posterior,
 )

@@ -26,8 +26,8 @@ import numpy as np
 
 from r3l_torchrl.envs.snapshot import check_snapshot_env, step_from_function, task_tag
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
-from r3l_torchrl.planning.nearest import KDForestIndex
 from r3l_torchrl.planning.config import PlannerConfig
+from r3l_torchrl.planning.nearest import KDForestIndex
 from r3l_torchrl.planning.rrt import PlannerStatus, R3LPlanner
 
 __all__ = ["BatchPropagator", "BatchedR3LPlanner", "ClassicBatchPropagator", "EnvPropagator",

@@ -98,7 +98,7 @@ class Checkpoint:
         for name, obj in objects.items():
             if name in self._objects:
                 obj.load_state_dict(self._objects[name])
-        if self._objects and set(objects) <= set(self._objects):
+        if self._objects and set(objects) <= set(self._objects) and self._torch_rng is not None:
             torch.set_rng_state(self._torch_rng)
         return set(objects) & set(self._objects)
 

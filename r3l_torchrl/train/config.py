@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from r3l_torchrl.config import config_from_dict
@@ -157,6 +158,18 @@ class TrainConfig:
             name = self.task.split("/")[-1]
             prefix = "r3l-" if self.explore else ""
             self.out = f"runs/train/{name}-{prefix}{self.label}-seed{self.seed}"
+
+    @property
+    def discount(self) -> float:
+        """``gamma``, resolved (the task's when the config left it unset)."""
+        assert self.gamma is not None  # set by __post_init__
+        return self.gamma
+
+    @property
+    def out_dir(self) -> Path:
+        """``out``, resolved (``runs/train/...`` when the config left it unset)."""
+        assert self.out is not None  # set by __post_init__
+        return Path(self.out)
 
     @property
     def label(self) -> str:

@@ -55,7 +55,7 @@ def refine_ddpg(run: Run) -> None:
     policy = deterministic_actor(actor)
     critic = make_critic(task, env.action_spec.shape[-1], hidden=cfg.hidden_sizes)
     loss = DDPGLoss(policy, critic, delay_actor=True, delay_value=True)
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.discount)
     target_update = SoftUpdate(loss, tau=cfg.ddpg_tau)
     opt_actor = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=cfg.ddpg_actor_lr)
     opt_critic = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=cfg.ddpg_critic_lr)

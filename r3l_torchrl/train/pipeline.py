@@ -8,7 +8,7 @@ import random
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -70,7 +70,7 @@ def load_config(out: Path | str) -> TrainConfig:
 def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     """Runs the pipeline; returns the summary written to ``summary.json``."""
     t0 = time.perf_counter()
-    out = Path(cfg.out)
+    out = cfg.out_dir
     out.mkdir(parents=True, exist_ok=True)
     if not resume and (out / "checkpoint.pt").exists():
         raise SystemExit(f"{out} already holds a run; pass --resume {out} or another --out")
@@ -119,7 +119,7 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
             "hindsight_demos": len(found.hindsight),
         }
         if solved or found.hindsight:
-            flat = torch.cat(found.demonstrations + found.hindsight)
+            flat = cast(TensorDict, torch.cat(found.demonstrations + found.hindsight))
             demos.extend(flat)
             flat.memmap(demo_path)
         tracker.log({"explore/timesteps": found.timesteps, "explore/demos": len(solved),

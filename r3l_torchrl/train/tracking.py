@@ -17,7 +17,7 @@ class Tracker:
     def __init__(self, cfg: TrainConfig, out: Path) -> None:
         from torchrl.record.loggers import CSVLogger
 
-        exp = Path(cfg.out).name
+        exp = out.name
         self.csv = CSVLogger(exp, log_dir=str(out / "csv"))
         self.wandb = None
         self.wandb_mode = wandb_mode(cfg.wandb)
@@ -56,7 +56,7 @@ def wandb_mode(mode: str) -> str:
     import netrc
     from urllib.parse import urlparse
 
-    host = urlparse(os.environ.get("WANDB_BASE_URL", "https://api.wandb.ai")).hostname
+    host = urlparse(os.environ.get("WANDB_BASE_URL", "https://api.wandb.ai")).hostname or "api.wandb.ai"
     try:
         return "online" if netrc.netrc().authenticators(host) else "offline"
     except (OSError, netrc.NetrcParseError):

@@ -78,7 +78,7 @@ def refine_trpo(run: Run) -> None:
                          **{f"train/vime_{k}": v for k, v in vime.update(batch).items()}},
                         state.timestep)
             batch["next", "reward"] = batch["next", "reward"] + bonus.to(batch["next", "reward"].dtype)
-        adv, target = advantages(batch, baseline, cfg.gamma, cfg.gae_lambda)
+        adv, target = advantages(batch, baseline, cfg.discount, cfg.gae_lambda)
         baseline.fit(batch["observation"], batch["step_count"], target)
         flat = batch.reshape(-1)
         adv = adv.reshape(-1)

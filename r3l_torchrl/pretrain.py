@@ -15,6 +15,8 @@ from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import BCLoss
 
+from r3l_torchrl.modules.actor import policy_mean_parameters
+
 __all__ = ["pretrain_bc"]
 
 _BC_ANNOTATION_WARNING = r"The name \w+ wasn't part of the annotations"
@@ -51,7 +53,7 @@ def pretrain_bc(actor: torch.nn.Module, replay_buffer, *, steps: int = 2000, lr:
         # annotations" on every run; nothing is wrong with the loss.
         warnings.filterwarnings("ignore", message=_BC_ANNOTATION_WARNING, category=UserWarning)
         loss_fn = BCLoss(actor, loss_function="mse")
-    params = [p for name, p in actor.named_parameters() if not name.endswith("log_std")]
+    params = policy_mean_parameters(actor)
     optim = torch.optim.Adam(params, lr=lr)
     history: list[tuple[int, float]] = []
     threads = torch.get_num_threads()

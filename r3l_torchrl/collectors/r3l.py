@@ -75,6 +75,8 @@ def _edges_tensordict(tree: SearchTree, start: int, stop: int, run: int) -> Tens
     return tree_transitions(tree, par, ids, run)
 
 
+#: The version of :meth:`R3LCollector.state_dict`'s layout; another is refused.
+STATE_FORMAT = 1
 _PLANNER_FIELDS = frozenset(f.name for f in dataclasses.fields(PlannerConfig))
 # What TorchRL's Collector takes, and so what its multi-process and Ray collectors pass
 # to each worker (plus the worker's trajectory pool).
@@ -419,6 +421,7 @@ class R3LCollector(BaseCollector):
     def state_dict(self) -> OrderedDict:
         """The runs so far, the current tree, the local policy and every random state."""
         return OrderedDict(
+            format=STATE_FORMAT,
             run=self._run,
             run_pos=self._run_pos,
             emitted_upto=self._emitted_upto,
@@ -433,7 +436,14 @@ class R3LCollector(BaseCollector):
         )
 
     def load_state_dict(self, state_dict: OrderedDict) -> None:
-        """Continues exactly where :meth:`state_dict` was taken."""
+        """Continues exactly where :meth:`state_dict` was taken.
+
+        Raises:
+            ValueError: a state of another format version (of another r3l_torchrl).
+        """
+        if state_dict.get("format") != STATE_FORMAT:
+            raise ValueError(f"this R3LCollector state has format {state_dict.get('format', 'none')}; "
+                             f"this version of r3l_torchrl reads {STATE_FORMAT}")
         self._reset_progress()
         self._run = int(state_dict["run"])
         self._run_pos = int(state_dict["run_pos"])
@@ -444,8 +454,8 @@ class R3LCollector(BaseCollector):
         self.demonstrations = [
             TensorDict.from_dict(d, batch_dims=1) for d in state_dict["demonstrations"]
         ]
-        self.hindsight_demonstrations = [  # (absent from states saved before hindsight existed)
-            TensorDict.from_dict(d, batch_dims=1) for d in state_dict.get("hindsight_demonstrations", [])
+        self.hindsight_demonstrations = [
+            TensorDict.from_dict(d, batch_dims=1) for d in state_dict["hindsight_demonstrations"]
         ]
         if state_dict["planner"] is not None:
             self._run_t0 = time.perf_counter()  # a resumed run's wall time restarts

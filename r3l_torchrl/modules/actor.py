@@ -30,6 +30,7 @@ __all__ = [
     "deterministic_actor",
     "make_actor",
     "make_critic",
+    "policy_mean_parameters",
     "ACTIVATIONS",
 ]
 
@@ -93,6 +94,13 @@ class GaussianPolicyNet(nn.Module):
     def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         loc = self.mean(observation)
         return loc, self.log_std.exp().expand_as(loc)
+
+
+def policy_mean_parameters(actor: nn.Module) -> list[nn.Parameter]:
+    """The parameters of ``actor`` but its :class:`GaussianPolicyNet`'s ``log_std`` (what
+    behaviour cloning fits: the mean; the paper leaves the log-std at its initial value)."""
+    fixed = {id(m.log_std) for m in actor.modules() if isinstance(m, GaussianPolicyNet)}
+    return [p for p in actor.parameters() if id(p) not in fixed]
 
 
 #: The activations a task or a config names (``TaskSpec.activation``).

@@ -417,9 +417,8 @@ class R3LPlanner:
         self.env.restore_snapshot(self.tree.snapshot[0])
         self._root_action = self._rest_action()
         self._goal_picks = np.zeros(self.tree.observation.shape[0], dtype=np.int64)
-        picks = state.get("goal_picks")  # absent in states saved before goal_tries
-        if picks is not None:
-            self._goal_picks[: len(picks)] = picks
+        picks = state["goal_picks"]
+        self._goal_picks[: len(picks)] = picks
         self.index = self.nn_factory(self.task.state_dim)
         self.index.load_state_dict(state["index"])
         self._goal_index = self._new_goal_index()
@@ -430,5 +429,5 @@ class R3LPlanner:
         self.rng = np.random.default_rng()
         self.rng.bit_generator.state = state["rng"]
         self.local_policy.load_state_dict(state["local_policy"])
-        connect = state.get("connect")  # absent in states saved before goal_connect
+        connect = state["connect"]
         self._connect = None if connect is None else _Connect(**connect)

@@ -324,7 +324,7 @@ def test_goal_connect_is_unaffected_by_how_run_is_split_and_resumes_exactly():
 
 def _goal_keys(p, lookahead):
     """Where each expandable node should sit in the goal index: s + L (s - s_parent)."""
-    n, tree, g = len(p.tree), p.tree, p._goal_dims
+    n, tree, g = len(p.tree), p.tree, p.goal_index.dims
     parent = np.where(tree.parent[:n] < 0, np.arange(n), tree.parent[:n])
     s = p._norm[:n]
     keys = s[:, g] + lookahead * (s[:, g] - s[parent][:, g])
@@ -347,11 +347,11 @@ def test_goal_subspace_index_holds_each_node_at_its_lookahead(lookahead, expand_
     keys, nodes = _goal_keys(p, lookahead)
     assert len(nodes) > 300
     if lookahead:
-        assert np.abs(keys[nodes] - p._norm[nodes][:, p._goal_dims]).max() > 0.05
+        assert np.abs(keys[nodes] - p._norm[nodes][:, p.goal_index.dims]).max() > 0.05
     rng = np.random.default_rng(0)
-    for q in rng.uniform(-1, 1, (200, len(p._goal_dims))):
+    for q in rng.uniform(-1, 1, (200, len(p.goal_index.dims))):
         d = np.einsum("ij,ij->i", keys - q, keys - q)
-        found = p._goal_index.nearest(q)
+        found = p.goal_index.index.nearest(q)
         assert found in nodes and d[found] == d[nodes].min()
 
 
@@ -392,14 +392,14 @@ def test_goal_tries_retires_a_node_after_k_goal_samples():
     p.start(seed=1)
     p.run(300)
     n = len(p.tree)
-    picked = p._goal_picks[:n]
+    picked = p.goal_index.picks[:n]
     assert picked.max() == 3 and picked.sum() == 300
     retired = np.flatnonzero(picked == 3)
     assert len(retired) >= 50
     keys, nodes = _goal_keys(p, 0.0)
     live = np.setdiff1d(nodes, retired)
-    for q in np.random.default_rng(0).uniform(-1, 1, (100, len(p._goal_dims))):
-        found = p._goal_index.nearest(q)
+    for q in np.random.default_rng(0).uniform(-1, 1, (100, len(p.goal_index.dims))):
+        found = p.goal_index.index.nearest(q)
         d = np.einsum("ij,ij->i", keys - q, keys - q)
         assert found in live and d[found] == d[live].min()
     assert len(p.index) == len(nodes)  # every expandable node, retired ones included

@@ -300,7 +300,22 @@ register_task(
 )
 
 
-class FetchReachSparseEnv(_MujocoTask):
+class _RoboticsTask(_MujocoTask):
+    """A gymnasium-robotics task (Fetch, Hand): the robot's step, and its observation with
+    the goal appended."""
+
+    def _advance(self, action: np.ndarray) -> None:
+        sim = self._sim
+        sim._set_action(action)
+        sim._mujoco_step(action)
+        sim._step_callback()
+
+    def _observe(self) -> np.ndarray:
+        obs = self._sim._get_obs()["observation"]
+        return np.concatenate([obs, self._sim.goal]).astype(np.float32)
+
+
+class FetchReachSparseEnv(_RoboticsTask):
     """Sparse Fetch Reach: gymnasium-robotics FetchReach-v4 with far goals, flat 13-d state.
 
     State: the 10-d Fetch observation (gripper position, finger positions, gripper
@@ -323,15 +338,6 @@ class FetchReachSparseEnv(_MujocoTask):
         offset = rng.uniform(low, high, size=3) * rng.choice([-1.0, 1.0], size=3)
         self._sim.goal = self._sim.initial_gripper_xpos[:3] + offset
 
-    def _advance(self, action: np.ndarray) -> None:
-        sim = self._sim
-        sim._set_action(action)
-        sim._mujoco_step(action)
-        sim._step_callback()
-
-    def _observe(self) -> np.ndarray:
-        obs = self._sim._get_obs()["observation"]
-        return np.concatenate([obs, self._sim.goal]).astype(np.float32)
 
 
 # --------------------------------------------------------------------------- Hand Reach
@@ -391,7 +397,7 @@ register_task(
 )
 
 
-class HandReachSparseEnv(_MujocoTask):
+class HandReachSparseEnv(_RoboticsTask):
     """Sparse Hand Reach: gymnasium-robotics HandReach-v3, flat 78-d state.
 
     State: the 63-d observation (24 joint positions, 24 joint velocities, 5 fingertip
@@ -428,12 +434,3 @@ class HandReachSparseEnv(_MujocoTask):
 
         return MujocoHandReachEnv()
 
-    def _advance(self, action: np.ndarray) -> None:
-        sim = self._sim
-        sim._set_action(action)
-        sim._mujoco_step(action)
-        sim._step_callback()
-
-    def _observe(self) -> np.ndarray:
-        obs = self._sim._get_obs()["observation"]
-        return np.concatenate([obs, self._sim.goal]).astype(np.float32)

@@ -1,7 +1,9 @@
-"""Learned components: the R3L local policy."""
+"""Learned components: the R3L local policies, their regression, and the RL actor and critic."""
 
 from __future__ import annotations
 
+from r3l_torchrl.modules.actor import deterministic_actor, make_actor, make_critic, policy_mean_parameters
+from r3l_torchrl.modules.blr import BLRModel
 from r3l_torchrl.modules.local_policy import (
     BLRLocalPolicy,
     DeltaFeatures,
@@ -14,10 +16,15 @@ from r3l_torchrl.modules.local_policy import (
 
 __all__ = [
     "BLRLocalPolicy",
+    "BLRModel",
     "DeltaFeatures",
     "LocalPolicy",
     "RandomFourierFeatures",
     "RandomLocalPolicy",
     "ResidualBLRLocalPolicy",
     "blr_posterior",
+    "deterministic_actor",
+    "make_actor",
+    "make_critic",
+    "policy_mean_parameters",
 ]

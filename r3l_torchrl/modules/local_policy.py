@@ -32,13 +32,13 @@ from __future__ import annotations
 from typing import Any, Literal
 
 import numpy as np
-import torch
-from scipy.linalg import blas, cho_factor, cho_solve, solve_triangular
 
+from r3l_torchrl.modules.blr import BLRModel
 from r3l_torchrl.modules.features import DeltaFeatures, RandomFourierFeatures, blr_posterior
 
 __all__ = [
     "BLRLocalPolicy",
+    "BLRModel",
     "DeltaFeatures",
     "LocalPolicy",
     "RandomFourierFeatures",
@@ -62,22 +62,27 @@ class LocalPolicy:
 
     uses_node_action: bool = False
 
-    def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator, *,
+            node_action: np.ndarray | None = None) -> np.ndarray:
         raise NotImplementedError
 
-    def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray) -> None:
+    def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray, *,
+               node_action: np.ndarray | None = None) -> None:
         raise NotImplementedError
 
-    def act_batch(self, states: np.ndarray, deltas: np.ndarray,
-                  rng: np.random.Generator) -> np.ndarray:
+    def act_batch(self, states: np.ndarray, deltas: np.ndarray, rng: np.random.Generator, *,
+                  node_actions: np.ndarray | None = None) -> np.ndarray:
         """``act`` for ``[B, d]`` states and deltas: ``[B, k]`` actions (a loop by default)."""
-        return np.stack([np.asarray(self.act(s, d, rng), dtype=np.float64).reshape(-1)
-                         for s, d in zip(states, deltas, strict=True)])
+        nodes = [None] * len(states) if node_actions is None else node_actions
+        return np.stack([np.asarray(self.act(s, d, rng, node_action=a), dtype=np.float64).reshape(-1)
+                         for s, d, a in zip(states, deltas, nodes, strict=True)])
 
-    def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray) -> None:
+    def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray, *,
+                     node_actions: np.ndarray | None = None) -> None:
         """``update`` with ``B`` transitions at once (a loop by default)."""
-        for s, d, a in zip(states, deltas, actions, strict=True):
-            self.update(s, d, a)
+        nodes = [None] * len(states) if node_actions is None else node_actions
+        for s, d, a, n in zip(states, deltas, actions, nodes, strict=True):
+            self.update(s, d, a, node_action=n)
 
     def state_dict(self) -> dict[str, Any]:
         return {}
@@ -93,26 +98,85 @@ class RandomLocalPolicy(LocalPolicy):
         self.low = np.asarray(action_low, dtype=np.float64)
         self.high = np.asarray(action_high, dtype=np.float64)
 
-    def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator, *,
+            node_action: np.ndarray | None = None) -> np.ndarray:
         return rng.uniform(self.low, self.high)
 
-    def act_batch(self, states: np.ndarray, deltas: np.ndarray,
-                  rng: np.random.Generator) -> np.ndarray:
+    def act_batch(self, states: np.ndarray, deltas: np.ndarray, rng: np.random.Generator, *,
+                  node_actions: np.ndarray | None = None) -> np.ndarray:
         return rng.uniform(self.low, self.high, size=(len(states), *self.low.shape))
 
-    def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray) -> None:
+    def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray, *,
+               node_action: np.ndarray | None = None) -> None:
         return None
 
-    def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray) -> None:
+    def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray, *,
+                     node_actions: np.ndarray | None = None) -> None:
         return None
 
-
-_BLOCK = 512  # transitions folded into the exact statistics by one matrix product
 
 ActionMode = Literal["mixed", "mean", "sample"]
 
 
-class BLRLocalPolicy(LocalPolicy):
+class _RegressionPolicy(LocalPolicy):
+    """A local policy whose actions come from a :class:`BLRModel` on features of
+    ``[s, delta]``: what :class:`BLRLocalPolicy` and :class:`ResidualBLRLocalPolicy` share."""
+
+    def __init__(self, state_dim: int, action_low: np.ndarray, action_high: np.ndarray, features: Any, *,
+                 prior_precision: float, noise_precision: float, refresh_every: int) -> None:
+        self.low = np.asarray(action_low, dtype=np.float64).reshape(-1)
+        self.high = np.asarray(action_high, dtype=np.float64).reshape(-1)
+        if self.low.shape != self.high.shape or not np.all(self.high > self.low):
+            raise ValueError("action bounds must have equal shapes and high > low")
+        if features.in_dim != 2 * state_dim:
+            raise ValueError(f"features take {features.in_dim}-d inputs, the local policy's "
+                             f"[s, delta] has {2 * state_dim}")
+        self.state_dim, self.features = state_dim, features
+        self.model = BLRModel(features.n_features, self.low.shape[0], prior_precision=prior_precision,
+                              noise_precision=noise_precision, refresh_every=refresh_every)
+
+    @property
+    def n_features(self) -> int:
+        return self.features.n_features
+
+    @property
+    def mu(self) -> np.ndarray:
+        """The posterior mean ``W`` ``[D, k]``."""
+        return self.model.mu
+
+    @mu.setter
+    def mu(self, value: np.ndarray) -> None:
+        self.model.mu = value
+
+    @property
+    def n_updates(self) -> int:
+        return self.model.n_updates
+
+    def covariance(self) -> np.ndarray:
+        """The full posterior covariance ``[D, D]``."""
+        return self.model.covariance()
+
+    def refresh(self) -> None:
+        """Recomputes the posterior exactly (see :meth:`BLRModel.refresh`)."""
+        self.model.refresh()
+
+    def reset(self) -> None:
+        """Forgets every transition (back to the prior)."""
+        self.model.reset()
+
+    def _phi(self, state: np.ndarray, delta: np.ndarray) -> np.ndarray:
+        """The features of ``[s, delta]``: one input, or ``[B, .]`` batches."""
+        return self.features(np.concatenate([state, delta], axis=-1))
+
+    def state_dict(self) -> dict[str, Any]:
+        return {**self.features.state_dict(), **self.model.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.model.load_state_dict(state)  # (checks the shapes first)
+        self.features.load_state_dict(state)
+
+
+class BLRLocalPolicy(_RegressionPolicy):
     """Bayesian linear regression on random Fourier features, updated after every transition.
 
     Args:
@@ -151,95 +215,47 @@ class BLRLocalPolicy(LocalPolicy):
                  prior_precision: float = 0.1, noise_precision: float = 1.0,
                  action_mode: ActionMode = "mixed", random_prob: float = 0.2,
                  refresh_every: int = 5000, seed: int = 0, features: Any = None) -> None:
-        if prior_precision <= 0 or noise_precision <= 0:
-            raise ValueError(
-                f"precisions must be > 0, got prior {prior_precision}, noise {noise_precision}"
-            )
         if action_mode not in ("mixed", "mean", "sample"):
             raise ValueError(f"action_mode must be 'mixed', 'mean' or 'sample', got {action_mode!r}")
         if not 0.0 <= random_prob <= 1.0:
             raise ValueError(f"random_prob must be in [0, 1], got {random_prob}")
-        self.low = np.asarray(action_low, dtype=np.float64).reshape(-1)
-        self.high = np.asarray(action_high, dtype=np.float64).reshape(-1)
-        if self.low.shape != self.high.shape or not np.all(self.high > self.low):
-            raise ValueError("action bounds must have equal shapes and high > low")
-        self.state_dim = state_dim
         if features is None:
             features = RandomFourierFeatures(2 * state_dim, n_features, lengthscale, seed)
-        elif features.in_dim != 2 * state_dim:
-            raise ValueError(f"features take {features.in_dim}-d inputs, the local policy's "
-                             f"[s, delta] has {2 * state_dim}")
-        self.features = features
-        self.alpha, self.beta = float(prior_precision), float(noise_precision)
+        super().__init__(state_dim, action_low, action_high, features, prior_precision=prior_precision,
+                         noise_precision=noise_precision, refresh_every=refresh_every)
         self.action_mode, self.random_prob = action_mode, float(random_prob)
-        if refresh_every < 0:
-            raise ValueError(f"refresh_every must be >= 0, got {refresh_every}")
-        self.refresh_every = int(refresh_every)
-        self.reset()
-
-    @property
-    def n_features(self) -> int:
-        return self.features.n_features
-
-    def reset(self) -> None:
-        """Forgets every transition (back to the prior)."""
-        d, k = self.n_features, self.low.shape[0]
-        self.cov = np.asfortranarray(np.eye(d) / self.alpha)  # only the upper triangle is kept current
-        self.mu = np.zeros((d, k), order="F")
-        self._precision = np.asfortranarray(self.alpha * np.eye(d))  # upper triangle kept current
-        self._b = np.zeros((d, k))
-        self._pending_phi = np.empty((_BLOCK, d))
-        self._pending_y = np.empty((_BLOCK, k))
-        self._n_pending = 0
-        self._factor = None  # Cholesky factor of the precision, when the mean was solved by it
-        self.n_updates = 0
-
-    def _phi(self, state: np.ndarray, delta: np.ndarray) -> np.ndarray:
-        """The features of ``[s, delta]``: one input, or ``[B, .]`` batches."""
-        return self.features(np.concatenate([state, delta], axis=-1))
 
     def mean(self, state: np.ndarray, delta: np.ndarray) -> np.ndarray:
         """The posterior mean action (unclipped)."""
-        return self._phi(state, delta) @ self.mu
+        return self._phi(state, delta) @ self.model.mu
 
-    def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator, *,
+            node_action: np.ndarray | None = None) -> np.ndarray:
         if self.action_mode == "mixed" and rng.random() < self.random_prob:
             return rng.uniform(self.low, self.high)
         phi = self._phi(state, delta)
-        a = phi @ self.mu
+        a = phi @ self.model.mu
         if self.action_mode == "sample":
-            var = 1.0 / self.beta + phi @ blas.dsymv(1.0, self.cov, phi, lower=0)
+            var = self.model.predictive_var(phi)
             a = a + np.sqrt(max(var, 0.0)) * rng.standard_normal(a.shape)
         return np.minimum(np.maximum(a, self.low), self.high)  # np.clip's values, faster
 
-    def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray) -> None:
+    def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray, *,
+               node_action: np.ndarray | None = None) -> None:
         """Rank-1 posterior update with one transition (O(D^2))."""
-        phi = self._phi(state, delta)
-        y = np.asarray(action, dtype=np.float64).reshape(-1)
-        g = blas.dsymv(1.0, self.cov, phi, lower=0)  # S phi
-        denom = 1.0 / self.beta + phi @ g
-        self.mu = blas.dger(1.0, g, (y - phi @ self.mu) / denom, a=self.mu, overwrite_a=1)
-        self.cov = blas.dsyr(-1.0 / denom, g, a=self.cov, lower=0, overwrite_a=1)
-        self._pending_phi[self._n_pending] = phi
-        self._pending_y[self._n_pending] = y
-        self._n_pending += 1
-        self.n_updates += 1
-        if self._n_pending == _BLOCK:
-            self._fold_pending()
-        if self.refresh_every and self.n_updates % self.refresh_every == 0:
-            self.refresh()
+        self.model.update(self._phi(state, delta), np.asarray(action, dtype=np.float64).reshape(-1))
 
-    def act_batch(self, states: np.ndarray, deltas: np.ndarray,
-                  rng: np.random.Generator) -> np.ndarray:
+    def act_batch(self, states: np.ndarray, deltas: np.ndarray, rng: np.random.Generator, *,
+                  node_actions: np.ndarray | None = None) -> np.ndarray:
         """One feature map and one matrix product for ``B`` actions.
 
         Row ``i`` is distributed as ``act(states[i], deltas[i], rng)`` (the random
         stream is drawn in another order, so the values differ from a loop's).
         """
         phi = self._phi(states, deltas)
-        a = phi @ self.mu
+        a = phi @ self.model.mu
         if self.action_mode == "sample":
-            var = 1.0 / self.beta + np.einsum("bi,bi->b", phi, blas.dsymm(1.0, self.cov, phi.T).T)
+            var = self.model.predictive_var(phi)
             a = a + np.sqrt(np.maximum(var, 0.0))[:, None] * rng.standard_normal(a.shape)
         a = np.clip(a, self.low, self.high)
         if self.action_mode == "mixed":
@@ -247,136 +263,30 @@ class BLRLocalPolicy(LocalPolicy):
             a[rand] = rng.uniform(self.low, self.high, size=(int(rand.sum()), *self.low.shape))
         return a
 
-    def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray) -> None:
-        """``B`` transitions at once: equal to ``B`` rank-1 updates.
-
-        Small batches: a rank-``B`` Woodbury update, O(D^2 B): with ``G = S Phi^T`` and
-        ``M = I / beta + Phi G``, ``mu += G M^-1 (Y - Phi mu)`` and ``S -= G M^-1 G^T``
-        (as ``H H^T``, ``H = G L^-T``, ``M = L L^T``). From ``D / 6`` rows on (about
-        2.5 D^2 B > D^3 / 3 flops) the exact posterior is recomputed instead: the rows
-        go into the sufficient statistics and the mean is solved by Cholesky; the
-        covariance is then formed only when something asks for it.
-        """
+    def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray, *,
+                     node_actions: np.ndarray | None = None) -> None:
+        """``B`` transitions at once: equal to ``B`` rank-1 updates (see :meth:`BLRModel.update_batch`)."""
         n = len(states)
         if n == 0:
             return
         if n == 1:
-            BLRLocalPolicy.update(self, states[0], deltas[0], actions[0])
+            self.update(states[0], deltas[0], actions[0])
             return
-        phi = self._phi(states, deltas)
-        y = np.asarray(actions, dtype=np.float64).reshape(n, -1)
-        if 6 * n >= self.n_features:
-            self._add_pending(phi, y)
-            self._fold_pending()
-            # PyTorch's (MKL's) Cholesky: about 2x scipy's cho_factor at D = 300 here.
-            factor, info = torch.linalg.cholesky_ex(torch.from_numpy(self._precision), upper=True)
-            if info:
-                raise np.linalg.LinAlgError(f"posterior precision not positive definite (minor {int(info)})")
-            self.mu = np.asfortranarray(torch.cholesky_solve(torch.from_numpy(self._b), factor,
-                                                             upper=True).numpy())
-            self._factor = (factor.numpy(), False)  # scipy's cho_factor format, for cov
-            self._cov = None  # formed on demand from the factor
-            self.n_updates += n
-            return
-        g = blas.dsymm(1.0, self.cov, phi.T)  # S Phi^T [D, B], from the upper triangle
-        m = np.eye(n) / self.beta + phi @ g
-        l_inv = solve_triangular(np.linalg.cholesky(m), np.eye(n), lower=True, check_finite=False)
-        h = g @ l_inv.T  # G L^-T (a small inverse and a product: faster than a [D, B] solve)
-        resid = l_inv @ (y - phi @ self.mu)  # L^-1 (Y - Phi mu)
-        self.mu = np.asfortranarray(self.mu + h @ resid)
-        self.cov = blas.dsyrk(-1.0, h, beta=1.0, c=self.cov, lower=0, overwrite_c=1)
-        before = self.n_updates
-        self._add_pending(phi, y)
-        self.n_updates += n
-        if self.refresh_every and self.n_updates // self.refresh_every > before // self.refresh_every:
-            self.refresh()
-
-    def _add_pending(self, phi: np.ndarray, y: np.ndarray) -> None:
-        """Rows for the exact statistics, folded in blocks as :meth:`update` does."""
-        i, n = 0, len(phi)
-        while i < n:
-            take = min(_BLOCK - self._n_pending, n - i)
-            rows = slice(self._n_pending, self._n_pending + take)
-            self._pending_phi[rows], self._pending_y[rows] = phi[i:i + take], y[i:i + take]
-            self._n_pending += take
-            i += take
-            if self._n_pending == _BLOCK:
-                self._fold_pending()
-
-    @property
-    def cov(self) -> np.ndarray:
-        """The posterior covariance (upper triangle current; see :meth:`covariance`)."""
-        if self._cov is None:
-            self._cov = np.asfortranarray(cho_solve(self._factor, np.eye(self.n_features)))
-        return self._cov
-
-    @cov.setter
-    def cov(self, value: np.ndarray) -> None:
-        self._cov = value
-
-    def _fold_pending(self) -> None:
-        n = self._n_pending
-        if n:
-            phi, y = self._pending_phi[:n], self._pending_y[:n]
-            # Upper triangle only (all that refresh()'s Cholesky reads): half the work.
-            self._precision = blas.dsyrk(self.beta, phi, beta=1.0, c=self._precision, trans=1,
-                                         lower=0, overwrite_c=1)
-            self._b += self.beta * phi.T @ y
-            self._n_pending = 0
-
-    def refresh(self) -> None:
-        """Recomputes the posterior exactly from the accumulated sufficient statistics."""
-        self._fold_pending()
-        factor = cho_factor(self._precision, lower=False)
-        self.mu = np.asfortranarray(cho_solve(factor, self._b))
-        self.cov = np.asfortranarray(cho_solve(factor, np.eye(self.n_features)))
-
-    def covariance(self) -> np.ndarray:
-        """The full (symmetric) posterior covariance."""
-        upper = np.triu(self.cov)
-        return upper + np.triu(upper, 1).T
-
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            **self.features.state_dict(),
-            "cov": np.array(self.cov),
-            "mu": self.mu.copy(),
-            "precision": self._precision.copy(),
-            "b": self._b.copy(),
-            "pending_phi": self._pending_phi[: self._n_pending].copy(),
-            "pending_y": self._pending_y[: self._n_pending].copy(),
-            "n_updates": self.n_updates,
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        if np.shape(state["mu"]) != self.mu.shape:
-            raise ValueError(
-                f"the saved posterior mean has shape {np.shape(state['mu'])}, this policy's "
-                f"{self.mu.shape}: saved with other features or by another version")
-        self.features.load_state_dict(state)
-        self.cov = np.asfortranarray(state["cov"])
-        self.mu = np.asfortranarray(state["mu"])
-        self._precision = np.asfortranarray(state["precision"])
-        self._b = np.array(state["b"])
-        n = len(state["pending_phi"])
-        self._pending_phi[:n] = state["pending_phi"]
-        self._pending_y[:n] = state["pending_y"]
-        self._n_pending = n
-        self.n_updates = int(state["n_updates"])
+        self.model.update_batch(self._phi(states, deltas), np.asarray(actions, dtype=np.float64).reshape(n, -1))
 
 
-class ResidualBLRLocalPolicy(BLRLocalPolicy):
+class ResidualBLRLocalPolicy(_RegressionPolicy):
     """``a = a_node + W^T [delta[dims], s, 1] + noise``: a learned correction to the node's action.
 
     ``a_node`` is the action that led to the node extended (the planner passes it:
-    ``uses_node_action``). ``W`` is the posterior mean of a Bayesian linear regression
-    (:class:`BLRLocalPolicy` on :class:`DeltaFeatures`) of ``a - a_node`` on the
-    transition's ``[(s' - s)[dims], s, 1]``, updated after every transition. The state
-    term lets the regression tell the push of the action apart from the motion the node
-    already has (its velocities); without it the motion's variance shrinks the learned
-    push (regression dilution). The noise is Gaussian, ``noise_std`` times half the
-    action range per dimension; the action is clipped to the bounds. See the module
-    docstring for what it is for and how it was measured.
+    ``uses_node_action``). ``W`` is the posterior mean of a :class:`BLRModel` of
+    ``a - a_node`` on the transition's ``[(s' - s)[dims], s, 1]``
+    (:class:`DeltaFeatures`), updated after every transition. The state term lets the
+    regression tell the push of the action apart from the motion the node already has
+    (its velocities); without it the motion's variance shrinks the learned push
+    (regression dilution). The noise is Gaussian, ``noise_std`` times half the action
+    range per dimension; the action is clipped to the bounds. What it is for and how it
+    was measured: ``docs/local_policy.md``.
 
     Args:
         state_dim: dimension of the (normalised) state.
@@ -408,9 +318,8 @@ class ResidualBLRLocalPolicy(BLRLocalPolicy):
         if not (np.isfinite(noise_std) and noise_std >= 0):
             raise ValueError(f"noise_std must be a finite number >= 0, got {noise_std}")
         features = DeltaFeatures(state_dim, dims=delta_dims, with_state=condition_on_state)
-        super().__init__(state_dim, action_low, action_high, prior_precision=prior_precision,
-                         noise_precision=noise_precision, action_mode="mean", random_prob=0.0,
-                         refresh_every=refresh_every, seed=seed, features=features)
+        super().__init__(state_dim, action_low, action_high, features, prior_precision=prior_precision,
+                         noise_precision=noise_precision, refresh_every=refresh_every)
         self.noise_std = float(noise_std)
         self._noise_scale = self.noise_std * (self.high - self.low) / 2
 
@@ -422,26 +331,33 @@ class ResidualBLRLocalPolicy(BLRLocalPolicy):
             raise ValueError(f"node_action has shape {base.shape}, expected {shape}")
         return base
 
-    def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator,
+    def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator, *,
             node_action: np.ndarray | None = None) -> np.ndarray:
-        a = (self._base(node_action, self.low.shape) + self._phi(state, delta) @ self.mu
+        a = (self._base(node_action, self.low.shape) + self._phi(state, delta) @ self.model.mu
              + self._noise_scale * rng.standard_normal(self.low.shape))
         return np.minimum(np.maximum(a, self.low), self.high)
 
-    def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray,
+    def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray, *,
                node_action: np.ndarray | None = None) -> None:
         y = np.asarray(action, dtype=np.float64).reshape(-1)
-        super().update(state, delta, y - self._base(node_action, y.shape))
+        self.model.update(self._phi(state, delta), y - self._base(node_action, y.shape))
 
-    def act_batch(self, states: np.ndarray, deltas: np.ndarray, rng: np.random.Generator,
+    def act_batch(self, states: np.ndarray, deltas: np.ndarray, rng: np.random.Generator, *,
                   node_actions: np.ndarray | None = None) -> np.ndarray:
         shape = (len(states), *self.low.shape)
         a = (self._base(node_actions, shape)
-             + self._phi(states, deltas) @ self.mu
+             + self._phi(states, deltas) @ self.model.mu
              + self._noise_scale * rng.standard_normal(shape))
         return np.clip(a, self.low, self.high)
 
-    def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray,
+    def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray, *,
                      node_actions: np.ndarray | None = None) -> None:
-        y = np.asarray(actions, dtype=np.float64).reshape(len(states), -1)
-        super().update_batch(states, deltas, y - self._base(node_actions, y.shape))
+        n = len(states)
+        if n == 0:
+            return
+        y = np.asarray(actions, dtype=np.float64).reshape(n, -1) - self._base(
+            node_actions, (n, self.low.shape[0]))
+        if n == 1:
+            self.model.update(self._phi(states[0], deltas[0]), y[0])
+            return
+        self.model.update_batch(self._phi(states, deltas), y)

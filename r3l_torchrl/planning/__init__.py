@@ -11,8 +11,9 @@ from r3l_torchrl.planning.batched import (
 )
 from r3l_torchrl.planning.config import DEFAULT_STEER_STEP, LOCAL_POLICIES, OptionError, PlannerConfig
 from r3l_torchrl.planning.factory import make_local_policy, make_planner, planner_config
+from r3l_torchrl.planning.goal_index import GoalSubspaceIndex
 from r3l_torchrl.planning.nearest import BruteForceIndex, KDForestIndex, KDTreeIndex, NearestNeighbors
-from r3l_torchrl.planning.rrt import PlannerResult, PlannerStatus, R3LPlanner
+from r3l_torchrl.planning.rrt import GoalConnectPlanner, PlannerResult, PlannerStatus, R3LPlanner
 from r3l_torchrl.planning.samplers import (
     GoalAtRest,
     GoalBiasedSampler,
@@ -37,6 +38,8 @@ __all__ = [
     "ClassicBatchPropagator",
     "EnvPropagator",
     "GoalAtRest",
+    "GoalConnectPlanner",
+    "GoalSubspaceIndex",
     "GoalBiasedSampler",
     "GoalReached",
     "KDForestIndex",

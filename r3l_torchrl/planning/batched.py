@@ -186,7 +186,7 @@ class BatchedR3LPlanner(R3LPlanner):
 
     def _targets(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`R3LPlanner._target` for ``n`` rows, vectorised."""
-        if self._goal_index is not None:  # per-row goal dimensions: one row at a time
+        if self.goal_index is not None:  # per-row goal dimensions: one row at a time
             rows = [self._target(rng) for _ in range(n)]
             return (np.array([r[0] for r in rows], dtype=np.int64),
                     np.stack([r[1] for r in rows]), np.stack([r[2] for r in rows]))
@@ -225,9 +225,8 @@ class BatchedR3LPlanner(R3LPlanner):
         self._norm[nodes] = s_new[keep]
         ends = step.terminated[keep] | step.truncated[keep]
         self.index.add_batch(s_new[keep][~ends], nodes[~ends])
-        if self._goal_index is not None:
-            self._goal_index.add_batch(self._goal_keys(s_new[keep][~ends], s_near[keep][~ends]),
-                                       nodes[~ends])
+        if self.goal_index is not None:
+            self.goal_index.add_batch(s_new[keep][~ends], s_near[keep][~ends], nodes[~ends])
         for node, is_goal, end, state in zip(nodes, step.is_goal[keep], ends, step.observation[keep],
                                              strict=True):
             if self.success(is_goal=bool(is_goal), ret=float(tree.ret[node]), episode_end=bool(end),

@@ -14,7 +14,7 @@ from r3l_torchrl.modules.local_policy import (
     ResidualBLRLocalPolicy,
 )
 from r3l_torchrl.planning.config import LOCAL_POLICIES, PlannerConfig
-from r3l_torchrl.planning.rrt import R3LPlanner
+from r3l_torchrl.planning.rrt import GoalConnectPlanner, R3LPlanner
 from r3l_torchrl.planning.samplers import GoalBiasedSampler, SuccessCriterion
 
 __all__ = ["LOCAL_POLICIES", "LocalPolicyArg", "make_local_policy", "make_planner", "planner_config"]
@@ -97,4 +97,5 @@ def make_planner(env: Any, task: TaskSpec, config: PlannerConfig | None = None, 
         return BatchedR3LPlanner(inner, task, pi, sampler, batch_size=config.expand_batch,
                                  propagator=make_propagator(inner, task, config.expand_device),
                                  config=config, success=success)
-    return R3LPlanner(inner, task, pi, sampler, config=config, success=success)
+    cls = GoalConnectPlanner if config.goal_connect else R3LPlanner
+    return cls(inner, task, pi, sampler, config=config, success=success)

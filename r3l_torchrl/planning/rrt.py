@@ -43,11 +43,12 @@ from r3l_torchrl.envs.snapshot import SnapshotEnv, check_snapshot_env, step_from
 from r3l_torchrl.envs.tasks import TaskSpec
 from r3l_torchrl.modules.local_policy import LocalPolicy
 from r3l_torchrl.planning.config import DEFAULT_STEER_STEP, PlannerConfig
+from r3l_torchrl.planning.goal_index import GoalSubspaceIndex
 from r3l_torchrl.planning.nearest import KDTreeIndex, NearestNeighbors
 from r3l_torchrl.planning.samplers import GoalReached, StateSampler, SuccessCriterion
 from r3l_torchrl.planning.tree import SearchTree
 
-__all__ = ["DEFAULT_STEER_STEP", "PlannerResult", "PlannerStatus", "R3LPlanner"]
+__all__ = ["DEFAULT_STEER_STEP", "GoalConnectPlanner", "PlannerResult", "PlannerStatus", "R3LPlanner"]
 
 class PlannerStatus(enum.Enum):
     """Where a planner stands (after OMPL's ``PlannerStatus``)."""
@@ -115,6 +116,10 @@ class R3LPlanner:
             ``steer_step`` and the ``goal_*`` options).
         success: the success criterion (default: the goal set is reached).
         nn_factory: ``dim -> NearestNeighbors`` (default :class:`KDTreeIndex`).
+        goal_index: the node choice for goal-biased samples
+            (:class:`~r3l_torchrl.planning.GoalSubspaceIndex`; default: built from
+            ``config``'s ``goal_subspace``, ``goal_lookahead`` and ``goal_tries`` on
+            ``nn_factory``, none without ``goal_subspace``).
         min_move: transitions moving less than this (normalised) are discarded.
 
     Raises:
@@ -133,6 +138,7 @@ class R3LPlanner:
         config: PlannerConfig | None = None,
         success: SuccessCriterion | None = None,
         nn_factory: Callable[[int], NearestNeighbors] = KDTreeIndex,
+        goal_index: GoalSubspaceIndex | None = None,
         min_move: float = 1e-10,
     ) -> None:
         inner = check_snapshot_env(env)
@@ -152,10 +158,11 @@ class R3LPlanner:
         self.success = success if success is not None else GoalReached()
         self.config = config
         self.nn_factory, self.steer_step, self.min_move = nn_factory, config.steer_step, min_move
-        self.goal_subspace, self.goal_connect = config.goal_subspace, config.goal_connect
-        self.goal_lookahead, self.goal_tries = config.goal_lookahead, config.goal_tries
-        self._uses_node_action = bool(getattr(local_policy, "uses_node_action", False))
-        self._goal_dims = np.asarray(task.goal_dims, dtype=np.int64)
+        if goal_index is None and config.goal_subspace and task.goal_dims:
+            goal_index = GoalSubspaceIndex(task.goal_dims, lookahead=config.goal_lookahead,
+                                           tries=config.goal_tries, nn_factory=nn_factory)
+        self.goal_index = goal_index
+        self._uses_node_action = local_policy.uses_node_action
         space = inner.action_space
         self._action_low = np.asarray(space.low, dtype=np.float32).reshape(-1)
         self._action_high = np.asarray(space.high, dtype=np.float32).reshape(-1)
@@ -187,14 +194,12 @@ class R3LPlanner:
         self._norm = np.empty((self.tree.observation.shape[0], self.task.state_dim))
         self._norm[0] = self.task.normalize(obs.astype(np.float64))
         self._root_action = self._rest_action()
-        self._goal_picks = np.zeros(self.tree.observation.shape[0], dtype=np.int64)
         self.index = self.nn_factory(self.task.state_dim)
         self.index.add(self._norm[0], 0)
-        self._goal_index = self._new_goal_index()
+        self._rebuild_goal_index()
         self._env_at = 0
         self.timesteps = 0
         self.success_nodes: list[int] = []
-        self._connect: _Connect | None = None
         self.status = PlannerStatus.RUNNING
         return obs
 
@@ -214,26 +219,12 @@ class R3LPlanner:
         actions[np.asarray(nodes) == 0] = self._root_action
         return actions
 
-    def _new_goal_index(self) -> NearestNeighbors | None:
-        if not (self.goal_subspace and self._goal_dims.size):
-            return None
-        index = self.nn_factory(int(self._goal_dims.size))
+    def _rebuild_goal_index(self, picks: np.ndarray | None = None) -> None:
+        if self.goal_index is None:
+            return
         n = len(self.tree)
-        parent = self.tree.parent[:n].copy()
-        parent[parent < 0] = np.flatnonzero(parent < 0)  # the root: no motion yet
-        keys = self._goal_keys(self._norm[:n], self._norm[parent])
-        retired = self._goal_picks[:n] >= self.goal_tries if self.goal_tries else np.zeros(n, bool)
-        for node in range(n):
-            if not (self.tree.terminated[node] or self.tree.truncated[node] or retired[node]):
-                index.add(keys[node], node)
-        return index
-
-    def _goal_keys(self, s: np.ndarray, s_parent: np.ndarray) -> np.ndarray:
-        """Where nodes at ``s`` (children of ``s_parent``) sit in the goal index."""
-        g = self._goal_dims
-        if not self.goal_lookahead:
-            return s[..., g]
-        return s[..., g] + self.goal_lookahead * (s[..., g] - s_parent[..., g])
+        expandable = ~(self.tree.terminated[:n] | self.tree.truncated[:n])
+        self.goal_index.rebuild(self._norm[:n], self.tree.parent[:n], expandable, picks)
 
     @property
     def solved(self) -> bool:
@@ -282,18 +273,17 @@ class R3LPlanner:
         """Steps 1-3 up to the action: ``s_rand``, the nearest node, the steering delta."""
         s_rand = self.sampler.sample(rng)
         goal_dims = self.sampler.last_goal_dims
-        subspace = goal_dims if self._goal_index is not None else None
+        subspace = goal_dims if self.goal_index is not None else None
         if subspace is None:
             near = self.index.nearest(s_rand)
         else:
-            near = self._goal_index.nearest(s_rand[subspace])
-            if self.goal_tries:
-                self._goal_picks[near] += 1
-                if self._goal_picks[near] == self.goal_tries:
-                    self._goal_index.remove(near)
-        if self.goal_connect and goal_dims is not None:
-            self._connect = _Connect(s_rand, subspace, self.goal_connect, np.inf)
+            near = self.goal_index.nearest(s_rand[subspace])
+        self._targeted(s_rand, goal_dims, subspace)
         return near, *self._steer(s_rand, near, subspace)
+
+    def _targeted(self, s_rand: np.ndarray, goal_dims: np.ndarray | None,
+                  subspace: np.ndarray | None) -> None:
+        """Called with each sample once its node is chosen (a hook for extensions)."""
 
     def _steer(self, s_rand: np.ndarray, near: int,
                subspace: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -310,21 +300,9 @@ class R3LPlanner:
                 diff = diff * (self.steer_step / dist)
         return s_near, diff
 
-    def _connect_step(self) -> tuple[int, np.ndarray, np.ndarray] | None:
-        """The next extension of a goal connect in progress, or ``None`` if it has ended."""
-        c = self._connect
-        node = self._env_at
-        ended = node < 0 or bool(self.tree.terminated[node] or self.tree.truncated[node])
-        if c is None or c.left == 0 or ended:
-            self._connect = None
-            return None
-        gap = self._norm[node, self._goal_dims] - c.s_rand[self._goal_dims]
-        distance = float(np.sqrt(gap @ gap))
-        if distance >= c.best:
-            self._connect = None
-            return None
-        c.best, c.left = distance, c.left - 1
-        return node, *self._steer(c.s_rand, node, c.subspace)
+    def _choose(self, rng: np.random.Generator) -> tuple[int, np.ndarray, np.ndarray]:
+        """The node to extend and the steering delta: steps 1-3 (extensions override)."""
+        return self._target(rng)
 
     def _check_actions(self, action: np.ndarray) -> np.ndarray:
         if not np.isfinite(action).all():
@@ -344,8 +322,8 @@ class R3LPlanner:
         episode_end = terminated or truncated
         if not episode_end:
             self.index.add(s_new, node)
-            if self._goal_index is not None:
-                self._goal_index.add(self._goal_keys(s_new, self._norm[near]), node)
+            if self.goal_index is not None:
+                self.goal_index.add(s_new, self._norm[near], node)
         if self.success(is_goal=is_goal, ret=float(tree.ret[node]), episode_end=episode_end, state=obs):
             self.success_nodes.append(node)
             self.status = PlannerStatus.EXACT_SOLUTION
@@ -355,13 +333,10 @@ class R3LPlanner:
         """Room for ``n`` nodes in the per-node arrays beside the tree (doubling)."""
         while self._norm.shape[0] < n:
             self._norm = np.concatenate([self._norm, np.empty_like(self._norm)])
-        while self._goal_picks.shape[0] < n:
-            self._goal_picks = np.concatenate([self._goal_picks, np.zeros_like(self._goal_picks)])
 
     def _iterate(self, max_timesteps: int = 1) -> None:
         rng, task, tree = self.rng, self.task, self.tree
-        step = self._connect_step() if self._connect is not None else None
-        near, s_near, diff = self._target(rng) if step is None else step
+        near, s_near, diff = self._choose(rng)
         kw = {"node_action": self._node_actions(near)} if self._uses_node_action else {}
         action = np.asarray(self.local_policy.act(s_near, diff, rng, **kw), dtype=np.float32).reshape(-1)
         action = self._check_actions(action)
@@ -398,8 +373,7 @@ class R3LPlanner:
             "success_nodes": list(self.success_nodes),
             "rng": self.rng.bit_generator.state,
             "local_policy": self.local_policy.state_dict(),
-            "connect": None if self._connect is None else self._connect.state_dict(),
-            "goal_picks": self._goal_picks[: len(self.tree)].copy(),
+            "goal_index": None if self.goal_index is None else self.goal_index.state_dict(len(self.tree)),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -416,12 +390,10 @@ class R3LPlanner:
         self.sampler.set_root(self.tree.observation[0].astype(np.float64))
         self.env.restore_snapshot(self.tree.snapshot[0])
         self._root_action = self._rest_action()
-        self._goal_picks = np.zeros(self.tree.observation.shape[0], dtype=np.int64)
-        picks = state["goal_picks"]
-        self._goal_picks[: len(picks)] = picks
         self.index = self.nn_factory(self.task.state_dim)
         self.index.load_state_dict(state["index"])
-        self._goal_index = self._new_goal_index()
+        saved_goal = state["goal_index"]
+        self._rebuild_goal_index(None if saved_goal is None else saved_goal["picks"])
         self.env.restore_snapshot(state["env_snapshot"])
         self._env_at = int(state["env_at"])
         self.timesteps = int(state["timesteps"])
@@ -429,5 +401,60 @@ class R3LPlanner:
         self.rng = np.random.default_rng()
         self.rng.bit_generator.state = state["rng"]
         self.local_policy.load_state_dict(state["local_policy"])
-        connect = state["connect"]
-        self._connect = None if connect is None else _Connect(**connect)
+
+
+class GoalConnectPlanner(R3LPlanner):
+    """:class:`R3LPlanner` with RRT-Connect's greedy goal extension (``goal_connect=K``).
+
+    After an extension toward a goal-biased sample, up to ``K`` more iterations extend
+    the newest node toward the same sample, for as long as each new node is closer to it
+    in the goal dimensions. Every such step is an iteration of its own (one timestep,
+    the local policy updated), so budgets, resumption and batching of ``run`` calls are
+    unaffected. Measured in ``docs/planner.md``.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._goal_dims = np.asarray(self.task.goal_dims, dtype=np.int64)
+        self._connect: _Connect | None = None
+
+    def start(self, *, seed: int, start_snapshot: np.ndarray | None = None) -> np.ndarray:
+        self._connect = None
+        return super().start(seed=seed, start_snapshot=start_snapshot)
+
+    def _choose(self, rng: np.random.Generator) -> tuple[int, np.ndarray, np.ndarray]:
+        step = self._connect_step() if self._connect is not None else None
+        return self._target(rng) if step is None else step
+
+    def _targeted(self, s_rand: np.ndarray, goal_dims: np.ndarray | None,
+                  subspace: np.ndarray | None) -> None:
+        if goal_dims is not None:
+            self._connect = _Connect(s_rand, subspace, self.config.goal_connect, np.inf)
+
+    def _connect_step(self) -> tuple[int, np.ndarray, np.ndarray] | None:
+        """The next extension of a goal connect in progress, or ``None`` if it has ended."""
+        c = self._connect
+        node = self._env_at
+        ended = node < 0 or bool(self.tree.terminated[node] or self.tree.truncated[node])
+        if c is None or c.left == 0 or ended:
+            self._connect = None
+            return None
+        gap = self._norm[node, self._goal_dims] - c.s_rand[self._goal_dims]
+        distance = float(np.sqrt(gap @ gap))
+        if distance >= c.best:
+            self._connect = None
+            return None
+        c.best, c.left = distance, c.left - 1
+        return node, *self._steer(c.s_rand, node, c.subspace)
+
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        if self.tree is not None:
+            state["connect"] = None if self._connect is None else self._connect.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        if "tree" in state:
+            connect = state["connect"]
+            self._connect = None if connect is None else _Connect(**connect)

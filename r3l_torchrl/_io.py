@@ -12,7 +12,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_dir", "atomic_file", "code_version", "write_json"]
+__all__ = ["FolderInUse", "RunFolder", "atomic_dir", "atomic_file", "check_out_dir", "clean_leftovers", "code_version",
+           "memmap_checked", "swap_dir", "write_json"]
 
 _ROOT = Path(__file__).resolve().parents[1]  # the checkout, for an editable install
 
@@ -83,3 +84,125 @@ def atomic_dir(final: Path, write: Callable[[Path], Any]) -> None:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+# --------------------------------------------------------------------------- run folders
+LOCK_NAME = ".lock"
+
+
+class FolderInUse(SystemExit):
+    """Another live process holds the run folder's lock."""
+
+
+class RunFolder:
+    """A run folder owned by this process: ``fcntl.flock`` on ``DIR/.lock``, held until
+    :meth:`release` (or the process ends: a dead process's lock never blocks).
+
+    Taking it creates the folder; the caller checks everything that can be checked
+    before that (:func:`check_out_dir`). A second process on the same folder gets
+    :class:`FolderInUse` at once, naming the holder's PID and start time. Leftovers of a
+    killed process (temporary files and folders, superseded result versions) are removed
+    once the lock is held.
+    """
+
+    def __init__(self, path: Path | str) -> None:
+        import fcntl
+        import time
+
+        self.path = Path(path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        self._fd = os.open(self.path / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(self._fd, 200, 0).decode(errors="replace").strip() or "another process"
+            os.close(self._fd)
+            raise FolderInUse(f"{self.path} is in use by {holder}; wait for it or use another --out") from None
+        os.ftruncate(self._fd, 0)
+        started = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime())
+        os.pwrite(self._fd, f"process {os.getpid()} (started {started})\n".encode(), 0)
+        clean_leftovers(self.path)
+
+    def release(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+    def __enter__(self) -> RunFolder:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.release()
+
+
+def check_out_dir(path: Path | str) -> Path:
+    """``--out`` before any work: not a file, and writable where it is or would be made.
+
+    Raises:
+        SystemExit: one line naming the problem.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise SystemExit(f"--out {path} is a file, not a folder")
+    probe = path
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+        raise SystemExit(f"--out {path}: {probe} is not writable")
+    return path
+
+
+def clean_leftovers(folder: Path) -> None:
+    """Removes what a killed writer left in ``folder`` and its ``trees/``: temporary files
+    and folders (``.NAME.*``) and result versions no ``NAME`` link points to."""
+    for where in (folder, folder / "trees"):
+        if not where.is_dir():
+            continue
+        live = {os.readlink(p) for p in where.iterdir() if p.is_symlink() and not p.name.startswith(".")}
+        for entry in where.iterdir():
+            if not entry.name.startswith(".") or entry.name == LOCK_NAME or entry.name in live:
+                continue
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry, ignore_errors=True)
+            else:
+                entry.unlink(missing_ok=True)
+
+
+def swap_dir(final: Path, write: Callable[[Path], Any]) -> None:
+    """A folder result that may be replaced, replaced in one rename: ``final`` is a link to
+    a version folder ``.NAME.v-*``; ``write(version)`` fills a new one, a new link is
+    renamed onto ``final``, and the old version is removed. A reader sees the old
+    version or the new one, whole; a kill leaves at most an unlinked version, which
+    :func:`clean_leftovers` removes.
+    """
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    version = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}.v-"))
+    link = final.with_name(f".{final.name}.link-{version.name}")
+    try:
+        write(version)
+        os.symlink(version.name, link)
+        old = os.readlink(final) if final.is_symlink() else None
+        if final.exists() and not final.is_symlink():
+            raise SystemExit(f"{final} is a folder of an older layout; remove it or use another --out")
+        os.replace(link, final)
+    except BaseException:
+        link.unlink(missing_ok=True)
+        shutil.rmtree(version, ignore_errors=True)
+        raise
+    if old is not None:
+        shutil.rmtree(final.parent / old, ignore_errors=True)
+
+
+def memmap_checked(td: Any, path: Path | str) -> None:
+    """``td.memmap(path)`` after checking that the disk has room for it: a full disk under
+    a memory map is a SIGBUS, not an error. Raises ``OSError(ENOSPC)`` instead."""
+    import errno
+
+    path = Path(path)
+    need = sum(t.numel() * t.element_size() for t in td.values(True, True))
+    where = path if path.exists() else path.parent
+    free = shutil.disk_usage(where).free
+    if free < need + (1 << 20):
+        raise OSError(errno.ENOSPC, f"no space left on device writing {path} ({need} bytes, {free} free)")
+    td.memmap(path, copy_existing=True)

@@ -87,12 +87,16 @@ def _apply_config_file(parser: argparse.ArgumentParser, subparser: argparse.Argu
     ``[planner]`` holds the exploration options."""
     import tomllib
 
-    from r3l_torchrl.config import flat_settings
+    from r3l_torchrl.config import check_types, flat_settings
 
     try:
         with open(path, "rb") as f:
-            settings = flat_settings(cls, tomllib.load(f))
-    except (OSError, tomllib.TOMLDecodeError, TypeError) as err:
+            raw = tomllib.load(f)
+        check_types(cls, raw, path)
+        settings = flat_settings(cls, raw)
+    except ValueError as err:  # (the type check names the file itself)
+        parser.error(str(err) if str(err).startswith(path) else f"--config {path}: {err}")
+    except (OSError, TypeError) as err:
         parser.error(f"--config {path}: {err}")
     subparser.set_defaults(**settings)
 
@@ -124,6 +128,30 @@ def _resume_config(parser: argparse.ArgumentParser, subparser: argparse.Argument
         return dataclasses.replace(cfg, **changes) if changes else cfg
     except ValueError as err:
         parser.error(str(err))
+
+
+_INTERRUPTED = False
+
+
+def _guarded(command: str, work: Any, resume_hint: str) -> Any:
+    """Runs ``work()``; Ctrl-C and the machine's errors (a full disk, a folder that cannot be
+    written) end it with one line on stderr instead of a traceback (``None`` returned)."""
+    global _INTERRUPTED
+    _INTERRUPTED = False
+    try:
+        return work()
+    except KeyboardInterrupt:
+        _INTERRUPTED = True
+        print(f"r3l {command}: interrupted; what finished is kept; {resume_hint}", file=sys.stderr)
+    except OSError as err:
+        import errno
+
+        if err.errno == errno.ENOSPC:
+            where = err.filename or (err.strerror or "").rsplit("writing ", 1)[-1]
+            print(f"r3l {command}: no space left on device writing {where}", file=sys.stderr)
+        else:
+            print(f"r3l {command}: {err}", file=sys.stderr)
+    return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -162,7 +190,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error(err.as_flags())
         except ValueError as err:
             parser.error(str(err))
-        summary = explore_module.explore(cfg)
+        summary = _guarded("explore", lambda: explore_module.explore(cfg),
+                           "rerun the same command to continue from the runs already written")
+        if summary is None:
+            return 130 if _INTERRUPTED else 1
         solved = sum(r["success"] for r in summary["runs"])
         print(f"{solved}/{len(summary['runs'])} runs solved; {summary['demos_found']} "
               f"demonstrations in {cfg.out}/demos; {summary['wall_seconds']} s")
@@ -177,7 +208,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 parser.error(err.as_flags())
             except ValueError as err:
                 parser.error(str(err))
-        summary = train_module.train(cfg, resume=bool(args.resume))
+        summary = _guarded("train", lambda: train_module.train(cfg, resume=bool(args.resume)),
+                           f"continue with: r3l train --resume {cfg.out}")
+        if summary is None:
+            return 130 if _INTERRUPTED else 1
         print(f"{summary['algo']} on {summary['task']}: success {summary['final_eval_success_rate']:.0%}, "
               f"return {summary['final_eval_return']:.1f}, {summary['total_timesteps']} timesteps")
         return 0

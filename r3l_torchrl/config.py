@@ -12,7 +12,7 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any, get_type_hints
 
-__all__ = ["add_dataclass_arguments", "config_from_args", "config_from_dict", "flat_settings",
+__all__ = ["add_dataclass_arguments", "check_types", "config_from_args", "config_from_dict", "flat_settings",
            "nested_fields"]
 
 
@@ -99,6 +99,52 @@ def config_from_dict(cls: type, d: Mapping[str, Any]) -> Any:
             except TypeError as err:
                 raise TypeError(str(err).replace("settings ", f"settings {name}.", 1)) from None
     return cls(**values)
+
+
+def _type_ok(kind: Any, value: Any) -> bool:
+    """Whether a file's ``value`` (TOML or JSON) is of a field's type ``kind``."""
+    if kind is Any:
+        return True
+    if kind is bool:
+        return isinstance(value, bool)
+    if kind is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if kind is float:
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    if kind is str:
+        return isinstance(value, str)
+    options = getattr(kind, "__args__", None)
+    if options is not None and type(None) in options:  # X | None
+        return value is None or any(_type_ok(o, value) for o in options if o is not type(None))
+    if getattr(kind, "__origin__", None) is tuple:  # tuple[int, ...]
+        return isinstance(value, list | tuple) and all(_type_ok(kind.__args__[0], v) for v in value)
+    return True  # (mappings and other structured fields: checked by the config itself)
+
+
+def _type_name(kind: Any) -> str:
+    return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(
+        kind, str(kind).replace("typing.", ""))
+
+
+def check_types(cls: type, d: Mapping[str, Any], source: str) -> None:
+    """Checks a file's settings against ``cls``'s field types and choices (nested tables too).
+
+    Raises:
+        ValueError: one line naming ``source``, the key, its value and what was expected.
+    """
+    hints, nested = get_type_hints(cls), nested_fields(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key, value in d.items():
+        if key in nested and isinstance(value, Mapping):
+            check_types(nested[key], value, f"{source} [{key}]")
+            continue
+        if key not in fields:
+            continue  # (unknown keys: flat_settings / config_from_dict name them)
+        kind, choices = hints[key], fields[key].metadata.get("choices")
+        if not _type_ok(kind, value):
+            raise ValueError(f"{source}: {key} = {value!r} is not {_type_name(kind)}")
+        if choices is not None and value is not None and value not in choices:
+            raise ValueError(f"{source}: {key} = {value!r} is not one of {', '.join(map(str, choices))}")
 
 
 def flat_settings(cls: type, d: Mapping[str, Any]) -> dict[str, Any]:

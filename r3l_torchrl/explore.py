@@ -34,7 +34,16 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from r3l_torchrl._io import atomic_dir, code_version, write_json
+from r3l_torchrl._io import (
+    RunFolder,
+    atomic_dir,
+    atomic_file,
+    check_out_dir,
+    code_version,
+    memmap_checked,
+    swap_dir,
+    write_json,
+)
 from r3l_torchrl.planning.config import OptionError, PlannerConfig
 
 __all__ = ["FORMAT", "ExploreConfig", "RunWriter", "check_hindsight", "check_identity", "check_planner",
@@ -95,6 +104,8 @@ class ExploreConfig:
         from r3l_torchrl.envs import get_task
 
         task = get_task(self.task)
+        if self.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {self.seed}")
         if self.n_demos <= 0:
             raise ValueError(f"--n-demos must be > 0, got {self.n_demos}")
         if self.max_runs is None:
@@ -155,7 +166,7 @@ def plot_tree(tree_td: TensorDict, task: Any, path: np.ndarray, out: Path) -> No
     ax.set_ylabel(f"{task.state_names[1]} (normalised)")
     ax.set_title(f"{task.id}: {len(norm)} nodes")
     fig.tight_layout()
-    fig.savefig(out)
+    fig.savefig(out, format="png")
     plt.close(fig)
 
 
@@ -166,9 +177,32 @@ def _load_finished(out: Path) -> dict[int, dict[str, Any]]:
         for d in sorted(runs_dir.glob("run_*")):
             meta = d / "run.json"
             if meta.exists():
-                info = json.loads(meta.read_text())
-                done[int(info["run"])] = info
+                try:
+                    info = json.loads(meta.read_text())
+                    done[int(info["run"])] = info
+                except (ValueError, KeyError, TypeError) as err:
+                    raise SystemExit(f"{meta} is corrupt ({err}); remove {d} to run it again") from None
     return done
+
+
+def serial_plan(finished: dict[int, dict[str, Any]], n_demos: int, max_runs: int) -> tuple[list[int], int]:
+    """What the serial command would still run: the unfinished runs in order, and how many
+    demonstrations it still needs from them.
+
+    The serial command runs ``0, 1, ...`` until ``n_demos`` are solved, so its
+    demonstrations are the first ``n_demos`` solved runs in run order. Those are known
+    once every run before the ``n_demos``-th solved one has finished; until then the
+    unfinished runs are returned (parallel workers may have finished later runs first).
+    """
+    solved = 0
+    for r in range(max_runs):
+        if solved == n_demos:
+            return [], 0
+        if r not in finished:
+            pending = [q for q in range(r, max_runs) if q not in finished]
+            return pending, n_demos - solved
+        solved += bool(finished[r]["success"])
+    return [], 0
 
 
 class RunWriter:
@@ -187,9 +221,9 @@ class RunWriter:
         tree_td = tree.as_tensordict()
 
         def write(tmp: Path) -> None:
-            tree_td.memmap(tmp / "tree")
+            memmap_checked(tree_td, tmp / "tree")
             if demo is not None:
-                demo.memmap(tmp / "demo")
+                memmap_checked(demo, tmp / "demo")
             (tmp / "run.json").write_text(json.dumps(info, indent=2) + "\n")
 
         atomic_dir(self.out / "trees" / f"run_{summary.run:03d}", write)
@@ -217,33 +251,46 @@ def _relabel_saved_trees(cfg: ExploreConfig, out: Path, runs: list[int]) -> list
     env.close()
     if relabelled:
         flat = torch.cat(relabelled)
-        atomic_dir(out / "hindsight_demos", lambda tmp: flat.memmap(tmp, copy_existing=True))
+        swap_dir(out / "hindsight_demos", lambda version: memmap_checked(flat, version))
     return relabelled
 
 
 def explore(cfg: ExploreConfig) -> dict[str, Any]:
-    """Runs ``r3l explore``; returns the summary written to ``summary.json``."""
+    """Runs ``r3l explore``; returns the summary written to ``summary.json``.
+
+    The folder is this process's for the whole command (:class:`~r3l_torchrl.utils.RunFolder`).
+    """
+    out = check_out_dir(cfg.out)
+    with RunFolder(out):
+        return _explore(cfg, out)
+
+
+def _explore(cfg: ExploreConfig, out: Path) -> dict[str, Any]:
     from r3l_torchrl.collectors import collect_demonstrations
     from r3l_torchrl.envs import get_task
 
     t0 = time.perf_counter()
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
     identity_file = out / "config.json"
     if identity_file.exists():
-        check_identity(out, json.loads(identity_file.read_text()), cfg)
+        try:
+            saved = json.loads(identity_file.read_text())
+        except ValueError as err:
+            raise SystemExit(f"{identity_file} is corrupt ({err}); use another --out or remove it") from None
+        check_identity(out, saved, cfg)
     else:
         write_json(identity_file, cfg.identity())
     task = get_task(cfg.task)
+    assert cfg.max_runs is not None  # set by __post_init__
     finished = _load_finished(out)
-    solved = sum(info["success"] for info in finished.values())
-    pending = [r for r in range(cfg.max_runs) if r not in finished]
-    if solved < cfg.n_demos and pending:
+    # Workers may finish later runs first: go on until the serial command's runs are known.
+    pending, need = serial_plan(finished, cfg.n_demos, cfg.max_runs)
+    while pending:
         collect_demonstrations(
-            cfg.task, n_demos=cfg.n_demos - solved, run_ids=pending, num_workers=cfg.workers,
+            cfg.task, n_demos=need, run_ids=pending, num_workers=cfg.workers,
             backend=cfg.backend, seed=cfg.seed, planner=cfg.planner,
             run_hook=RunWriter(out, cfg.progress), progress=cfg.progress)
         finished = _load_finished(out)
+        pending, need = serial_plan(finished, cfg.n_demos, cfg.max_runs)
     # The first n_demos solved runs (workers may finish a few more runs than needed).
     solved_runs = sorted(r for r, info in finished.items() if info["success"])[:cfg.n_demos]
     demos = {r: TensorDict.load_memmap(out / "trees" / f"run_{r:03d}" / "demo").clone()
@@ -251,7 +298,7 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
 
     if demos:
         flat = torch.cat([demos[k] for k in sorted(demos)])
-        atomic_dir(out / "demos", lambda tmp: flat.memmap(tmp, copy_existing=True))
+        swap_dir(out / "demos", lambda version: memmap_checked(flat, version))
     relabelled = _relabel_saved_trees(cfg, out, sorted(finished)) if cfg.hindsight else []
     first = min(finished) if finished else None
     if first is not None:
@@ -259,7 +306,7 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
         path = demos.get(first)
         node_path = (np.concatenate([path["tree", "parent"][:1].numpy(), path["tree", "node"].numpy()])
                      if path is not None else np.empty(0, dtype=np.int64))
-        plot_tree(tree_td, task, node_path, out / "tree.png")
+        atomic_file(out / "tree.png", lambda tmp: plot_tree(tree_td, task, node_path, Path(tmp)))
     runs = [finished[k] for k in sorted(finished)]
     summary = {
         "task": cfg.task,

@@ -44,7 +44,7 @@ def test_an_interrupted_command_resumes_to_the_same_result(tmp_path):
     first = json.loads((out / "summary.json").read_text())["runs"]
     demos_first = TensorDict.load_memmap(out / "demos").clone()
     shutil.rmtree(out / "trees" / "run_001")  # as if killed during run 1
-    shutil.rmtree(out / "demos")
+    (out / "demos").unlink()  # (a link to its version folder, which the next start removes)
     assert _explore(out) == 0
     again = json.loads((out / "summary.json").read_text())["runs"]
     strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_seconds"} for r in rs]  # noqa: E731
@@ -63,7 +63,7 @@ def test_workers_give_the_serial_runs_and_resume_them(tmp_path):
     assert (TensorDict.load_memmap(parallel / "demos") == TensorDict.load_memmap(serial / "demos")).all()
     for r in range(4):
         shutil.rmtree(parallel / "trees" / f"run_{r:03d}", ignore_errors=True)
-    shutil.rmtree(parallel / "demos")
+    (parallel / "demos").unlink()
     (parallel / "trees" / "run_000").mkdir()  # an interrupted run leaves no run.json
     assert _explore(parallel, "--workers", "2") == 0
     assert strip(runs(parallel))[:2] == strip(runs(serial))

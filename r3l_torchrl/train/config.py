@@ -126,6 +126,8 @@ class TrainConfig:
             raise ValueError("--intrinsic vime goes with --algo trpo (VIME-TRPO, the paper's baseline)")
         if self.vime_eta < 0 or self.vime_updates < 0:
             raise ValueError("--vime-eta and --vime-updates must be >= 0")
+        if self.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {self.seed}")
         for name in ("total_timesteps", "n_demos", "explore_workers",
                      "explore_seed_stride", "bc_steps", "num_envs",
                      "eval_every", "eval_episodes", "cg_iters", "ddpg_batch_size",

@@ -16,8 +16,9 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from tqdm import tqdm
 
-from r3l_torchrl._io import code_version, write_json
+from r3l_torchrl._io import RunFolder, check_out_dir, code_version, memmap_checked, swap_dir, write_json
 from r3l_torchrl.collectors import collect_demonstrations
+from r3l_torchrl.config import check_types
 from r3l_torchrl.envs.factory import make_rl_env
 from r3l_torchrl.envs.tasks import get_task
 from r3l_torchrl.explore import FORMAT
@@ -62,16 +63,26 @@ def load_config(out: Path | str) -> TrainConfig:
         raise SystemExit(f"{path} was written by another version of r3l_torchrl (this one reads "
                          f"format {FORMAT}); start a new run with another --out")
     try:
+        check_types(TrainConfig, saved, str(path))
         return TrainConfig.from_dict(saved)
-    except (TypeError, ValueError) as err:
+    except ValueError as err:
+        raise SystemExit(str(err) if str(err).startswith(str(path)) else f"{path}: {err}") from None
+    except TypeError as err:
         raise SystemExit(f"{path}: {err}") from None
 
 
 def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
-    """Runs the pipeline; returns the summary written to ``summary.json``."""
+    """Runs the pipeline; returns the summary written to ``summary.json``.
+
+    The folder is this process's for the whole run (:class:`~r3l_torchrl.utils.RunFolder`).
+    """
+    out = check_out_dir(cfg.out_dir)
+    with RunFolder(out):
+        return _train(cfg, out, resume)
+
+
+def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
     t0 = time.perf_counter()
-    out = cfg.out_dir
-    out.mkdir(parents=True, exist_ok=True)
     if not resume and (out / "checkpoint.pt").exists():
         raise SystemExit(f"{out} already holds a run; pass --resume {out} or another --out")
     write_json(out / "config.json", {"format": FORMAT, **dataclasses.asdict(cfg)})
@@ -93,8 +104,9 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
         return evaluate(actor, cfg.task, cfg.eval_episodes, cfg.seed + 10_000, env=eval_env)
 
     checkpoint = Checkpoint(out / "checkpoint.pt", env)
-    tracker = Tracker(cfg, out)
-    state = (checkpoint.load() if resume else None) or RunState()
+    saved = checkpoint.load() if resume else None
+    state = saved or RunState()
+    tracker = Tracker(cfg, out, resume_at=None if saved is None else saved.timestep)
     # The code each stretch of the run ran (a resumed run may run newer code).
     version = code_version()
     codes = state.code
@@ -121,7 +133,7 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
         if solved or found.hindsight:
             flat = cast(TensorDict, torch.cat(found.demonstrations + found.hindsight))
             demos.extend(flat)
-            flat.memmap(demo_path)
+            swap_dir(demo_path, lambda version: memmap_checked(flat, version))
         tracker.log({"explore/timesteps": found.timesteps, "explore/demos": len(solved),
                      "explore/runs": len(found.runs), "explore/hindsight_demos": len(found.hindsight),
                      **({"explore/demo_return": state.explore["demo_return"]} if solved else {})}, 0)

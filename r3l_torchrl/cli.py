@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -133,6 +133,13 @@ def _resume_config(parser: argparse.ArgumentParser, subparser: argparse.Argument
 _INTERRUPTED = False
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a user's mistake as one line on stderr (``r3l: error: ...``), exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog.split()[0]}: error: {message}\n")
+
+
 def _guarded(command: str, work: Any, resume_hint: str) -> Any:
     """Runs ``work()``; Ctrl-C and the machine's errors (a full disk, a folder that cannot be
     written) end it with one line on stderr instead of a traceback (``None`` returned)."""
@@ -155,8 +162,8 @@ def _guarded(command: str, work: Any, resume_hint: str) -> Any:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="r3l", description="R3L for TorchRL")
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="r3l", description="R3L for TorchRL")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     import r3l_torchrl.explore as explore_module
     import r3l_torchrl.train as train_module
     from r3l_torchrl.config import add_dataclass_arguments, config_from_args

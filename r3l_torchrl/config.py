@@ -61,6 +61,8 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *,
             kwargs["metavar"] = "N,N,..."
         elif kind == (str | None):
             kwargs["type"] = str
+        elif kind == (int | None):
+            kwargs["type"] = int
         elif kind in (int, float, str):
             kwargs["type"] = kind
         parser.add_argument(flag, **kwargs)

@@ -199,3 +199,14 @@ def test_parallel_explore_gives_the_serial_commands_runs(tmp_path):
     assert main(["explore", "--out", str(tmp_path / "parallel"), "--workers", "2", *common]) == 0
     ids = lambda p: TensorDict.load_memmap(Path(p) / "demos")["collector", "traj_ids"].unique().tolist()  # noqa: E731
     assert ids(tmp_path / "parallel") == ids(tmp_path / "serial") and len(ids(tmp_path / "serial")) == 5
+
+
+def test_a_damaged_checkpoint_is_named(tmp_path, capsys):
+    from r3l_torchrl.train import TrainConfig, train
+
+    cfg = TrainConfig(out=str(tmp_path / "run"), explore=False, total_timesteps=4000, num_envs=10,
+                      eval_every=1, eval_episodes=3, wandb="disabled", progress=False)
+    train(cfg)
+    (tmp_path / "run" / "checkpoint.pt").write_bytes(b"\x00" * 100)
+    with pytest.raises(SystemExit, match="checkpoint.pt cannot be read .* it is damaged"):
+        main(["train", "--resume", str(tmp_path / "run"), "--total-timesteps", "8000"])

@@ -12,9 +12,10 @@ from r3l_torchrl.collectors.parallel import (
     collect_demonstrations,
     make_demo_buffer,
     make_parallel_collector,
+    prepare_demo_buffer,
 )
 from r3l_torchrl.collectors.r3l import R3LCollector, RunSummary
 
 __all__ = ["BACKENDS", "DemoSet", "HINDSIGHT_KEY", "R3LCollector", "RunSummary",
            "collect_demonstrations", "hindsight_demonstrations", "hindsight_paths",
-           "hindsight_rng", "make_demo_buffer", "make_parallel_collector"]
+           "hindsight_rng", "make_demo_buffer", "make_parallel_collector", "prepare_demo_buffer"]

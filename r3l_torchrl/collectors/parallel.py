@@ -38,7 +38,7 @@ from r3l_torchrl.collectors.r3l import R3LCollector, RunSummary, check_collector
 from r3l_torchrl.envs.tasks import get_task
 
 __all__ = ["BACKENDS", "DemoSet", "collect_demonstrations", "make_demo_buffer",
-           "make_parallel_collector"]
+           "make_parallel_collector", "prepare_demo_buffer"]
 
 BACKENDS = ("process", "ray")
 # RayCollector warns that there is no nn.Module policy to synchronise: R3L has none.
@@ -86,6 +86,33 @@ def make_demo_buffer(capacity: int, backend: str = "process", batch_size: int | 
                                   batch_size=batch_size)
 
 
+def prepare_demo_buffer(replay_buffer: Any, create_env_fn: Any, *, hindsight: int = 0, **r3l_kwargs: Any) -> Any:
+    """Lays out a replay buffer's empty storage for :class:`R3LCollector` demonstrations.
+
+    TorchRL's multi-process collectors lay out an empty (not ``shared_init``) storage
+    from the env's own ``fake_tensordict()``: the demonstrations' ``tree/*`` and
+    ``("next", "is_goal")`` keys are then dropped, and a task id, not being callable,
+    fails. Call this on your own buffer before passing it to ``MultiSyncCollector`` /
+    ``MultiAsyncCollector``; :func:`make_parallel_collector` calls it for you. A buffer
+    already laid out, or one of ``shared_init=True``, is returned as it is.
+
+    Returns:
+        ``replay_buffer``, its storage laid out (and empty).
+    """
+    storage = getattr(replay_buffer, "_storage", None)
+    if storage is None or getattr(storage, "initialized", True) or getattr(storage, "shared_init", False):
+        return replay_buffer
+    probe = R3LCollector(create_env_fn, n_demos=1, hindsight=hindsight, **r3l_kwargs)
+    empty = probe._empty_batch()
+    probe.shutdown()
+    if hindsight:
+        empty[HINDSIGHT_KEY] = torch.zeros(0, dtype=torch.int64)
+    template = empty.apply(lambda t: torch.zeros((1, *t.shape[1:]), dtype=t.dtype), batch_size=[1])
+    replay_buffer.extend(template)
+    replay_buffer.empty()
+    return replay_buffer
+
+
 def make_parallel_collector(
     create_env_fn: Any,
     *,
@@ -122,6 +149,9 @@ def make_parallel_collector(
     """
     _check_backend(backend, num_workers)
     check_collector_kwargs(r3l_kwargs)
+    if replay_buffer is not None and backend == "process":
+        prepare_demo_buffer(replay_buffer, create_env_fn, **{k: v for k, v in r3l_kwargs.items()
+                                                            if k in ("planner", "task", "hindsight")})
     envs = [create_env_fn] * num_workers
     if backend == "process":
         from torchrl.collectors import MultiAsyncCollector, MultiSyncCollector

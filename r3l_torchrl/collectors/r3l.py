@@ -18,7 +18,7 @@ import inspect
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from typing import Any
 
 import numpy as np
@@ -27,9 +27,10 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import BaseCollector, Collector
 from torchrl.data.utils import CloudpickleWrapper
 
+from r3l_torchrl.collectors._runs import RunSummary, _edges_tensordict, _protocol_env, _run_ids
+from r3l_torchrl.collectors._state import pack_state, unpack_state
 from r3l_torchrl.collectors._transitions import tree_transitions
 from r3l_torchrl.collectors.hindsight import HINDSIGHT_KEY, hindsight_demonstrations, hindsight_rng
-from r3l_torchrl.envs.snapshot import check_snapshot_env
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
 from r3l_torchrl.planning.config import PlannerConfig
 from r3l_torchrl.planning.factory import make_planner, planner_config
@@ -40,42 +41,6 @@ from r3l_torchrl.planning.tree import SearchTree
 __all__ = ["R3LCollector", "RunSummary", "check_collector_kwargs"]
 
 
-@dataclass
-class RunSummary:
-    """One exploration run: its seed, whether it succeeded, timesteps, path length."""
-
-    run: int
-    seed: int
-    success: bool
-    timesteps: int
-    trajectory_length: int
-    demo_return: float | None
-    nodes: int = 0
-    wall_seconds: float = 0.0
-
-
-def _protocol_env(env: Any) -> Any:
-    """The gymnasium-level snapshot env behind a task id, a TorchRL env, or a gym env."""
-    if isinstance(env, str):
-        import gymnasium as gym
-
-        get_task(env)
-        return gym.make(env).unwrapped
-    base = getattr(env, "base_env", env)
-    inner = getattr(base, "snapshot_env", None)
-    if inner is None:
-        inner = getattr(base, "_env", base)
-    return check_snapshot_env(inner)
-
-
-def _edges_tensordict(tree: SearchTree, start: int, stop: int, run: int) -> TensorDict:
-    """Transitions parent -> node for nodes ``start..stop-1`` of a tree."""
-    ids = np.arange(start, stop)
-    par = tree.parent[ids]
-    return tree_transitions(tree, par, ids, run)
-
-
-#: The version of :meth:`R3LCollector.state_dict`'s layout; another is refused.
 STATE_FORMAT = 1
 _PLANNER_FIELDS = frozenset(f.name for f in dataclasses.fields(PlannerConfig))
 # What TorchRL's Collector takes, and so what its multi-process and Ray collectors pass
@@ -85,21 +50,6 @@ _TORCHRL_KWARGS = (frozenset(inspect.signature(Collector.__init__).parameters) -
 
 RunHook = Callable[[RunSummary, SearchTree, "TensorDict | None"], None]
 _IDLE_SLEEP = 0.05  # seconds an exhausted worker waits before each empty batch
-
-
-def _run_ids(run_ids: Any, first_run: int, max_runs: int, worker_idx: int | None) -> list[int]:
-    if run_ids is None:
-        start = first_run + (worker_idx or 0) * max_runs
-        return list(range(start, start + max_runs))
-    run_ids = list(run_ids)
-    if run_ids and not isinstance(run_ids[0], (int, np.integer)):  # one list per worker
-        if worker_idx is None or worker_idx >= len(run_ids):
-            raise ValueError(f"run_ids holds {len(run_ids)} per-worker lists, but this collector "
-                             f"is worker {worker_idx}")
-        run_ids = list(run_ids[worker_idx])
-    if any(int(r) < 0 for r in run_ids) or len(set(run_ids)) != len(run_ids):
-        raise ValueError(f"run_ids must be distinct non-negative ints, got {run_ids}")
-    return [int(r) for r in run_ids]
 
 
 def check_collector_kwargs(kwargs: dict[str, Any]) -> None:
@@ -418,9 +368,37 @@ class R3LCollector(BaseCollector):
         self._reset_progress()
         return self.seed
 
+    def reset(self, *args: Any, **kwargs: Any) -> None:
+        """Starts the runs afresh: the demonstrations, the runs' summaries, the tree in
+        progress and the frame counters go; the seed, the run ids and the options stay,
+        so iterating again grows the same trees from the first run."""
+        self._reset_progress()
+
+    def start(self) -> None:
+        """Refused: an R3LCollector grows its trees in the caller's thread (the planner is
+        sequential, and its trees are the data).
+
+        Raises:
+            RuntimeError: always; for background collection run workers instead
+                (:func:`~r3l_torchrl.collectors.make_parallel_collector`, or TorchRL's
+                ``MultiAsyncCollector(..., collector_class=R3LCollector)``, whose
+                ``start()`` works).
+        """
+        raise RuntimeError("R3LCollector.start(): an R3LCollector explores in the caller's thread; "
+                           "for background collection run it as a worker of TorchRL's "
+                           "MultiAsyncCollector (make_parallel_collector) and start that")
+
     def state_dict(self) -> OrderedDict:
-        """The runs so far, the current tree, the local policy and every random state."""
-        return OrderedDict(
+        """The runs so far, the current tree, the local policy and every random state.
+
+        Every value is a tensor (:func:`~r3l_torchrl.collectors._state.pack_state`), so
+        TorchRL's multi-process collectors can ship it and ``torch.load`` reads a saved
+        one with its default ``weights_only=True``.
+        """
+        return pack_state(self._state())
+
+    def _state(self) -> dict[str, Any]:
+        return dict(
             format=STATE_FORMAT,
             run=self._run,
             run_pos=self._run_pos,
@@ -441,6 +419,9 @@ class R3LCollector(BaseCollector):
         Raises:
             ValueError: a state of another format version (of another r3l_torchrl).
         """
+        if "structure" not in state_dict or "arrays" not in state_dict:
+            raise ValueError("not an R3LCollector state (no structure and arrays): saved by another version?")
+        state_dict = unpack_state(state_dict)
         if state_dict.get("format") != STATE_FORMAT:
             raise ValueError(f"this R3LCollector state has format {state_dict.get('format', 'none')}; "
                              f"this version of r3l_torchrl reads {STATE_FORMAT}")
@@ -472,6 +453,13 @@ class R3LCollector(BaseCollector):
 
     def _maybe_fallback_update(self, *args: Any, **kwargs: Any) -> None:
         return None
+
+    def register_scheme_receiver(self, weight_recv_schemes: Any, *, synchronize_weights: bool = True) -> None:
+        """Accepts TorchRL's weight-sync schemes (its Ray and multi-process collectors
+        register one for their policy) and keeps none: R3L has no policy weights to
+        receive. ``RayCollector(..., collector_class=R3LCollector)`` works with its
+        defaults; its ``update_policy_weights_()`` has nothing to send."""
+        self._receiver_schemes = {}
 
     def __bool__(self) -> bool:  # not __len__'s: an unbounded collector has no length
         return True

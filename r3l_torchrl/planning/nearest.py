@@ -115,7 +115,7 @@ class NearestNeighbors:
         self._n, self._removed = 0, []
         for p, i in zip(state["points"], state["items"]):
             self.add(p, int(i))
-        for row in state.get("removed", ()):  # absent in states saved before remove()
+        for row in state["removed"]:
             self._sqnorm[int(row)] = math.inf
             self._removed.append(int(row))
 
@@ -343,5 +343,5 @@ class KDForestIndex(NearestNeighbors):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         super().load_state_dict(state)
         self._trees = {}
-        blocks = state.get("blocks", np.empty((0, 2), dtype=np.int64)) if self.use_kd else []
+        blocks = state["blocks"] if self.use_kd else []
         self._blocks = [(int(lo), int(hi)) for lo, hi in blocks]

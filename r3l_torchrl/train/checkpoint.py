@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import errno
+import shutil
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -12,6 +14,8 @@ from r3l_torchrl._io import atomic_file
 from r3l_torchrl.explore import FORMAT
 
 __all__ = ["BufferState", "Checkpoint", "RunState"]
+
+_LOW_DISK = 64 << 20  # free bytes under which a failed checkpoint write is taken for a full disk
 
 
 @dataclass
@@ -65,7 +69,13 @@ class Checkpoint:
         payload = {"format": FORMAT, "objects": {k: v.state_dict() for k, v in objects.items()},
                    "state": state.to_dict(),
                    "torch_rng": torch.get_rng_state(), "env": None if sim is None else sim()}
-        atomic_file(self.path, lambda tmp: torch.save(payload, tmp))
+        try:
+            atomic_file(self.path, lambda tmp: torch.save(payload, tmp))
+        except (RuntimeError, OSError) as err:
+            # torch reports a full disk as "unexpected pos ...": say what it is.
+            if shutil.disk_usage(self.path.parent).free < _LOW_DISK:
+                raise OSError(errno.ENOSPC, f"no space left on device writing {self.path}") from err
+            raise
 
     def load(self) -> RunState | None:
         """The saved progress (``None`` without a checkpoint); sets the random states.
@@ -75,7 +85,11 @@ class Checkpoint:
         """
         if not self.path.exists():
             return None
-        payload = torch.load(self.path, weights_only=False)
+        try:
+            payload = torch.load(self.path, weights_only=False)
+        except Exception as err:  # (torch raises several kinds for a damaged file)
+            raise SystemExit(f"{self.path} cannot be read ({type(err).__name__}: {err}); it is damaged: "
+                             "start a new run with another --out") from None
         if not isinstance(payload, dict) or payload.get("format") != FORMAT:
             found = payload.get("format", "none") if isinstance(payload, dict) else "none"
             raise SystemExit(f"{self.path} was written by another version of r3l_torchrl (format "

@@ -112,7 +112,7 @@ def trpo_trajectory(start: tuple[float, float], iterations: int, n_episodes: int
     share of episodes that reached the goal ``[iterations]``."""
     rng = np.random.default_rng(seed)
     actor = make_linear_actor(start)
-    loss = TRPOLoss(actor, max_kl=0.01, damping=DAMPING)
+    loss = TRPOLoss(actor)
     baseline = LinearFeatureBaseline()
     theta = actor.module[0].module.theta
     path = [theta.detach().numpy().copy()]
@@ -138,7 +138,7 @@ def trpo_trajectory(start: tuple[float, float], iterations: int, n_episodes: int
         batch = TensorDict({"observation": obs, "action": action, "loc": loc, "scale": scale,
                             "advantage": adv.unsqueeze(-1)}, batch_size=[len(obs)])
         batch["action_log_prob"] = actor.build_dist_from_params(batch.select("loc", "scale")).log_prob(action)
-        trpo_step(loss, batch)
+        trpo_step(loss, batch, max_kl=0.01, damping=DAMPING)
         path.append(theta.detach().numpy().copy())
     return np.stack(path), np.array(solved)
 

@@ -480,8 +480,8 @@ def test_a_flat_batch_has_equal_rewards_and_no_episode_that_ended_early():
 def test_skip_flat_batches_takes_no_step_on_a_flat_batch(tmp_path, monkeypatch, skip):
     import r3l_torchrl.train.trpo as objectives  # where the TRPO loop finds its step
 
-    calls, step = [], objectives.trpo_step
-    monkeypatch.setattr(objectives, "trpo_step", lambda *a: calls.append(1) or step(*a))
+    calls, step = [], objectives.TRPOStep.__call__
+    monkeypatch.setattr(objectives.TRPOStep, "__call__", lambda *a, **k: calls.append(1) or step(*a, **k))
     # Vanilla TRPO on MountainCar: its first batches never reach the goal.
     train(_tiny(tmp_path, wandb="disabled", explore=False, total_timesteps=8000,
                 skip_flat_batches=skip))

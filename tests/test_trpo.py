@@ -13,6 +13,7 @@ from r3l_torchrl.modules.actor import make_actor
 from r3l_torchrl.objectives import (
     LinearFeatureBaseline,
     TRPOLoss,
+    TRPOStep,
     backtracking_line_search,
     conjugate_gradient,
     dapg_demo_advantage,
@@ -78,7 +79,7 @@ def _batch(actor, n=512, seed=0):
 def test_trpo_update_improves_the_surrogate_within_the_kl_bound():
     torch.manual_seed(0)
     actor = make_actor(get_task("r3l/MountainCarSparse-v0"), 1)
-    loss = TRPOLoss(actor, max_kl=0.01)
+    loss = TRPOLoss(actor)
     td = _batch(actor)
     before = loss(td)
     assert before["kl"].abs() < 1e-6
@@ -107,7 +108,7 @@ def test_dapg_demo_advantage_is_the_decayed_weight_times_the_largest_advantage()
 def test_dapg_step_raises_the_demonstrations_likelihood_within_the_kl_bound():
     torch.manual_seed(0)
     actor = make_actor(get_task("r3l/MountainCarSparse-v0"), 1)
-    loss = TRPOLoss(actor, max_kl=0.01)
+    loss = TRPOLoss(actor)
     td = _batch(actor)
     td["advantage"] = torch.zeros(512)  # the batch alone carries no gradient
     g = torch.Generator().manual_seed(1)
@@ -150,7 +151,7 @@ def test_trpo_loss_keys_can_be_renamed():
     td["adv"] = td.pop("advantage")
     assert set(loss(td).keys()) == {"loss_objective", "kl", "entropy"}
     with pytest.raises(ValueError, match="max_kl"):
-        TRPOLoss(actor, max_kl=0)
+        TRPOStep(loss, max_kl=0)
 
 
 def test_linear_baseline_fits_a_function_of_state_and_time():

@@ -11,11 +11,12 @@ from r3l_torchrl.objectives.functional import (
     fisher_vector_product,
     flat_grad,
 )
-from r3l_torchrl.objectives.trpo import TRPOLoss, trpo_step
+from r3l_torchrl.objectives.trpo import TRPOLoss, TRPOStep, trpo_step
 
 __all__ = [
     "LinearFeatureBaseline",
     "TRPOLoss",
+    "TRPOStep",
     "ValueNetworkBaseline",
     "backtracking_line_search",
     "conjugate_gradient",

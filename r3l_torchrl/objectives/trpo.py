@@ -1,4 +1,4 @@
-"""TRPO in TorchRL's shape: a thin :class:`TRPOLoss` and the constrained step :func:`trpo_step`.
+"""TRPO in TorchRL's shape: a thin :class:`TRPOLoss` and the constrained step :class:`TRPOStep`.
 
 TorchRL 0.14 has no TRPO loss. :class:`TRPOLoss` follows TorchRL's conventions: keys are
 the contract (``_AcceptedKeys``, ``set_keys``) and ``forward(td)`` returns a TensorDict
@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from torch.distributions import kl_divergence
 from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import LossModule
@@ -32,7 +32,7 @@ from r3l_torchrl.objectives.functional import (
     set_flat_params,
 )
 
-__all__ = ["TRPOLoss", "trpo_step"]
+__all__ = ["TRPOLoss", "TRPOStep", "trpo_step"]
 
 
 class TRPOLoss(LossModule):
@@ -40,20 +40,16 @@ class TRPOLoss(LossModule):
 
     Args:
         actor_network: a ``ProbabilisticActor`` writing the distribution's parameters
-            (``loc``, ``scale`` for :func:`r3l_torchrl.modules.make_actor`).
-
-    Keyword Args:
-        max_kl: the trust region (default 0.01, the paper's).
-        damping: Fisher damping for conjugate gradient (default 0.1).
-        cg_iters: conjugate-gradient iterations (default 10).
-        backtrack_ratio: line-search shrink factor (default 0.8).
-        max_backtracks: line-search retries (default 15).
+            (``loc``, ``scale`` for :func:`r3l_torchrl.modules.make_actor`). Its
+            parameters become the loss's functional ``actor_network_params`` (shared with
+            the actor, as TorchRL's losses do).
 
     Reads ``observation`` (the actor's in_keys), ``action``, ``advantage``,
     ``action_log_prob`` and the old distribution's parameters (``loc``, ``scale``),
     all renamable with ``set_keys``. Writes ``loss_objective`` (minus the surrogate),
     and diagnostics ``kl`` and ``entropy``. :meth:`demo_log_prob` reads a
-    demonstration's ``observation`` and ``action`` only.
+    demonstration's observation and ``action`` only. The trust-region step is
+    :class:`TRPOStep`'s.
     """
 
     @dataclass
@@ -66,28 +62,38 @@ class TRPOLoss(LossModule):
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
-    out_keys = ["loss_objective", "kl", "entropy"]
+    actor_network: ProbabilisticActor
+    actor_network_params: TensorDictParams
+    target_actor_network_params: TensorDictParams
 
-    def __init__(self, actor_network: ProbabilisticActor, *, max_kl: float = 0.01,
-                 damping: float = 0.1, cg_iters: int = 10, backtrack_ratio: float = 0.8,
-                 max_backtracks: int = 15) -> None:
-        if max_kl <= 0:
-            raise ValueError(f"max_kl must be > 0, got {max_kl}")
-        if damping < 0 or cg_iters < 1 or max_backtracks < 0:
-            raise ValueError("damping must be >= 0, cg_iters >= 1, max_backtracks >= 0")
-        if not 0 < backtrack_ratio < 1:
-            raise ValueError(f"backtrack_ratio must be in (0, 1), got {backtrack_ratio}")
+    def __init__(self, actor_network: ProbabilisticActor) -> None:
         super().__init__()
-        self.actor_network = actor_network
-        self.max_kl, self.damping, self.cg_iters = float(max_kl), float(damping), int(cg_iters)
-        self.backtrack_ratio, self.max_backtracks = float(backtrack_ratio), int(max_backtracks)
+        self._out_keys: list[str] | None = None
+        self.convert_to_functional(actor_network, "actor_network")
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
 
     @property
+    def in_keys(self) -> list:
+        keys = self.tensor_keys
+        return [*self.actor_network.in_keys, keys.action, keys.sample_log_prob, keys.advantage,
+                keys.loc, keys.scale]
+
+    @property
+    def out_keys(self) -> list[str]:
+        if self._out_keys is None:
+            self._out_keys = ["loss_objective", "kl", "entropy"]
+        return self._out_keys
+
+    @out_keys.setter
+    def out_keys(self, values: list[str]) -> None:
+        self._out_keys = values
+
+    @property
     def policy_params(self) -> list[torch.nn.Parameter]:
-        return [p for p in self.actor_network.parameters() if p.requires_grad]
+        """The actor's trainable parameters (the functional ones, in the actor's order)."""
+        return [p for p in self.actor_network_params.values(True, True) if p.requires_grad]
 
     def old_distribution(self, tensordict: TensorDictBase) -> torch.distributions.Distribution:
         keys = self.tensor_keys
@@ -97,7 +103,8 @@ class TRPOLoss(LossModule):
     def surrogate_and_kl(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(surrogate, mean KL(old || new), entropy)`` under the current parameters."""
         keys = self.tensor_keys
-        dist = self.actor_network.get_dist(tensordict.exclude(keys.loc, keys.scale))
+        with self.actor_network_params.to_module(self.actor_network):
+            dist = self.actor_network.get_dist(tensordict.exclude(keys.loc, keys.scale))
         log_prob = dist.log_prob(tensordict.get(keys.action))
         ratio = torch.exp(log_prob - tensordict.get(keys.sample_log_prob).detach())
         adv = tensordict.get(keys.advantage).detach().reshape(ratio.shape)
@@ -115,7 +122,8 @@ class TRPOLoss(LossModule):
         iterations). The scale is left to the RL objective.
         """
         keys = self.tensor_keys
-        params = self.actor_network.module[0](demos.select(*self.actor_network.in_keys))
+        with self.actor_network_params.to_module(self.actor_network):
+            params = self.actor_network.get_dist_params(demos.select(*self.actor_network.in_keys))
         params.set(keys.scale, params.get(keys.scale).detach())
         dist = self.actor_network.build_dist_from_params(params.select(keys.loc, keys.scale))
         return dist.log_prob(demos.get(keys.action))
@@ -126,9 +134,51 @@ class TRPOLoss(LossModule):
                            "entropy": entropy.detach()}, batch_size=[])
 
 
+class TRPOStep:
+    """TRPO's constrained update of a :class:`TRPOLoss`'s actor: the natural gradient by
+    conjugate gradient on Fisher-vector products, scaled to the trust region, then a
+    backtracking line search.
+
+    Args:
+        loss: the loss whose ``actor_network_params`` are updated in place.
+
+    Keyword Args:
+        max_kl: the trust region (default 0.01, the paper's).
+        damping: Fisher damping for conjugate gradient (default 0.1).
+        cg_iters: conjugate-gradient iterations (default 10).
+        backtrack_ratio: line-search shrink factor (default 0.8).
+        max_backtracks: line-search retries (default 15).
+
+    Calling it on a batch takes one step (see :func:`trpo_step`).
+    """
+
+    def __init__(self, loss: TRPOLoss, *, max_kl: float = 0.01, damping: float = 0.1, cg_iters: int = 10,
+                 backtrack_ratio: float = 0.8, max_backtracks: int = 15) -> None:
+        if max_kl <= 0:
+            raise ValueError(f"max_kl must be > 0, got {max_kl}")
+        if damping < 0 or cg_iters < 1 or max_backtracks < 0:
+            raise ValueError("damping must be >= 0, cg_iters >= 1, max_backtracks >= 0")
+        if not 0 < backtrack_ratio < 1:
+            raise ValueError(f"backtrack_ratio must be in (0, 1), got {backtrack_ratio}")
+        self.loss = loss
+        self.max_kl, self.damping, self.cg_iters = float(max_kl), float(damping), int(cg_iters)
+        self.backtrack_ratio, self.max_backtracks = float(backtrack_ratio), int(max_backtracks)
+
+    def __call__(self, tensordict: TensorDictBase, *, demos: TensorDictBase | None = None,
+                 demo_advantage: float = 0.0) -> TensorDict:
+        return trpo_step(self.loss, tensordict, demos=demos, demo_advantage=demo_advantage,
+                         max_kl=self.max_kl, damping=self.damping, cg_iters=self.cg_iters,
+                         backtrack_ratio=self.backtrack_ratio, max_backtracks=self.max_backtracks)
+
+
 def trpo_step(loss: TRPOLoss, tensordict: TensorDictBase, *, demos: TensorDictBase | None = None,
-              demo_advantage: float = 0.0) -> TensorDict:
-    """One TRPO update of ``loss.actor_network`` on a batch; returns diagnostics.
+              demo_advantage: float = 0.0, max_kl: float = 0.01, damping: float = 0.1, cg_iters: int = 10,
+              backtrack_ratio: float = 0.8, max_backtracks: int = 15) -> TensorDict:
+    """One TRPO update of ``loss``'s actor on a batch; returns diagnostics.
+
+    The step is the conjugate-gradient direction ``d`` (of ``F d = g``) scaled to the
+    trust region's edge, ``d * sqrt(2 max_kl / d^T F d)``, then shortened by the line
+    search until the objective improves within ``max_kl``.
 
     With ``demos`` (``observation``, ``action``: ``[N_D]``) and a positive
     ``demo_advantage`` ``w``, the objective is DAPG's: the mean over the batch and the
@@ -164,16 +214,16 @@ def trpo_step(loss: TRPOLoss, tensordict: TensorDictBase, *, demos: TensorDictBa
     grad_kl = flat_grad(kl, params, create_graph=True)
 
     def fvp(v: torch.Tensor) -> torch.Tensor:
-        return fisher_vector_product(kl, params, v, damping=loss.damping, grad_kl=grad_kl)
+        return fisher_vector_product(kl, params, v, damping=damping, grad_kl=grad_kl)
 
-    direction = conjugate_gradient(fvp, g, iters=loss.cg_iters)
-    shs = 0.5 * direction @ fvp(direction)
+    direction = conjugate_gradient(fvp, g, iters=cg_iters)
+    curvature = direction @ fvp(direction)  # d^T F d
     x0 = get_flat_params(params)
     base = float(surrogate.detach())
-    if not torch.isfinite(shs) or shs <= 0:
+    if not torch.isfinite(curvature) or curvature <= 0:
         accepted, improvement, step_kl, backtracks, fraction = False, 0.0, 0.0, 0, 0.0
     else:
-        full_step = direction * torch.sqrt(2 * loss.max_kl / (2 * shs))
+        full_step = direction * torch.sqrt(2 * max_kl / curvature)
 
         def evaluate(candidate: torch.Tensor) -> tuple[float, float]:
             set_flat_params(params, candidate)
@@ -182,9 +232,8 @@ def trpo_step(loss: TRPOLoss, tensordict: TensorDictBase, *, demos: TensorDictBa
                 s = objective(s)
             return float(s) - base, float(k)
 
-        result = backtracking_line_search(evaluate, x0, full_step, max_kl=loss.max_kl,
-                                          backtrack_ratio=loss.backtrack_ratio,
-                                          max_backtracks=loss.max_backtracks)
+        result = backtracking_line_search(evaluate, x0, full_step, max_kl=max_kl,
+                                          backtrack_ratio=backtrack_ratio, max_backtracks=max_backtracks)
         set_flat_params(params, result.params)
         accepted, improvement, step_kl = result.accepted, result.improvement, result.kl
         backtracks, fraction = result.backtracks, result.step_fraction

@@ -12,9 +12,9 @@ from torchrl.objectives.value.functional import generalized_advantage_estimate
 from r3l_torchrl.objectives import (
     LinearFeatureBaseline,
     TRPOLoss,
+    TRPOStep,
     ValueNetworkBaseline,
     dapg_demo_advantage,
-    trpo_step,
 )
 from r3l_torchrl.train.evaluation import rollout_policy
 from r3l_torchrl.train.run import Run
@@ -52,7 +52,8 @@ def refine_trpo(run: Run) -> None:
     baseline = (LinearFeatureBaseline() if cfg.baseline == "linear"
                 else ValueNetworkBaseline(task.state_low, task.state_high,
                                           normalize_targets=cfg.value_normalize))
-    loss = TRPOLoss(actor, max_kl=cfg.max_kl, damping=cfg.cg_damping, cg_iters=cfg.cg_iters)
+    loss = TRPOLoss(actor)
+    step = TRPOStep(loss, max_kl=cfg.max_kl, damping=cfg.cg_damping, cg_iters=cfg.cg_iters)
     objects: dict[str, Any] = {"actor": actor, "baseline": baseline}
     vime = None
     if cfg.intrinsic == "vime":
@@ -89,9 +90,9 @@ def refine_trpo(run: Run) -> None:
         elif dapg is not None:
             w = dapg_demo_advantage(flat["advantage"], cfg.trpo_bc_weight, cfg.trpo_bc_decay,
                                     state.iteration - 1)
-            info = {**trpo_step(loss, flat, demos=dapg, demo_advantage=w).to_dict(), "demo_advantage": w}
+            info = {**step(flat, demos=dapg, demo_advantage=w).to_dict(), "demo_advantage": w}
         else:
-            info = trpo_step(loss, flat).to_dict()
+            info = step(flat).to_dict()
         episodes = max(int(batch["next", "done"].sum()), 1)
         tracker.log({"train/kl": info["kl"], "train/improvement": info["improvement"],
                      "train/accepted": info["accepted"], "train/backtracks": info["backtracks"],

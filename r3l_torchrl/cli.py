@@ -18,6 +18,14 @@ import numpy as np
 __all__ = ["main", "task_table"]
 
 
+def plain_text(doc: str | None) -> str:
+    """A docstring as plain text for ``--help``: Sphinx roles and double backquotes gone."""
+    import re
+
+    text = re.sub(r":(?:class|func|mod|meth|attr|data):`~?([^`]+)`", lambda m: m.group(1).split(".")[-1], doc or "")
+    return text.replace("``", "")
+
+
 def _fmt_bounds(low: np.ndarray, high: np.ndarray, names: Sequence[str]) -> str:
     if len(names) > 13:
         return f"{len(names)} dims; see `TaskSpec.state_low/high`"
@@ -170,19 +178,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     from r3l_torchrl.planning.config import OptionError
 
     explore = sub.add_parser("explore", help="R3L exploration: trees and demonstrations",
-                             description=explore_module.__doc__,
+                             description=plain_text(explore_module.__doc__),
                              formatter_class=argparse.RawDescriptionHelpFormatter)
     add_dataclass_arguments(explore, explore_module.ExploreConfig)
     train_p = sub.add_parser("train", help="the R3L pipeline: explore, pretrain, refine",
-                             description=train_module.__doc__,
+                             description=plain_text(train_module.__doc__),
                              formatter_class=argparse.RawDescriptionHelpFormatter)
     add_dataclass_arguments(train_p, train_module.TrainConfig)
     train_p.add_argument("--config", default=None, metavar="FILE",
                          help="a TOML file of settings (configs/); flags given here override it")
     train_p.add_argument("--resume", default=None, metavar="DIR",
                          help="continue the run in DIR (its config.json and checkpoint)")
-    sub.add_parser("tasks", help="print the task table (Markdown)")
-    demo = sub.add_parser("demo", help="show a task and its exact snapshots")
+    sub.add_parser("tasks", help="print the task table (Markdown)",
+                   description="The seven sparse tasks: state, action, goal set, reward, horizon and the "
+                               "planner's sampling bounds, as a Markdown table.")
+    demo = sub.add_parser("demo", help="show a task and its exact snapshots",
+                          description="Steps a task, saves a snapshot, replays 50 steps from it at the "
+                                      "gymnasium level and restores it through TorchRL's reset(td, "
+                                      "set_state=True): both must be exact.")
     demo.add_argument("--task", default="r3l/MountainCarSparse-v0", help="task id")
     demo.add_argument("--seed", type=int, default=0, help="seed of the episode and actions")
     args = parser.parse_args(argv)

@@ -48,7 +48,9 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *,
         kind = hints[f.name]
         help_text = f.metadata.get("help", "")
         default = f.default
-        kwargs: dict[str, Any] = {"default": default, "help": f"{help_text} (default: {default})"}
+        if "default" not in help_text:  # (a help that says its default says it once)
+            help_text = f"{help_text} (default: {'none' if default is None else default})"
+        kwargs: dict[str, Any] = {"default": default, "help": help_text}
         if "choices" in f.metadata:
             kwargs["choices"] = f.metadata["choices"]
         if kind is bool:

@@ -63,3 +63,16 @@ def test_benchmarks_import_public_names_only():
                          r"|from\s+r3l_torchrl[\w.]*\s+import\s+.*\b_\w+)", re.M)
     found = {p.name: private.findall(p.read_text()) for p in (ROOT / "benchmarks").glob("*.py")}
     assert not {k: v for k, v in found.items() if v}, found
+
+
+def test_the_cli_answers_help_and_mistakes_without_importing_torch():
+    import subprocess
+    import sys
+
+    probe = ("import sys\nfrom r3l_torchrl.cli import main\n"
+             "for argv in (['--help'], ['train', '--help'], ['explore', '--help'], ['train', '--seed', '-1']):\n"
+             "    try:\n        main(argv)\n    except SystemExit:\n        pass\n"
+             "heavy = sorted(m for m in ('torch', 'torchrl', 'tensordict', 'wandb', 'gymnasium_robotics') "
+             "if m in sys.modules)\nprint('HEAVY', heavy)\n")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+    assert "HEAVY []" in out, out

@@ -2,27 +2,32 @@
 
 from __future__ import annotations
 
-from r3l_torchrl.envs.factory import make_env, make_rl_env
-from r3l_torchrl.envs.snapshot import (
-    SnapshotEnv,
-    SnapshotLayout,
-    check_snapshot_env,
-    missing_snapshot_methods,
-    step_from_function,
-)
-from r3l_torchrl.envs.tasks import TASKS, TaskSpec, get_task
-from r3l_torchrl.envs.transforms import SnapshotGymWrapper, SnapshotTransform
+from r3l_torchrl._lazy import lazy_exports
 
-# Importing the task modules registers their TaskSpecs.
-from r3l_torchrl.envs import classic as _classic  # noqa: E402,F401  isort: skip
-from r3l_torchrl.envs import mujoco_tasks as _mujoco_tasks  # noqa: E402,F401  isort: skip
+# name -> the module that defines it (imported on first use)
+_NAMES = {
+    "SnapshotEnv": "snapshot",
+    "SnapshotGymWrapper": "transforms",
+    "SnapshotLayout": "snapshot",
+    "SnapshotTransform": "transforms",
+    "TASKS": "tasks",
+    "TaskSpec": "tasks",
+    "check_snapshot_env": "snapshot",
+    "get_task": "tasks",
+    "make_env": "factory",
+    "make_rl_env": "factory",
+    "missing_snapshot_methods": "snapshot",
+    "step_from_function": "snapshot",
+}
+
+__getattr__, __dir__ = lazy_exports(__name__, _NAMES)
 
 __all__ = [
-    "TASKS",
     "SnapshotEnv",
     "SnapshotGymWrapper",
     "SnapshotLayout",
     "SnapshotTransform",
+    "TASKS",
     "TaskSpec",
     "check_snapshot_env",
     "get_task",

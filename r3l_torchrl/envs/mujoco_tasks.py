@@ -104,6 +104,17 @@ class _MujocoTask(SparseTaskEnv):
         self._sim.close()
 
 
+def _quiet_robotics_import() -> None:
+    """gymnasium-robotics 1.4.2 prints a notice about its Adroit envs' rewards on import
+    (through farama_notifications); none of this package's tasks is an Adroit env."""
+    try:
+        import farama_notifications
+
+        farama_notifications.notifications.pop("gymnasium_robotics", None)
+    except ImportError:
+        pass
+
+
 # --------------------------------------------------------------------------- Reacher
 REACHER_LINKS = (0.1, 0.11)  # arm link, then forearm up to the fingertip (reacher.xml)
 
@@ -328,6 +339,7 @@ class FetchReachSparseEnv(_RoboticsTask):
     goal_size = 3
 
     def _make_sim(self) -> gym.Env:
+        _quiet_robotics_import()
         from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv
 
         return MujocoFetchReachEnv()
@@ -430,6 +442,7 @@ class HandReachSparseEnv(_RoboticsTask):
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 
     def _make_sim(self) -> gym.Env:
+        _quiet_robotics_import()
         from gymnasium_robotics.envs.shadow_dexterous_hand.reach import MujocoHandReachEnv
 
         return MujocoHandReachEnv()

@@ -176,9 +176,23 @@ def get_task(task_id: str) -> TaskSpec:
     Raises:
         ValueError: the id is not one of this package's tasks.
     """
+    if task_id not in TASKS:
+        _load_builtin_tasks(task_id)
     try:
         return TASKS[task_id]
     except KeyError:
         raise ValueError(
             f"unknown task {task_id!r}; known tasks: {', '.join(sorted(TASKS))}"
         ) from None
+
+
+def _load_builtin_tasks(task_id: str) -> None:
+    """Imports the module that defines a built-in task (every one for an unknown id, so
+    that the error lists them); defining registers its TaskSpec."""
+    import importlib
+
+    from r3l_torchrl.envs.registration import ENTRY_POINTS
+
+    wanted = [ENTRY_POINTS[task_id]] if task_id in ENTRY_POINTS else list(ENTRY_POINTS.values())
+    for module in dict.fromkeys(entry.split(":")[0] for entry in wanted):
+        importlib.import_module(module)

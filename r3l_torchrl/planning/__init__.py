@@ -2,50 +2,63 @@
 
 from __future__ import annotations
 
-from r3l_torchrl.planning.batched import (
-    BatchedR3LPlanner,
-    BatchPropagator,
-    ClassicBatchPropagator,
-    EnvPropagator,
-    make_propagator,
-)
-from r3l_torchrl.planning.config import DEFAULT_STEER_STEP, LOCAL_POLICIES, OptionError, PlannerConfig
-from r3l_torchrl.planning.factory import make_local_policy, make_planner, planner_config
-from r3l_torchrl.planning.goal_index import GoalSubspaceIndex
-from r3l_torchrl.planning.nearest import BruteForceIndex, KDForestIndex, KDTreeIndex, NearestNeighbors
-from r3l_torchrl.planning.rrt import GoalConnectPlanner, PlannerResult, PlannerStatus, R3LPlanner
-from r3l_torchrl.planning.samplers import (
-    GoalAtRest,
-    GoalBiasedSampler,
-    GoalReached,
-    MinReturn,
-    StateSampler,
-    SuccessCriterion,
-    UniformSampler,
-    task_success,
-)
-from r3l_torchrl.planning.tree import SearchTree
+from r3l_torchrl._lazy import lazy_exports
+
+# name -> the module that defines it (imported on first use)
+_NAMES = {
+    "BatchPropagator": "batched",
+    "BatchedR3LPlanner": "batched",
+    "BruteForceIndex": "nearest",
+    "ClassicBatchPropagator": "batched",
+    "DEFAULT_STEER_STEP": "config",
+    "EnvPropagator": "batched",
+    "GoalAtRest": "samplers",
+    "GoalBiasedSampler": "samplers",
+    "GoalConnectPlanner": "rrt",
+    "GoalReached": "samplers",
+    "GoalSubspaceIndex": "goal_index",
+    "KDForestIndex": "nearest",
+    "KDTreeIndex": "nearest",
+    "LOCAL_POLICIES": "config",
+    "MinReturn": "samplers",
+    "NearestNeighbors": "nearest",
+    "OptionError": "config",
+    "PlannerConfig": "config",
+    "PlannerResult": "rrt",
+    "PlannerStatus": "rrt",
+    "R3LPlanner": "rrt",
+    "SearchTree": "tree",
+    "StateSampler": "samplers",
+    "SuccessCriterion": "samplers",
+    "UniformSampler": "samplers",
+    "make_local_policy": "factory",
+    "make_planner": "factory",
+    "make_propagator": "batched",
+    "planner_config": "factory",
+    "task_success": "samplers",
+}
+
+__getattr__, __dir__ = lazy_exports(__name__, _NAMES)
 
 __all__ = [
-    "DEFAULT_STEER_STEP",
-    "LOCAL_POLICIES",
-    "OptionError",
-    "PlannerConfig",
-    "planner_config",
     "BatchPropagator",
     "BatchedR3LPlanner",
     "BruteForceIndex",
     "ClassicBatchPropagator",
+    "DEFAULT_STEER_STEP",
     "EnvPropagator",
     "GoalAtRest",
-    "GoalConnectPlanner",
-    "GoalSubspaceIndex",
     "GoalBiasedSampler",
+    "GoalConnectPlanner",
     "GoalReached",
+    "GoalSubspaceIndex",
     "KDForestIndex",
     "KDTreeIndex",
+    "LOCAL_POLICIES",
     "MinReturn",
     "NearestNeighbors",
+    "OptionError",
+    "PlannerConfig",
     "PlannerResult",
     "PlannerStatus",
     "R3LPlanner",
@@ -56,5 +69,6 @@ __all__ = [
     "make_local_policy",
     "make_planner",
     "make_propagator",
+    "planner_config",
     "task_success",
 ]

@@ -13,7 +13,7 @@ and :mod:`~r3l_torchrl.train.pipeline`, the linear script ``train(cfg)``:
    steps 1 and 2: the vanilla baseline (same algorithm, Gaussian exploration noise,
    random init).
 2. Pretrain: behaviour cloning of the Gaussian MLP actor on the demonstrations.
-3. Refine: TRPO (:class:`~r3l_torchrl.objectives.TRPOLoss`, :func:`~r3l_torchrl.objectives.trpo_step`)
+3. Refine: TRPO (:class:`~r3l_torchrl.objectives.TRPOLoss`, :class:`~r3l_torchrl.objectives.TRPOStep`)
    with the linear feature baseline and GAE, or DDPG (TorchRL's ``DDPGLoss`` and
    ``SoftUpdate``, the demonstrations mixed into the replay buffer, Gaussian action
    noise decaying from 0.3 to 0.05, the actor's mean network BC-pretrained; with
@@ -31,15 +31,49 @@ continues from it. ``DIR/summary.json`` holds the results and the evaluation cur
 
 from __future__ import annotations
 
-from r3l_torchrl.train.checkpoint import BufferState, Checkpoint, RunState
-from r3l_torchrl.train.config import ALGOS, TrainConfig
-from r3l_torchrl.train.ddpg import ddpg_update, refine_ddpg
-from r3l_torchrl.train.evaluation import evaluate, rollout_policy
-from r3l_torchrl.train.pipeline import load_config, seed_everything, train
-from r3l_torchrl.train.run import Run
-from r3l_torchrl.train.tracking import Tracker, wandb_mode
-from r3l_torchrl.train.trpo import advantages, is_flat_batch, refine_trpo
+from r3l_torchrl._lazy import lazy_exports
 
-__all__ = ["ALGOS", "BufferState", "Checkpoint", "Run", "RunState", "Tracker", "TrainConfig",
-           "advantages", "ddpg_update", "evaluate", "is_flat_batch", "load_config", "refine_ddpg",
-           "refine_trpo", "rollout_policy", "seed_everything", "train", "wandb_mode"]
+# name -> the module that defines it (imported on first use)
+_NAMES = {
+    "ALGOS": "config",
+    "BufferState": "checkpoint",
+    "Checkpoint": "checkpoint",
+    "Run": "run",
+    "RunState": "checkpoint",
+    "Tracker": "tracking",
+    "TrainConfig": "config",
+    "advantages": "trpo",
+    "ddpg_update": "ddpg",
+    "evaluate": "evaluation",
+    "is_flat_batch": "trpo",
+    "load_config": "pipeline",
+    "refine_ddpg": "ddpg",
+    "refine_trpo": "trpo",
+    "rollout_policy": "evaluation",
+    "seed_everything": "pipeline",
+    "train": "pipeline",
+    "wandb_mode": "tracking",
+}
+
+__getattr__, __dir__ = lazy_exports(__name__, _NAMES)
+
+__all__ = [
+    "ALGOS",
+    "BufferState",
+    "Checkpoint",
+    "Run",
+    "RunState",
+    "Tracker",
+    "TrainConfig",
+    "advantages",
+    "ddpg_update",
+    "evaluate",
+    "is_flat_batch",
+    "load_config",
+    "refine_ddpg",
+    "refine_trpo",
+    "rollout_policy",
+    "seed_everything",
+    "train",
+    "wandb_mode",
+]

@@ -11,7 +11,7 @@ from typing import Any
 import torch
 
 from r3l_torchrl._io import atomic_file
-from r3l_torchrl.explore import FORMAT
+from r3l_torchrl.explore.config import FORMAT
 
 __all__ = ["BufferState", "Checkpoint", "RunState"]
 

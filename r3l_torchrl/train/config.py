@@ -23,7 +23,8 @@ class TrainConfig:
     algo: str = field(default="trpo", metadata={"help": "RL algorithm", "choices": list(ALGOS)})
     seed: int = field(default=0, metadata={"help": "seeds torch, numpy, exploration and the envs"})
     out: str | None = field(default=None, metadata={
-        "help": "output folder (default runs/train/<task>-<algo>-seed<seed>)"})
+        "help": "output folder (default: runs/train/<task>-r3l-<algo>-seed<seed>; with --no-explore "
+                "runs/train/<task>-<algo>-seed<seed>)"})
     explore: bool = field(default=True, metadata={
         "help": "R3L exploration and pretraining first (--no-explore: the vanilla baseline)"})
     total_timesteps: int = field(default=200_000, metadata={
@@ -110,7 +111,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         from r3l_torchrl.envs import get_task
-        from r3l_torchrl.explore import check_hindsight, check_planner
+        from r3l_torchrl.explore.config import check_hindsight, check_planner
 
         task = get_task(self.task)
         if self.baseline not in ("linear", "value"):

@@ -21,7 +21,7 @@ from r3l_torchrl.collectors import collect_demonstrations
 from r3l_torchrl.config import check_types
 from r3l_torchrl.envs.factory import make_rl_env
 from r3l_torchrl.envs.tasks import get_task
-from r3l_torchrl.explore import FORMAT
+from r3l_torchrl.explore.config import FORMAT
 from r3l_torchrl.modules.actor import make_actor
 from r3l_torchrl.pretrain import pretrain_bc
 from r3l_torchrl.train.checkpoint import Checkpoint, RunState

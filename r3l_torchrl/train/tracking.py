@@ -6,6 +6,7 @@ import dataclasses
 import functools
 import os
 from pathlib import Path
+from typing import Any
 
 from r3l_torchrl._io import atomic_file
 from r3l_torchrl.train.config import TrainConfig
@@ -38,7 +39,7 @@ class Tracker:
             run_id = id_file.read_text().strip() if resume_at is not None and id_file.exists() else None
             self.wandb = WandbLogger(exp, offline=self.wandb_mode == "offline", save_dir=str(out),
                                      project="r3l_torchrl", config=dataclasses.asdict(cfg),
-                                     id=run_id, resume="allow")
+                                     id=run_id, resume="allow", settings=_quiet_wandb())
             id_file.write_text(self.wandb.experiment.id + "\n")
         if resume_at is None:
             self.csv.log_hparams(dataclasses.asdict(cfg))
@@ -63,6 +64,14 @@ def truncate_csv(folder: Path, step: int) -> None:
         kept = [line for line in lines if line.strip() and float(line.split(",", 1)[0]) <= step]
         if len(kept) != len(lines):
             atomic_file(path, functools.partial(_write_text, text="".join(kept)))
+
+
+def _quiet_wandb() -> Any:
+    """wandb's settings for a run that prints nothing of its own (the run's last line is
+    ``r3l train``'s result, not wandb's summary block)."""
+    import wandb
+
+    return wandb.Settings(silent=True)
 
 
 def _write_text(path: str, *, text: str) -> None:

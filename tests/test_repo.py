@@ -5,6 +5,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
+
 from r3l_torchrl.cli import main, task_table
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,3 +78,32 @@ def test_the_cli_answers_help_and_mistakes_without_importing_torch():
              "if m in sys.modules)\nprint('HEAVY', heavy)\n")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
     assert "HEAVY []" in out, out
+
+
+def test_docs_options_is_generated_from_the_config_objects():
+    from r3l_torchrl.config import options_reference
+
+    assert (ROOT / "docs" / "options.md").read_text() == options_reference(), (
+        "docs/options.md is stale: regenerate it (see options_reference's docstring)")
+
+
+def _python_blocks(path: Path) -> list[str]:
+    return re.findall(r"```python\n(.*?)\n```", path.read_text(), re.S)
+
+
+@pytest.mark.parametrize("doc", ["README.md", "docs/guide.md"])
+def test_every_python_block_of_the_docs_runs(doc, tmp_path, monkeypatch):
+    # One namespace a file, blocks in order (a block may use an earlier one's names).
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {"__name__": "__docs__"}
+    blocks = _python_blocks(ROOT / doc)
+    assert blocks
+    for i, block in enumerate(blocks):
+        try:
+            exec(compile(block, f"{doc} block {i + 1}", "exec"), namespace)
+        except Exception as err:
+            raise AssertionError(f"{doc}, Python block {i + 1} fails: {err!r}") from err
+
+
+def test_the_readme_stays_short():
+    assert len((ROOT / "README.md").read_text().splitlines()) <= 300

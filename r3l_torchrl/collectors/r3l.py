@@ -31,6 +31,7 @@ from r3l_torchrl.collectors._runs import RunSummary, _edges_tensordict, _protoco
 from r3l_torchrl.collectors._state import pack_state, unpack_state
 from r3l_torchrl.collectors._transitions import tree_transitions
 from r3l_torchrl.collectors.hindsight import HINDSIGHT_KEY, hindsight_demonstrations, hindsight_rng
+from r3l_torchrl.envs.snapshot import check_snapshot
 from r3l_torchrl.envs.tasks import TaskSpec, get_task
 from r3l_torchrl.planning.config import PlannerConfig
 from r3l_torchrl.planning.factory import make_planner, planner_config
@@ -214,6 +215,7 @@ class R3LCollector(BaseCollector):
         self._success = self.planner.success(self.task) if success is None else success
         obs, _ = self.env.reset(seed=seed)
         GoalBiasedSampler(self.task, self.planner.p_g).set_root(obs.astype(np.float64))
+        check_snapshot(self.env, self.env.save_snapshot())  # (a user's env: before any run)
 
         self.frames_per_batch = self.requested_frames_per_batch = int(frames_per_batch)
         self.total_frames = int(total_frames)
@@ -351,7 +353,8 @@ class R3LCollector(BaseCollector):
         tree = getattr(self, "last_tree", None)
         if tree is None:  # no run was made: an empty tree of the right sizes
             obs_dim = self.env.observation_space.shape[0]
-            tree = SearchTree(obs_dim, self.env.snapshot_size, self.env.action_space.shape[0], 1)
+            tree = SearchTree(obs_dim, self.env.snapshot_size, self.env.action_space.shape[0], 1,
+                              observation_dtype=self.env.observation_space.dtype)
         none = np.zeros(0, dtype=np.int64)
         return tree_transitions(tree, none, none, max(self._run, 0))
 

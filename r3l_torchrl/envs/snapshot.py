@@ -23,6 +23,7 @@ import numpy as np
 
 __all__ = [
     "SNAPSHOT_METHODS",
+    "check_snapshot",
     "check_snapshot_env",
     "SnapshotEnv",
     "SnapshotLayout",
@@ -104,6 +105,27 @@ def check_snapshot_env(env: object) -> SnapshotEnv:
     return inner  # type: ignore[return-value]
 
 
+def check_snapshot(env: SnapshotEnv, snapshot: object) -> np.ndarray:
+    """A snapshot an env handed over, checked against its protocol: a 1-d ``float64``
+    array of ``env.snapshot_size`` finite values.
+
+    Raises:
+        ValueError: naming the env and what is wrong.
+    """
+    name = type(env).__name__
+    arr = np.asarray(snapshot)
+    if arr.shape != (env.snapshot_size,):
+        raise ValueError(f"{name}.save_snapshot() returned shape {tuple(arr.shape)}, but its snapshot_size "
+                         f"is {env.snapshot_size}: a snapshot is a 1-d array of snapshot_size values")
+    if arr.dtype != np.float64:
+        raise ValueError(f"{name}.save_snapshot() returned dtype {arr.dtype}; snapshots are float64 "
+                         "(anything narrower loses state)")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name}.save_snapshot() returned non-finite values at "
+                         f"{np.flatnonzero(~np.isfinite(arr)).tolist()}: the env's state is broken")
+    return arr
+
+
 def step_from_function(env: SnapshotEnv) -> Callable[[np.ndarray, np.ndarray], tuple]:
     """``(snapshot, action) -> env.step's result`` from the snapshot's state.
 
@@ -174,6 +196,9 @@ class SnapshotLayout:
                 f"{self.task_id}: expected a float64 snapshot (float32 loses state), "
                 f"got dtype {arr.dtype}"
             )
+        if not np.isfinite(arr).all():
+            raise ValueError(f"{self.task_id}: snapshot holds non-finite values at "
+                             f"{np.flatnonzero(~np.isfinite(arr)).tolist()}")
         tag = float(arr[0])
         if tag != self._tag:
             source = _KNOWN_TAGS.get(tag, f"an unknown source (tag {tag!r})")
@@ -199,6 +224,9 @@ class SnapshotLayout:
         if arr.dtype != np.float64:
             raise ValueError(f"{self.task_id}: expected float64 snapshots (float32 loses "
                              f"state), got dtype {arr.dtype}")
+        if not np.isfinite(arr).all():
+            bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
+            raise ValueError(f"{self.task_id}: snapshot row {bad} holds non-finite values")
         foreign = np.flatnonzero(arr[:, 0] != self._tag)
         if foreign.size:
             self.unpack(arr[foreign[0]])  # raises, naming where that row came from

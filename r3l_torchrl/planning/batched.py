@@ -78,7 +78,7 @@ class EnvPropagator(BatchPropagator):
         if self._step_from_batch is not None:
             return Propagation(*self._step_from_batch(snapshots, actions))
         env, n = self.env, len(snapshots)
-        obs = np.empty((n, *env.observation_space.shape), dtype=np.float32)
+        obs = np.empty((n, *env.observation_space.shape), dtype=env.observation_space.dtype)
         reward, flags = np.empty(n), np.zeros((3, n), dtype=bool)
         out = np.empty((n, self.snapshot_size))
         for i in range(n):

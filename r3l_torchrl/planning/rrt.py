@@ -32,6 +32,7 @@ the tree but never expanded, so every root-to-node path is a feasible episode.
 from __future__ import annotations
 
 import enum
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -39,7 +40,8 @@ from typing import Any
 import numpy as np
 
 from r3l_torchrl._threads import single_blas_thread
-from r3l_torchrl.envs.snapshot import SnapshotEnv, check_snapshot_env, step_from_function
+from r3l_torchrl.envs.base import SparseTaskEnv
+from r3l_torchrl.envs.snapshot import SnapshotEnv, check_snapshot, check_snapshot_env, step_from_function
 from r3l_torchrl.envs.tasks import TaskSpec
 from r3l_torchrl.modules.local_policy import LocalPolicy
 from r3l_torchrl.planning.config import DEFAULT_STEER_STEP, PlannerConfig
@@ -49,6 +51,15 @@ from r3l_torchrl.planning.samplers import GoalReached, StateSampler, SuccessCrit
 from r3l_torchrl.planning.tree import SearchTree
 
 __all__ = ["DEFAULT_STEER_STEP", "GoalConnectPlanner", "PlannerResult", "PlannerStatus", "R3LPlanner"]
+
+def _trusted(snapshot: np.ndarray) -> np.ndarray:
+    return snapshot
+
+
+def _observation_dtype(obs: np.ndarray) -> Any:
+    """The tree's observation dtype: the env's own when it is a float type, else float32."""
+    return obs.dtype if np.issubdtype(obs.dtype, np.floating) else np.float32
+
 
 class PlannerStatus(enum.Enum):
     """Where a planner stands (after OMPL's ``PlannerStatus``)."""
@@ -169,6 +180,10 @@ class R3LPlanner:
         self._action_shape = space.shape
         # Restore and step in one call where the env offers it (SparseTaskEnv.step_from).
         self._step_from = step_from_function(inner)
+        # A built-in task's snapshots are checked by its own layout; a user's env's
+        # snapshots are checked here, each as the env hands it over.
+        self._checked_snapshot = (_trusted if isinstance(inner, SparseTaskEnv)
+                                  else functools.partial(check_snapshot, inner))
         self.status = PlannerStatus.NOT_STARTED
         self.tree: SearchTree | None = None
         self.timesteps = 0
@@ -188,9 +203,11 @@ class R3LPlanner:
             obs = env.restore_snapshot(start_snapshot)
         self.rng = np.random.default_rng([seed, 0x52334C])  # "R3L"
         self.sampler.set_root(obs.astype(np.float64))
-        self.tree = SearchTree(obs.shape[0], env.snapshot_size, int(np.prod(self._action_shape)))
+        snapshot = self._checked_snapshot(env.save_snapshot())
+        self.tree = SearchTree(obs.shape[0], env.snapshot_size, int(np.prod(self._action_shape)),
+                               observation_dtype=_observation_dtype(obs))
         root_goal = bool(self.task.is_goal(obs.astype(np.float64)))
-        self.tree.add_root(obs, env.save_snapshot(), is_goal=root_goal)
+        self.tree.add_root(obs, snapshot, is_goal=root_goal)
         self._norm = np.empty((self.tree.observation.shape[0], self.task.state_dim))
         self._norm[0] = self.task.normalize(obs.astype(np.float64))
         self._root_action = self._rest_action()
@@ -355,8 +372,8 @@ class R3LPlanner:
         self.local_policy.update(s_near, moved, action.astype(np.float64), **kw)
         is_goal = info.get("is_goal")
         is_goal = bool(task.is_goal(obs.astype(np.float64)) if is_goal is None else is_goal)
-        self._env_at = self._add_node(near, obs, env.save_snapshot(), action, reward, is_goal,
-                                      terminated, truncated, s_new)
+        self._env_at = self._add_node(near, obs, self._checked_snapshot(env.save_snapshot()), action, reward,
+                                      is_goal, terminated, truncated, s_new)
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, Any]:
@@ -381,7 +398,8 @@ class R3LPlanner:
         if "tree" not in state:
             return
         t = state["tree"]
-        self.tree = SearchTree(t["observation"].shape[1], t["snapshot"].shape[1], t["action"].shape[1])
+        self.tree = SearchTree(t["observation"].shape[1], t["snapshot"].shape[1], t["action"].shape[1],
+                               observation_dtype=t["observation"].dtype)
         self.tree.load_state_dict(t)
         # Derived, as start() and _iterate() derive them: normalised states, sampler root.
         self._norm = np.empty((self.tree.observation.shape[0], self.task.state_dim))

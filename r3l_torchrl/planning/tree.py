@@ -30,12 +30,14 @@ class SearchTree:
         snapshot_size: snapshot size.
         action_dim: action size.
         capacity: initial number of node slots.
+        observation_dtype: the env's observation dtype (default ``float32``, the built-in
+            tasks'): a ``float64`` env's states are kept exactly.
     """
 
     def __init__(self, obs_dim: int, snapshot_size: int, action_dim: int,
-                 capacity: int = 4096) -> None:
+                 capacity: int = 4096, observation_dtype: Any = np.float32) -> None:
         cap = max(int(capacity), 16)
-        self.observation = np.zeros((cap, obs_dim), dtype=np.float32)
+        self.observation = np.zeros((cap, obs_dim), dtype=observation_dtype)
         self.snapshot = np.zeros((cap, snapshot_size), dtype=np.float64)
         self.action = np.zeros((cap, action_dim), dtype=np.float32)
         self.reward = np.zeros(cap, dtype=np.float64)
@@ -123,7 +125,8 @@ class SearchTree:
     @classmethod
     def from_tensordict(cls, td: TensorDict) -> SearchTree:
         """A tree from :meth:`as_tensordict`'s layout (e.g. a saved ``r3l explore`` tree)."""
-        tree = cls(td["observation"].shape[-1], td["snapshot"].shape[-1], td["action"].shape[-1], len(td))
+        tree = cls(td["observation"].shape[-1], td["snapshot"].shape[-1], td["action"].shape[-1], len(td),
+                   observation_dtype=td["observation"].numpy().dtype)
         tree.load_state_dict({name: td[name].numpy() for name in _FIELDS})
         return tree
 

@@ -97,3 +97,38 @@ def test_snapshots_are_checked_before_they_reach_the_env_or_the_tree():
     snap[1] = np.nan  # the step counter
     with pytest.raises(ValueError, match="non-finite"):
         env.restore_snapshot(snap)
+
+
+def test_r3l_explore_runs_a_users_env_by_module_and_name(tmp_path):
+    from tensordict import TensorDict
+
+    from r3l_torchrl.cli import main
+
+    out = tmp_path / "run"
+    args = ["explore", "--env", "test_user_env:Point64", "--n-demos", "2", "--budget", "100000",
+            "--out", str(out), "--no-progress"]
+    assert main(args) == 0
+    demos = TensorDict.load_memmap(out / "demos")
+    assert demos["observation"].dtype == torch.float64
+    env = Point64()
+    for run in demos["collector", "traj_ids"].unique():
+        demo = demos[demos["collector", "traj_ids"] == run]
+        env.restore_snapshot(demo["snapshot"][0].numpy())
+        for action, obs in zip(demo["action"].numpy(), demo["next", "observation"].numpy(), strict=True):
+            assert np.abs(env.step(action)[0] - obs).max() <= 1e-12
+    saved = __import__("json").loads((out / "config.json").read_text())
+    assert saved["env"] == "test_user_env:Point64" and saved["task"] == "test/Point64-v0"
+    assert main(args) == 0  # the rerun finds its env again from the same flags
+    parallel = tmp_path / "parallel"
+    assert main([*args[:-3], "--out", str(parallel), "--workers", "2", "--no-progress"]) == 0
+    assert (TensorDict.load_memmap(parallel / "demos") == demos).all()
+
+
+def test_a_task_of_lambdas_is_named_before_workers_start():
+    import dataclasses
+
+    from r3l_torchrl.collectors import collect_demonstrations
+
+    local = dataclasses.replace(POINT, is_goal=lambda s: np.all(np.asarray(s) > 0.6, axis=-1))
+    with pytest.raises(ValueError, match="TaskSpec's is_goal cannot be pickled"):
+        collect_demonstrations(Point64(), task=local, n_demos=1, num_workers=2)

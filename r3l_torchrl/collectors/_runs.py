@@ -36,6 +36,10 @@ def _protocol_env(env: Any) -> Any:
     if isinstance(env, str):
         import gymnasium as gym
 
+        from r3l_torchrl.envs.user import EnvFactory, is_user_env
+
+        if is_user_env(env):
+            return check_snapshot_env(EnvFactory(env)())
         get_task(env)
         return gym.make(env).unwrapped
     base = getattr(env, "base_env", env)

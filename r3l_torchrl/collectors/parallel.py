@@ -38,7 +38,7 @@ from r3l_torchrl.collectors.r3l import R3LCollector, RunSummary, check_collector
 from r3l_torchrl.envs.tasks import get_task
 
 __all__ = ["BACKENDS", "DemoSet", "collect_demonstrations", "make_demo_buffer",
-           "make_parallel_collector", "prepare_demo_buffer"]
+           "check_picklable", "make_parallel_collector", "prepare_demo_buffer"]
 
 BACKENDS = ("process", "ray")
 # RayCollector warns that there is no nn.Module policy to synchronise: R3L has none.
@@ -149,6 +149,7 @@ def make_parallel_collector(
     """
     _check_backend(backend, num_workers)
     check_collector_kwargs(r3l_kwargs)
+    check_picklable(create_env_fn, r3l_kwargs, num_workers)
     if replay_buffer is not None and backend == "process":
         prepare_demo_buffer(replay_buffer, create_env_fn, **{k: v for k, v in r3l_kwargs.items()
                                                             if k in ("planner", "task", "hindsight")})
@@ -254,8 +255,7 @@ def collect_demonstrations(
                        list(collector.hindsight_demonstrations))
 
     num_workers = min(num_workers, len(ids))
-    task = r3l_kwargs.get("task", create_env_fn if isinstance(create_env_fn, str) else None)
-    horizon = get_task(task).horizon if isinstance(task, str) else getattr(task, "horizon", 10_000)
+    horizon = _horizon(r3l_kwargs.get("task", create_env_fn))
     # Room for every worker's n_demos own demonstrations and every run's relabelled ones.
     buffer = make_demo_buffer((num_workers * n_demos + len(ids) * hindsight) * (horizon + 1), backend)
     # Processes report on a shared-memory board (no messages: TorchRL's worker loop
@@ -300,6 +300,50 @@ def collect_demonstrations(
     finished = {r.run for r in runs}
     relabelled = [td for (run, j), td in sorted(by_run.items()) if j and run in finished]
     return DemoSet(demos, runs, timesteps, relabelled)
+
+
+def check_picklable(create_env_fn: Any, r3l_kwargs: dict[str, Any], num_workers: int) -> None:
+    """Checks, before any worker starts, that what goes to the workers pickles.
+
+    Raises:
+        ValueError: naming what does not (a ``TaskSpec``'s field by name), and why.
+    """
+    import dataclasses
+    import pickle
+
+    from torchrl.data.utils import CloudpickleWrapper
+
+    def fails(value: Any) -> str | None:
+        try:
+            pickle.dumps(value)
+        except Exception as err:  # (pickle raises several kinds)
+            return f"{type(err).__name__}: {err}"
+        return None
+
+    items = [("the env factory", CloudpickleWrapper(create_env_fn) if callable(create_env_fn) else create_env_fn)]
+    items += [(f"{k}=", v) for k, v in r3l_kwargs.items()]
+    for name, value in items:
+        why = fails(value)
+        if why is None:
+            continue
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            bad = [f.name for f in dataclasses.fields(value) if fails(getattr(value, f.name))]
+            if bad:
+                raise ValueError(f"num_workers={num_workers}: {name} {type(value).__name__}'s {', '.join(bad)} "
+                                 f"cannot be pickled for the workers ({why}); define them at module level")
+        raise ValueError(f"num_workers={num_workers}: {name} cannot be pickled for the workers ({why})")
+
+
+def _horizon(task_or_env: Any) -> int:
+    """The episode length of what a collector explores (a task id, a TaskSpec, a user's
+    env name or factory), for sizing the demonstration buffer; 10k when it cannot tell."""
+    from r3l_torchrl.envs.user import EnvFactory, is_user_env
+
+    if isinstance(task_or_env, str):
+        task_or_env = EnvFactory(task_or_env) if is_user_env(task_or_env) else get_task(task_or_env)
+    if isinstance(task_or_env, EnvFactory):
+        task_or_env = task_or_env.task
+    return int(getattr(task_or_env, "horizon", 10_000))
 
 
 def _worker_stats(collector: BaseCollector, num_workers: int) -> list[dict[str, Any]]:

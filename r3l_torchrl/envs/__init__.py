@@ -6,6 +6,7 @@ from r3l_torchrl._lazy import lazy_exports
 
 # name -> the module that defines it (imported on first use)
 _NAMES = {
+    "EnvFactory": "user",
     "SnapshotEnv": "snapshot",
     "SnapshotGymWrapper": "transforms",
     "SnapshotLayout": "snapshot",
@@ -24,6 +25,7 @@ _NAMES = {
 __getattr__, __dir__ = lazy_exports(__name__, _NAMES)
 
 __all__ = [
+    "EnvFactory",
     "SnapshotEnv",
     "SnapshotGymWrapper",
     "SnapshotLayout",

@@ -11,6 +11,7 @@ from torchrl.envs import TransformedEnv
 
 from r3l_torchrl.envs.snapshot import check_snapshot_env
 from r3l_torchrl.envs.transforms import DEFAULT_SNAPSHOT_KEY, SnapshotGymWrapper, SnapshotTransform
+from r3l_torchrl.envs.user import EnvFactory, is_user_env
 
 __all__ = ["make_env", "make_rl_env"]
 
@@ -45,7 +46,9 @@ def make_env(
         >>> env.rollout(3)["next", "snapshot"].shape
         torch.Size([3, 4])
     """
-    if isinstance(task, str):
+    if isinstance(task, str) and is_user_env(task) and not gym_kwargs:
+        env = EnvFactory(task)()  # a user's env: MODULE:NAME, or its own gymnasium id
+    elif isinstance(task, str):
         from r3l_torchrl.envs.tasks import get_task
 
         get_task(task)  # clear error for an unknown id, before building anything

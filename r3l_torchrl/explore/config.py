@@ -44,6 +44,9 @@ class ExploreConfig:
     """Settings of ``r3l explore``."""
 
     task: str = field(default="r3l/MountainCarSparse-v0", metadata={"help": "task id"})
+    env: str | None = field(default=None, metadata={
+        "help": "your own env instead of --task: MODULE:NAME (an env class, or a function returning an "
+                "env) or a gymnasium id you registered; the env carries its TaskSpec as env.task"})
     seed: int = field(default=0, metadata={"help": "base seed; run r uses seed + r"})
     out: str | None = field(default=None, metadata={
         "help": "output folder (default: runs/explore/<task>-seed<seed>)"})
@@ -62,9 +65,15 @@ class ExploreConfig:
     progress: bool = field(default=True, metadata={"help": "show progress bars"})
 
     def __post_init__(self) -> None:
-        from r3l_torchrl.envs import get_task
+        from r3l_torchrl.envs.tasks import get_task
+        from r3l_torchrl.envs.user import EnvFactory
 
-        task = get_task(self.task)
+        if self.env is not None:
+            task = EnvFactory(self.env).task
+            self.task = task.id
+        else:
+            task = get_task(self.task)
+        self._task_spec = task
         if self.seed < 0:
             raise ValueError(f"--seed must be >= 0, got {self.seed}")
         if self.n_demos <= 0:
@@ -81,12 +90,24 @@ class ExploreConfig:
             name = self.task.split("/")[-1]
             self.out = f"runs/explore/{name}-seed{self.seed}"
 
+    @property
+    def task_spec(self) -> Any:
+        """The explored task's :class:`~r3l_torchrl.envs.TaskSpec` (``--env``'s own one)."""
+        return self._task_spec
+
+    def make_env(self) -> Any:
+        """What the collectors build their env from: the task id, or ``--env``'s factory."""
+        from r3l_torchrl.envs.user import EnvFactory
+
+        return self.task if self.env is None else EnvFactory(self.env)
+
     def identity(self) -> dict[str, Any]:
         """The settings that make runs what they are (a resumed folder must match them).
 
         Hindsight relabels the saved trees afterwards, so it does not change the runs.
         """
-        return {"format": FORMAT, "task": self.task, "seed": self.seed, "planner": self.planner.to_dict()}
+        return {"format": FORMAT, "task": self.task, "env": self.env, "seed": self.seed,
+                "planner": self.planner.to_dict()}
 
 
 def check_identity(out: Path, saved: dict[str, Any], cfg: ExploreConfig) -> None:
@@ -95,7 +116,7 @@ def check_identity(out: Path, saved: dict[str, Any], cfg: ExploreConfig) -> None
         raise SystemExit(f"{out} was written by another version of r3l_torchrl (format "
                          f"{saved.get('format', 'none')}, this one writes {FORMAT}); use another "
                          "--out or remove it")
-    differ = [k for k in ("task", "seed") if saved.get(k) != getattr(cfg, k)]
+    differ = [k for k in ("task", "env", "seed") if saved.get(k) != getattr(cfg, k)]
     differ += [f"planner.{k}" for k in cfg.planner.differences(saved.get("planner") or {})]
     if differ:
         raise SystemExit(f"{out} holds runs made with other settings ({', '.join(differ)} differ); "

@@ -146,10 +146,10 @@ def _relabel_saved_trees(cfg: ExploreConfig, out: Path, runs: list[int]) -> list
     import gymnasium as gym
 
     from r3l_torchrl.collectors.hindsight import hindsight_demonstrations, hindsight_rng
-    from r3l_torchrl.envs import get_task
     from r3l_torchrl.planning.tree import SearchTree
 
-    task, env = get_task(cfg.task), gym.make(cfg.task).unwrapped
+    task, made = cfg.task_spec, cfg.make_env()
+    env = (gym.make(made) if isinstance(made, str) else made()).unwrapped
     relabelled = []
     for r in runs:
         tree = SearchTree.from_tensordict(TensorDict.load_memmap(out / "trees" / f"run_{r:03d}" / "tree"))
@@ -174,7 +174,6 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
 
 def _explore(cfg: ExploreConfig, out: Path) -> dict[str, Any]:
     from r3l_torchrl.collectors import collect_demonstrations
-    from r3l_torchrl.envs import get_task
 
     t0 = time.perf_counter()
     identity_file = out / "config.json"
@@ -186,14 +185,14 @@ def _explore(cfg: ExploreConfig, out: Path) -> dict[str, Any]:
         check_identity(out, saved, cfg)
     else:
         write_json(identity_file, cfg.identity())
-    task = get_task(cfg.task)
+    task = cfg.task_spec
     assert cfg.max_runs is not None  # set by __post_init__
     finished = _load_finished(out)
     # Workers may finish later runs first: go on until the serial command's runs are known.
     pending, need = serial_plan(finished, cfg.n_demos, cfg.max_runs)
     while pending:
         collect_demonstrations(
-            cfg.task, n_demos=need, run_ids=pending, num_workers=cfg.workers,
+            cfg.make_env(), n_demos=need, run_ids=pending, num_workers=cfg.workers,
             backend=cfg.backend, seed=cfg.seed, planner=cfg.planner,
             run_hook=RunWriter(out, cfg.progress), progress=cfg.progress)
         finished = _load_finished(out)

@@ -1,0 +1,70 @@
+"""A user's own env by name: ``"MODULE:NAME"`` (an env class, or a function returning an
+env) or a gymnasium id registered by the user, for the command line and the collectors.
+
+The env carries its :class:`~r3l_torchrl.envs.TaskSpec` as ``env.task`` (on the env or on
+its ``unwrapped``). :class:`EnvFactory` holds only the name, so it pickles into worker
+processes and Ray actors, which import the module themselves.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+import gymnasium as gym
+
+__all__ = ["EnvFactory", "is_user_env"]
+
+
+def is_user_env(name: str) -> bool:
+    """Whether ``name`` names a user's env (``MODULE:NAME``, or a gymnasium id that is not
+    one of this package's tasks)."""
+    from r3l_torchrl.envs.registration import ENTRY_POINTS
+
+    return ":" in name or (name not in ENTRY_POINTS and name in gym.registry)
+
+
+class EnvFactory:
+    """``EnvFactory("mymod:make")()`` builds the env; :attr:`task` is its ``TaskSpec``.
+
+    Raises (on :meth:`check`, and when called):
+        ValueError: a name that does not resolve, or an env without a ``task``; each
+            message names the name and what is missing.
+    """
+
+    def __init__(self, name: str) -> None:
+        self.name = str(name)
+
+    def _target(self) -> Any:
+        if ":" not in self.name:
+            if self.name not in gym.registry:
+                raise ValueError(f"--env {self.name}: neither MODULE:NAME nor a registered gymnasium id")
+            return lambda: gym.make(self.name)
+        module_name, _, attr = self.name.partition(":")
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as err:
+            raise ValueError(f"--env {self.name}: cannot import {module_name} ({err})") from None
+        target = getattr(module, attr, None)
+        if target is None or not callable(target):
+            raise ValueError(f"--env {self.name}: {module_name} has no env class or function {attr!r}")
+        return target
+
+    def __call__(self) -> Any:
+        env = self._target()()
+        if not hasattr(env, "reset") or not hasattr(env, "step"):
+            raise ValueError(f"--env {self.name}: returned a {type(env).__name__}, not a gymnasium env")
+        return env
+
+    @property
+    def task(self) -> Any:
+        """The env's ``TaskSpec`` (builds one env to read it)."""
+        env = self()
+        spec = getattr(env, "task", None) or getattr(getattr(env, "unwrapped", env), "task", None)
+        env.close()
+        if spec is None:
+            raise ValueError(f"--env {self.name}: the env carries no TaskSpec; set env.task = TaskSpec(...)")
+        return spec
+
+    def __repr__(self) -> str:
+        return f"EnvFactory({self.name!r})"

@@ -91,7 +91,7 @@ def _python_blocks(path: Path) -> list[str]:
     return re.findall(r"```python\n(.*?)\n```", path.read_text(), re.S)
 
 
-@pytest.mark.parametrize("doc", ["README.md", "docs/guide.md"])
+@pytest.mark.parametrize("doc", ["README.md", "docs/guide.md", "docs/own_env.md"])
 def test_every_python_block_of_the_docs_runs(doc, tmp_path, monkeypatch):
     # One namespace a file, blocks in order (a block may use an earlier one's names).
     monkeypatch.chdir(tmp_path)

@@ -11,8 +11,10 @@ leading dimensions.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -130,6 +132,58 @@ class TaskSpec:
         object.__setattr__(self, "state_high", high)
         object.__setattr__(self, "_scale", 2.0 / (high - low))
         object.__setattr__(self, "_offset", -1.0 - 2.0 * low / (high - low))
+
+    @classmethod
+    def from_env(cls, env: Any, *, is_goal: GoalPredicate | None = None, goal_dims: tuple[int, ...] | None = None,
+                 goal_values: GoalValues | None = None, **fields: Any) -> TaskSpec:
+        """A task for a gymnasium env, with what the env already says filled in.
+
+        From the env: ``state_low``/``state_high`` (its observation space, where finite),
+        ``horizon`` (its ``spec.max_episode_steps`` or ``max_episode_steps``), ``id``
+        (its ``spec.id``, else its class name), ``state_names`` (``x0``, ``x1``, ...).
+        Defaults: ``reward`` -1 per step, ``terminate_at_goal=True``. What only the user
+        knows: ``is_goal`` (``states [..., d] -> bool [...]``), ``goal_dims`` and
+        ``goal_values`` (``(state, rng) -> values``); ``fields`` set any other
+        :class:`TaskSpec` field, or override a derived one.
+
+        Raises:
+            ValueError: naming every piece that is missing and could not be derived.
+
+        Examples:
+            >>> import gymnasium as gym, numpy as np
+            >>> env = gym.make("MountainCarContinuous-v0")
+            >>> spec = TaskSpec.from_env(env, is_goal=lambda s: s[..., 0] >= 0.45, goal_dims=(0,),
+            ...                          goal_values=lambda s, rng: np.array([0.5]))
+            >>> spec.horizon, spec.state_names, spec.state_high.tolist()
+            (999, ('x0', 'x1'), [0.6000000238418579, 0.07000000029802322])
+        """
+        space = getattr(env, "observation_space", None)
+        shape = getattr(space, "shape", None)
+        d = int(shape[0]) if shape is not None and len(shape) == 1 else None
+        derived: dict[str, Any] = {"reward": sparse_reward, "terminate_at_goal": True}
+        if d is not None:
+            derived["state_names"] = tuple(f"x{i}" for i in range(d))
+            low, high = np.asarray(space.low, dtype=np.float64), np.asarray(space.high, dtype=np.float64)
+            if np.isfinite(low).all() and np.isfinite(high).all():
+                derived["state_low"], derived["state_high"] = low, high
+        spec = getattr(env, "spec", None)
+        horizon = getattr(spec, "max_episode_steps", None) or getattr(env, "max_episode_steps", None)
+        if horizon:
+            derived["horizon"] = int(horizon)
+        derived["id"] = getattr(spec, "id", None) or type(getattr(env, "unwrapped", env)).__name__
+        given = {"is_goal": is_goal, "goal_dims": goal_dims, "goal_values": goal_values}
+        values = {**derived, **{k: v for k, v in given.items() if v is not None}, **fields}
+        required = [f.name for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING]
+        missing = [name for name in required if name not in values]
+        if missing:
+            why = {"state_low": "the observation space is not finite", "state_high": "the observation space is "
+                   "not finite", "horizon": "the env has no max_episode_steps", "state_names": "the observation "
+                   "is not 1-d", "is_goal": "only you know the goal set", "goal_dims": "the dimensions a goal "
+                   "sample sets", "goal_values": "(state, rng) -> values for goal_dims"}
+            raise ValueError(f"TaskSpec.from_env({values['id']}): pass " + "; ".join(
+                f"{name} ({why.get(name, 'required')})" for name in missing))
+        values["goal_dims"] = tuple(values["goal_dims"])
+        return cls(**values)
 
     @property
     def state_dim(self) -> int:

@@ -61,12 +61,26 @@ def plot_tree(tree_td: TensorDict, task: Any, path: np.ndarray, out: Path) -> No
     norm = task.normalize(obs)[:, :2]
     child = np.arange(1, len(norm))
     segs = np.stack([norm[parent[child]], norm[child]], axis=1)
+    # An angle's wrap (+pi to -pi) is one step in the state but a jump across the plot:
+    # such edges are left out (no real step moves half the normalised range).
+    segs = segs[np.abs(segs[:, 1] - segs[:, 0]).max(axis=1) < 1.0]
     fig, ax = plt.subplots(figsize=(5, 5), dpi=120)
     ax.add_collection(LineCollection(segs, colors="tab:green", linewidths=0.5))
     if len(path):
-        ax.plot(norm[path, 0], norm[path, 1], color="tab:red", linewidth=1.5, label="solution")
-        ax.legend(loc="lower right")
-    ax.scatter(norm[0, 0], norm[0, 1], color="k", s=12, zorder=3)
+        steps = np.stack([norm[path[:-1]], norm[path[1:]]], axis=1)
+        steps = steps[np.abs(steps[:, 1] - steps[:, 0]).max(axis=1) < 1.0]
+        ax.add_collection(LineCollection(steps, colors="tab:red", linewidths=1.5, label="solution"))
+    goal = _goal_in_plot(task, obs[0])
+    if goal is not None:  # the goal's coordinates in the plotted dimensions it sets
+        shown = {0, 1} & set(task.goal_dims)
+        if shown == {0, 1}:
+            ax.scatter(*goal, marker="*", color="tab:orange", s=120, zorder=4, label="goal")
+        elif 0 in shown:
+            ax.axvline(goal[0], color="tab:orange", linewidth=1.2, label="goal")
+        else:
+            ax.axhline(goal[1], color="tab:orange", linewidth=1.2, label="goal")
+    ax.scatter(norm[0, 0], norm[0, 1], color="k", s=16, zorder=3, label="start")
+    ax.legend(loc="lower right", fontsize="small")
     ax.set_xlim(-1, 1)
     ax.set_ylim(-1, 1)
     ax.set_xlabel(f"{task.state_names[0]} (normalised)")
@@ -75,6 +89,18 @@ def plot_tree(tree_td: TensorDict, task: Any, path: np.ndarray, out: Path) -> No
     fig.tight_layout()
     fig.savefig(out, format="png")
     plt.close(fig)
+
+
+def _goal_in_plot(task: Any, root: np.ndarray) -> tuple[float, float] | None:
+    """Where a goal-biased sample puts the plotted dimensions (the first two), normalised;
+    ``None`` when the goal sets neither."""
+    dims = list(task.goal_dims)
+    if not set(dims) & {0, 1}:
+        return None
+    state = root.copy()
+    state[dims] = task.goal_values(root, np.random.default_rng(0))
+    point = task.normalize(state)
+    return float(point[0]), float(point[1])
 
 
 def _load_finished(out: Path) -> dict[int, dict[str, Any]]:

@@ -15,4 +15,12 @@ register_envs()
 #: The ids of the seven sparse tasks, in the paper's order.
 TASK_IDS: tuple[str, ...] = tuple(ENTRY_POINTS)
 
-__all__ = ["TASK_IDS", "__version__"]
+__all__ = ["TASK_IDS", "__version__", "load_policy"]
+
+
+def __getattr__(name: str):  # (PEP 562: the heavy parts are imported on first use)
+    if name == "load_policy":
+        from r3l_torchrl.train.policy import load_policy
+
+        return load_policy
+    raise AttributeError(f"module 'r3l_torchrl' has no attribute {name!r}")

@@ -148,6 +148,27 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog.split()[0]}: error: {message}\n")
 
 
+def _eval(args: argparse.Namespace) -> int:
+    from r3l_torchrl.train import evaluate, load_config, load_policy
+
+    cfg = load_config(args.run_dir)
+    actor = load_policy(args.run_dir)
+    seed = cfg.seed + 10_000 if args.seed is None else args.seed
+    result = evaluate(actor, cfg.task, args.episodes, seed)
+    print(f"{cfg.label} on {cfg.task}: return {result['return']:.1f}, success {result['success_rate']:.0%} "
+          f"over {args.episodes} episodes")
+    if args.video:
+        from r3l_torchrl.render import episode_frames, write_gif
+
+        try:
+            frames = episode_frames(cfg.task, actor, seed=seed)
+        except (RuntimeError, ValueError) as err:
+            print(f"r3l eval: no video: {err}", file=sys.stderr)
+            return 1
+        print(f"{len(frames)} frames in {write_gif(frames, args.video)}")
+    return 0
+
+
 def _guarded(command: str, work: Any, resume_hint: str) -> Any:
     """Runs ``work()``; Ctrl-C and the machine's errors (a full disk, a folder that cannot be
     written) end it with one line on stderr instead of a traceback (``None`` returned)."""
@@ -192,6 +213,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     sub.add_parser("tasks", help="print the task table (Markdown)",
                    description="The seven sparse tasks: state, action, goal set, reward, horizon and the "
                                "planner's sampling bounds, as a Markdown table.")
+    eval_p = sub.add_parser("eval", help="evaluate a trained policy; optionally watch it",
+                            description="Loads RUN_DIR/policy.pt as the run built it, evaluates it "
+                                        "(deterministic: the policy's mean) and prints its return and "
+                                        "goal success; --video writes one episode as a GIF.")
+    eval_p.add_argument("run_dir", metavar="RUN_DIR", help="a finished r3l train folder")
+    eval_p.add_argument("--episodes", type=int, default=20, help="evaluation episodes (default: 20)")
+    eval_p.add_argument("--seed", type=int, default=None,
+                        help="start states' seed (default: the run's own evaluation seed, its seed + 10000)")
+    eval_p.add_argument("--video", default=None, metavar="FILE.gif", help="write one episode here")
     demo = sub.add_parser("demo", help="show a task and its exact snapshots",
                           description="Steps a task, saves a snapshot, replays 50 steps from it at the "
                                       "gymnasium level and restores it through TorchRL's reset(td, "
@@ -235,6 +265,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{summary['algo']} on {summary['task']}: success {summary['final_eval_success_rate']:.0%}, "
               f"return {summary['final_eval_return']:.1f}, {summary['total_timesteps']} timesteps")
         return 0
+    if args.command == "eval":
+        if args.episodes <= 0 or (args.seed is not None and args.seed < 0):
+            parser.error("--episodes must be > 0 and --seed >= 0")
+        if args.video is not None and not args.video.lower().endswith(".gif"):
+            parser.error(f"--video {args.video}: only .gif is written")
+        return _eval(args)
     if args.command == "tasks":
         print(task_table())
         return 0

@@ -82,8 +82,7 @@ def _run_dir(task: str, algo: str, variant: str, seed: int, budget: int, label: 
 
 def one_run(task: str, algo: str, variant: str, seed: int, budget: int, config: str | None,
             vime_updates: int = 5000, label: str = "") -> dict:
-    import tomllib
-
+    from r3l_torchrl.config import load_settings
     from r3l_torchrl.train import TrainConfig, train
 
     out = _run_dir(task, algo, variant, seed, budget, label)
@@ -91,7 +90,7 @@ def one_run(task: str, algo: str, variant: str, seed: int, budget: int, config: 
         return json.loads((out / "summary.json").read_text())
     settings = {}
     if config:
-        settings = tomllib.loads(Path(config).read_text())
+        settings = load_settings(config)  # (extends resolved: configs/ablations/*.toml)
     settings.update(task=task, algo=algo, seed=seed, explore=variant == "r3l", total_timesteps=budget,
                     out=str(out), wandb="disabled", progress=False)
     if variant == "vime":

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, NoReturn
 
 import numpy as np
@@ -95,16 +96,15 @@ def _apply_config_file(parser: argparse.ArgumentParser, subparser: argparse.Argu
     ``[planner]`` holds the exploration options."""
     import tomllib
 
-    from r3l_torchrl.config import check_types, flat_settings
+    from r3l_torchrl.config import check_types, flat_settings, load_settings
 
     try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
+        raw = load_settings(path)
         check_types(cls, raw, path)
         settings = flat_settings(cls, raw)
     except ValueError as err:  # (the type check names the file itself)
         parser.error(str(err) if str(err).startswith(path) else f"--config {path}: {err}")
-    except (OSError, TypeError) as err:
+    except (OSError, TypeError, tomllib.TOMLDecodeError) as err:
         parser.error(f"--config {path}: {err}")
     subparser.set_defaults(**settings)
 
@@ -139,6 +139,32 @@ def _resume_config(parser: argparse.ArgumentParser, subparser: argparse.Argument
 
 
 _INTERRUPTED = False
+
+#: The source checkout's configs/ (presets: T-A.toml; the paper's: paper/T-A.toml).
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def preset_name(task_id: str) -> str:
+    """``r3l/PendulumSparse-v0`` -> ``pendulum``: the name of a task's preset files."""
+    return task_id.split("/")[-1].removesuffix("-v0").removesuffix("Sparse").lower()
+
+
+def _preset_file(parser: argparse.ArgumentParser, args: argparse.Namespace,
+                 argv: Sequence[str] | None) -> str | None:
+    """The preset file ``r3l train`` takes its defaults from (``None``: the built-in ones)."""
+    given = list(sys.argv[1:] if argv is None else argv)
+    task_given = any(a == "--task" or a.startswith("--task=") for a in given)
+    preset = args.preset or ("best" if task_given else "none")
+    if preset == "none":
+        return None
+    name = f"{preset_name(args.task)}-{args.algo}.toml"
+    path = CONFIGS / name if preset == "best" else CONFIGS / "paper" / name
+    if not path.exists():
+        if args.preset is None and not CONFIGS.is_dir():
+            return None  # an install without the checkout's configs/: the built-in defaults
+        parser.error(f"--preset {preset}: no {path} (presets: {CONFIGS})")
+    print(f"r3l train: {preset} preset {path}", file=sys.stderr)
+    return str(path)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -208,6 +234,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_dataclass_arguments(train_p, train_module.TrainConfig)
     train_p.add_argument("--config", default=None, metavar="FILE",
                          help="a TOML file of settings (configs/); flags given here override it")
+    train_p.add_argument("--preset", default=None, choices=["best", "paper", "none"],
+                         help="settings of record for --task and --algo: best (configs/T-A.toml, this "
+                              "project's best measured), paper (configs/paper/T-A.toml) or none (the "
+                              "built-in defaults); default: best when --task is given, else none (the "
+                              "quick start)")
+    train_p.add_argument("--print-config", action="store_true",
+                         help="print the fully resolved config as TOML and exit")
     train_p.add_argument("--resume", default=None, metavar="DIR",
                          help="continue the run in DIR (its config.json and checkpoint)")
     sub.add_parser("tasks", help="print the task table (Markdown)",
@@ -229,9 +262,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     demo.add_argument("--task", default="r3l/MountainCarSparse-v0", help="task id")
     demo.add_argument("--seed", type=int, default=0, help="seed of the episode and actions")
     args = parser.parse_args(argv)
-    if getattr(args, "config", None) and not getattr(args, "resume", None):
-        _apply_config_file(parser, sub.choices[args.command], args.config, train_module.TrainConfig)
-        args = parser.parse_args(argv)
+    if args.command == "train" and not args.resume:
+        source = args.config or _preset_file(parser, args, argv)
+        if source:
+            _apply_config_file(parser, sub.choices["train"], source, train_module.TrainConfig)
+            args = parser.parse_args(argv)
 
     if args.command == "explore":
         try:
@@ -258,6 +293,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 parser.error(err.as_flags())
             except ValueError as err:
                 parser.error(str(err))
+        if args.print_config:
+            from r3l_torchrl.config import to_toml
+
+            print(to_toml(cfg), end="")
+            return 0
         summary = _guarded("train", lambda: train_module.train(cfg, resume=bool(args.resume)),
                            f"continue with: r3l train --resume {cfg.out}")
         if summary is None:

@@ -10,10 +10,20 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any, get_type_hints
 
-__all__ = ["add_dataclass_arguments", "check_types", "config_from_args", "config_from_dict", "flat_settings",
-           "nested_fields"]
+__all__ = [
+    "add_dataclass_arguments",
+    "check_types",
+    "config_from_args",
+    "config_from_dict",
+    "flat_settings",
+    "load_settings",
+    "nested_fields",
+    "options_reference",
+    "to_toml",
+]
 
 
 def _parse_optional_float(text: str) -> float | None:
@@ -212,3 +222,64 @@ def options_reference() -> str:
             parts.append(f"| `{f.name}` | {flag} | `{default!r}` | {text} |")
         parts.append("")
     return "\n".join(parts)
+
+
+def load_settings(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A TOML config file's settings, with ``extends = "OTHER.toml"`` resolved: the other
+    file's settings (a path relative to this file), then this file's on top of them
+    (``[planner]`` merged key by key).
+
+    Raises:
+        OSError, tomllib.TOMLDecodeError: an unreadable or invalid file.
+        ValueError: a file that extends itself (naming the chain).
+    """
+    import tomllib
+
+    path = Path(path).resolve()
+    if path in _seen:
+        raise ValueError(f"{path} extends itself: {' -> '.join(str(p) for p in (*_seen, path))}")
+    with open(path, "rb") as f:
+        settings = tomllib.load(f)
+    base_name = settings.pop("extends", None)
+    if base_name is None:
+        return settings
+    if not isinstance(base_name, str):
+        raise ValueError(f"{path}: extends = {base_name!r} is not a file name")
+    base = load_settings(path.parent / base_name, (*_seen, path))
+    for key, value in settings.items():
+        if isinstance(value, Mapping) and isinstance(base.get(key), Mapping):
+            base[key] = {**base[key], **value}
+        else:
+            base[key] = value
+    return base
+
+
+def to_toml(config: Any) -> str:
+    """A config dataclass as the TOML file that makes it (nested configs as tables; an
+    unset optional value as a comment, since TOML has no null)."""
+    import json
+
+    def value(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list | tuple):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, Mapping):
+            return "{" + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + "}"
+        return repr(v)
+
+    nested = nested_fields(type(config))
+    lines, tables = [], []
+    for f in dataclasses.fields(config):
+        v = getattr(config, f.name)
+        if f.name in nested:
+            tables.append((f.name, v))
+        elif v is None:
+            lines.append(f"# {f.name}: unset")
+        else:
+            lines.append(f"{f.name} = {value(v)}")
+    for name, sub in tables:
+        lines += ["", f"[{name}]", *[ln for ln in to_toml(sub).splitlines() if ln]]
+    return "\n".join(lines) + "\n"

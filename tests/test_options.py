@@ -148,3 +148,23 @@ def test_resume_applies_total_timesteps_and_refuses_other_flags(tmp_path, monkey
     with pytest.raises(SystemExit):
         cli.main(["train", "--resume", str(out)])
     assert "another version" in capsys.readouterr().err
+
+
+def test_train_with_a_task_runs_its_preset_and_print_config_shows_it(tmp_path, capsys, monkeypatch):
+    import tomllib
+
+    from r3l_torchrl import cli
+
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["train", "--task", "r3l/PendulumSparse-v0", "--print-config"]) == 0
+    out = capsys.readouterr()
+    best = tomllib.loads(out.out)
+    assert "best preset" in out.err and best["baseline"] == "value" and best["planner"]["goal_at_rest"] == 0.5
+    assert cli.main(["train", "--task", "r3l/PendulumSparse-v0", "--preset", "paper", "--print-config"]) == 0
+    paper = tomllib.loads(capsys.readouterr().out)
+    assert paper["baseline"] == "linear" and paper["planner"]["goal_at_rest"] == 0.0
+    assert cli.main(["train", "--task", "r3l/PendulumSparse-v0", "--n-demos", "7", "--print-config"]) == 0
+    assert tomllib.loads(capsys.readouterr().out)["n_demos"] == 7  # a flag overrides the preset
+    assert cli.main(["train", "--print-config"]) == 0  # the quick start: the built-in defaults
+    assert tomllib.loads(capsys.readouterr().out)["total_timesteps"] == 200_000
+    assert list(tmp_path.iterdir()) == []  # printing makes no run folder

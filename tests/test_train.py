@@ -609,18 +609,26 @@ def test_mujoco_task_trains_through_the_looped_env(tmp_path, algo):
 
 
 def test_every_config_file_is_a_valid_train_config():
-    import tomllib
     from pathlib import Path
 
-    files = sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.toml"))
-    names = {f.name for f in files}
-    for task in ("mountaincar", "pendulum", "acrobot", "cartpoleswingup", "reacher",  # Figure 3's
-                 "fetchreach", "handreach"):  # and the two robotics tasks (no paper curves)
-        assert {f"{task}-trpo.toml", f"{task}-ddpg.toml"} <= names
+    from r3l_torchrl.cli import preset_name
+    from r3l_torchrl.config import check_types, load_settings
+
+    root = Path(__file__).resolve().parents[1] / "configs"
+    for task in r3l_torchrl.TASK_IDS:  # a preset for every task and algorithm
+        for algo in ("trpo", "ddpg"):
+            assert (root / f"{preset_name(task)}-{algo}.toml").exists()
+            if "Fetch" not in task and "Hand" not in task:  # and the paper's settings for its five
+                assert (root / "paper" / f"{preset_name(task)}-{algo}.toml").exists()
+    files = sorted(root.rglob("*.toml"))
+    assert len(files) >= 40
     for f in files:
-        settings = tomllib.loads(f.read_text())
+        settings = load_settings(f)
+        check_types(TrainConfig, settings, str(f))
         cfg = TrainConfig.from_dict(settings)
         assert cfg.algo in f.name and cfg.max_kl == 0.01 and cfg.planner.p_g == 0.05
+        if f.parent == root:
+            assert f.read_text().startswith("# Preset: "), f  # one line saying what it reached
 
 
 def test_cli_config_file_with_overrides(tmp_path, monkeypatch):
@@ -630,7 +638,7 @@ def test_cli_config_file_with_overrides(tmp_path, monkeypatch):
     monkeypatch.setattr("r3l_torchrl.train.train", lambda cfg, resume=False: seen.setdefault("cfg", cfg) and {
         "algo": cfg.algo, "task": cfg.task, "final_eval_success_rate": 0.0, "final_eval_return": 0.0,
         "total_timesteps": 0})
-    cli.main(["train", "--config", "configs/acrobot-trpo.toml", "--total-timesteps", "1234",
+    cli.main(["train", "--config", "configs/paper/acrobot-trpo.toml", "--total-timesteps", "1234",
               "--out", str(tmp_path / "x")])
     cfg = seen["cfg"]
     assert cfg.task == "r3l/AcrobotSparse-v0" and cfg.gamma == 0.999 and cfg.total_timesteps == 1234

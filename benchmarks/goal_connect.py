@@ -20,7 +20,7 @@ import numpy as np
 from _common import write_result
 from table1 import one_run
 
-from r3l_torchrl.planning import DEFAULT_STEER_STEP
+from r3l_torchrl.planning import DEFAULT_STEER_STEP, PlannerConfig
 
 DEFAULT_SEEDS = {"r3l/ReacherSparse-v0": 200}
 TASKS = ["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0", "r3l/AcrobotSparse-v0",
@@ -35,9 +35,11 @@ def seeded_row(pool: ProcessPoolExecutor, task_id: str, n: int, budget: int, lab
     default the paper's learned one, ``policy_kwargs`` its constructor's): mean
     timesteps (failures at the budget), its standard error, median, success rate."""
     t = time.perf_counter()
-    runs = list(pool.map(one_run, *zip(*[
-        (task_id, 0.05, policy, seed, budget, DEFAULT_STEER_STEP, goal_subspace, goal_connect,
-         0.0, 1, policy_kwargs, goal_lookahead, goal_tries) for seed in range(n)])))
+    planner = PlannerConfig(budget=budget, p_g=0.05, local_policy=policy,
+                            local_policy_kwargs=(policy_kwargs or {}) if policy != "random" else {},
+                            goal_subspace=goal_subspace, goal_connect=goal_connect,
+                            goal_lookahead=goal_lookahead, goal_tries=goal_tries)
+    runs = list(pool.map(one_run, [task_id] * n, [planner] * n, range(n)))
     ts = np.array([r["timesteps"] for r in runs], dtype=float)
     row = {"seeds": n, "success_rate": float(np.mean([r["success"] for r in runs])),
            "timesteps_mean": round(float(ts.mean()), 1),

@@ -116,6 +116,8 @@ class PlannerConfig:
         if isinstance(self.local_policy, str) and self.local_policy not in LOCAL_POLICIES:
             raise OptionError("{local_policy} must be one of {c}, a LocalPolicy or a factory, got {v!r}",
                               c=LOCAL_POLICIES, v=self.local_policy)
+        if self.local_policy_kwargs is None:
+            object.__setattr__(self, "local_policy_kwargs", {})
         if not isinstance(self.local_policy_kwargs, Mapping):
             raise OptionError("{local_policy_kwargs} must be a mapping, got {v!r}", v=self.local_policy_kwargs)
         if self.steer_step is not None and not (isinstance(self.steer_step, int | float)

@@ -20,8 +20,10 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
 def config_path(task_id: str, algo: str) -> Path:
-    """``configs/<task>-<algo>.toml`` (the paper's settings), e.g. ``mountaincar-trpo.toml``."""
-    return CONFIGS / f"{task_id.split('/')[1].replace('Sparse-v0', '').lower()}-{algo}.toml"
+    """The paper's settings, ``configs/paper/<task>-<algo>.toml`` (e.g. ``mountaincar-trpo.toml``);
+    for a task the paper trains nothing on (Fetch, Hand), its preset ``configs/<task>-<algo>.toml``."""
+    name = f"{task_id.split('/')[1].replace('Sparse-v0', '').lower()}-{algo}.toml"
+    return CONFIGS / "paper" / name if (CONFIGS / "paper" / name).exists() else CONFIGS / name
 
 
 def machine() -> dict[str, Any]:

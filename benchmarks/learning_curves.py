@@ -45,9 +45,13 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
-from _common import RESULTS, config_path, stamp, write_result, write_text
+from _common import RESULTS, atomic_file, config_path, stamp, write_result, write_text
 
-OUT = RESULTS / "learning_curves"
+OUT = RESULTS / "learning_curves"  # the figures
+# Per-seed run folders: outside the source tree; their summaries are archived in
+# results/learning_curves_runs.json (a run found there is reused, not rerun).
+RUNS = Path(__file__).resolve().parents[1] / "runs" / "learning_curves"
+ARCHIVE = RESULTS / "learning_curves_runs.json"
 STORED = RESULTS / "learning_curves.json"  # every entry so far (write_result's file)
 PAPER = {  # (timestep, median return) points read off the authors' Figure 3
     "r3l/MountainCarSparse-v0": {"budget": 2_000_000, "r3l-trpo": [[300_000, -70], [2_000_000, -65]],
@@ -77,7 +81,23 @@ def _run_dir(task: str, algo: str, variant: str, seed: int, budget: int, label: 
     paper = PAPER.get(task, {}).get("budget")
     tag = "" if budget == paper else f"-{budget // 1000}k"
     label = f"-{label}" if label else ""
-    return OUT / task.split("/")[1] / f"{_name(algo, variant)}{label}{tag}-seed{seed}"
+    return RUNS / task.split("/")[1] / f"{_name(algo, variant)}{label}{tag}-seed{seed}"
+
+
+def _archive_key(out: Path) -> str:
+    return f"{out.parent.name}/{out.name}"
+
+
+def _archived() -> dict:
+    return json.loads(ARCHIVE.read_text())["runs"] if ARCHIVE.exists() else {}
+
+
+def archive(summaries: dict[str, dict]) -> None:
+    """Adds finished runs' summaries (by archive key) to ``results/learning_curves_runs.json``."""
+    payload = json.loads(ARCHIVE.read_text()) if ARCHIVE.exists() else {"about": "", "runs": {}}
+    payload["runs"].update(summaries)
+    text = json.dumps(payload, separators=(",", ":"), sort_keys=True) + "\n"
+    atomic_file(ARCHIVE, lambda tmp: Path(tmp).write_text(text))
 
 
 def one_run(task: str, algo: str, variant: str, seed: int, budget: int, config: str | None,
@@ -88,6 +108,9 @@ def one_run(task: str, algo: str, variant: str, seed: int, budget: int, config: 
     out = _run_dir(task, algo, variant, seed, budget, label)
     if (out / "summary.json").exists():
         return json.loads((out / "summary.json").read_text())
+    archived = _archived().get(_archive_key(out))
+    if archived is not None:
+        return archived
     settings = {}
     if config:
         settings = load_settings(config)  # (extends resolved: configs/ablations/*.toml)
@@ -368,6 +391,8 @@ def main() -> None:
                                  args.vime_updates, _label(args, variant) if own else ""))
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         results = list(pool.map(one_run, *zip(*jobs)))
+    # Keep every run's summary with the aggregates (the run folders stay outside the tree).
+    archive({_archive_key(_run_dir(*job[:5], job[7])): summary for job, summary in zip(jobs, results)})
     figures: dict = {}
     for task in args.tasks:
         budget = args.budget or PAPER[task]["budget"]

@@ -2,11 +2,12 @@
 
 For each task and algorithm, runs ``r3l train`` with and without R3L exploration over
 ``--seeds`` seeds (``--vime``: also TRPO with VIME's bonus, no R3L), then plots the median
-and inter-quartile range of the deterministic
-evaluation return against timesteps (exploration timesteps included, the dashed
-offset), with the mean return of the R3L demonstrations (orange). Every run is its own
-folder under ``benchmarks/results/learning_curves/`` and is skipped when already done,
-so an interrupted benchmark resumes; the figures and ``learning_curves.json`` are
+and inter-quartile range of the deterministic evaluation return against timesteps
+(exploration timesteps included, the dashed offset), with the mean return of the R3L
+demonstrations (orange). Every run is its own folder under ``runs/learning_curves/``
+(outside the source tree) and is skipped when already done, or when its summary is in
+``results/learning_curves_runs.json`` (every finished run is added there), so an
+interrupted benchmark resumes; the figures and ``learning_curves.json`` are
 rewritten from all finished runs, and ``learning_curves.md`` tabulates every stored
 entry (``--markdown-only`` rewrites it from the JSON alone; ``--refresh`` also derives
 the stored entries' comparisons again from their curves, as every run does, and draws

@@ -1,10 +1,9 @@
 """One BLAS (and PyTorch) thread for the planner's small, sequential linear algebra.
 
 The local policy's rank-1 updates are 300 x 300 BLAS calls; on a 2-core machine
-OpenBLAS's own threading makes them about 3x slower than one thread. PyTorch's
-intra-op threads do the same to the batched feature map's cos/sin (``[64, 150]``:
-1.8 ms with 2 threads on a busy 2-core machine, 39 us with one). The limits are
-applied only inside the planner's loop and restored after it.
+OpenBLAS's own threading makes them slower than one thread, and PyTorch's intra-op
+threads do the same to the batched feature map's cos/sin (``docs/performance.md``).
+The limits are applied only inside the planner's loop and restored after it.
 """
 
 from __future__ import annotations

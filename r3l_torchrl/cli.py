@@ -268,13 +268,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             _apply_config_file(parser, sub.choices["train"], source, train_module.TrainConfig)
             args = parser.parse_args(argv)
 
-    if args.command == "explore":
+    def build(cls: type) -> Any:  # a config from the flags; a bad value is one line
         try:
-            cfg = config_from_args(explore_module.ExploreConfig, args)
+            return config_from_args(cls, args)
         except OptionError as err:
             parser.error(err.as_flags())
         except ValueError as err:
             parser.error(str(err))
+
+    if args.command == "explore":
+        cfg = build(explore_module.ExploreConfig)
         summary = _guarded("explore", lambda: explore_module.explore(cfg),
                            "rerun the same command to continue from the runs already written")
         if summary is None:
@@ -287,12 +290,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.resume:
             cfg = _resume_config(parser, sub.choices["train"], args)
         else:
-            try:
-                cfg = config_from_args(train_module.TrainConfig, args)
-            except OptionError as err:
-                parser.error(err.as_flags())
-            except ValueError as err:
-                parser.error(str(err))
+            cfg = build(train_module.TrainConfig)
         if args.print_config:
             from r3l_torchrl.config import to_toml
 

@@ -165,8 +165,8 @@ class LoopedTaskEnv(EnvBase):
     The keys, specs and partial resets of :class:`BatchedClassicEnv`, for tasks without
     batched dynamics: each row is the task's own gymnasium env (``env.unwrapped``),
     stepped in a Python loop. It replaces gymnasium's ``SyncVectorEnv`` in a TorchRL
-    ``GymWrapper``, whose per-row info merging and wrapper layers made RL collection on
-    Reacher 0.28x the raw single-env rate. Each reset draws the row's seed from the
+    ``GymWrapper``, whose per-row info merging and wrapper layers slowed RL collection
+    (``docs/performance.md``). Each reset draws the row's seed from the
     env's generator (``seed``, ``set_seed``), so rollouts are reproducible, and
     :meth:`sim_state_dict` holds every row's snapshot.
 

@@ -39,8 +39,8 @@ PI = math.pi
 class _Scalar:
     """The namespace of one state given as a tuple of Python floats (the single env's path).
 
-    NumPy's per-element overhead (about 1 us per operation on 0-d arrays) made one
-    Acrobot step (4 RK4 stages) cost 80 us; on floats it is a few. Results are the
+    NumPy's per-element overhead on 0-d arrays made one Acrobot step (4 RK4 stages)
+    many times dearer than on floats (``docs/performance.md``). Results are the
     same bits as the ``float64`` array path (the same IEEE operations in the same
     order; ``math.cos``/``sin`` equal NumPy's): the tests check it.
     """

@@ -68,9 +68,9 @@ def make_rl_env(task_id: str, num_envs: int, seed: int) -> Any:
     Classic-control tasks: :class:`~r3l_torchrl.envs.batched.BatchedClassicEnv` (one
     array operation per step). The MuJoCo tasks:
     :class:`~r3l_torchrl.envs.batched.LoopedTaskEnv` (the task's envs stepped in a
-    loop; gymnasium's ``SyncVectorEnv`` in a TorchRL ``GymWrapper`` collected Reacher at
-    0.74x its rate, and TorchRL's ``GymEnv(num_envs=...)`` starts a process per env, a
-    poor fit for a 2-core machine). Both have the same keys and partial resets.
+    loop: faster here than gymnasium's ``SyncVectorEnv`` in a TorchRL ``GymWrapper``,
+    ``docs/performance.md``; TorchRL's ``GymEnv(num_envs=...)`` starts a process per env,
+    a poor fit for a 2-core machine). Both have the same keys and partial resets.
     """
     from r3l_torchrl.envs.batched import BATCHED_TASKS, BatchedClassicEnv, LoopedTaskEnv
 

@@ -13,14 +13,18 @@ and continues exactly as the uninterrupted command would have.
 
 Writes into ``--out``:
 
-* ``demos/``: every demonstration in one flat TensorDict ``[sum of T]`` (TorchRL's
+* ``demos``: every demonstration in one flat TensorDict ``[sum of T]`` (TorchRL's
   layout; ``("collector", "traj_ids")`` tells the runs apart, each step carries its
-  ``"snapshot"``), saved with ``TensorDict.memmap``;
+  ``"snapshot"``), saved with ``TensorDict.memmap`` into a version folder that ``demos``
+  links to (replaced by one rename; ``TensorDict.load_memmap(DIR / "demos")`` reads it);
 * ``trees/run_XXX/``: each run's whole tree (``SearchTree.as_tensordict``, memmap);
 * ``tree.png``: the first run's tree and solution in the task's first two state
   dimensions, normalised to [-1, 1] (the paper's Figure 2);
 * ``summary.json``: the config, a ``runs`` list (``seed``, ``success``, ``timesteps``,
-  ``trajectory_length``), and ``wall_seconds`` of the command.
+  ``trajectory_length``), and ``wall_seconds`` of the command; written last.
+
+The folder is one process's at a time (``DIR/.lock``); ``config.json`` records the
+settings that make the runs (a rerun with others is refused, naming them).
 """
 
 from __future__ import annotations

@@ -1,24 +1,5 @@
-"""``r3l explore``: R3L exploration runs on a task, written to a folder.
-
-One linear script: run the runs (one at a time, or ``--workers N`` at once on
-TorchRL's multi-process or Ray collectors, see
-:func:`~r3l_torchrl.collectors.collect_demonstrations`), showing progress; each
-finished run is written atomically by the worker that made it; then write the
-demonstrations, the tree figure and ``summary.json``. Runs are independent by seed
-(run ``r`` uses ``seed + r``), so a rerun with the same ``--out`` skips finished runs
-and continues exactly as the uninterrupted command would have.
-
-Writes into ``--out``:
-
-* ``demos/``: every demonstration in one flat TensorDict ``[sum of T]`` (TorchRL's
-  layout; ``("collector", "traj_ids")`` tells the runs apart, each step carries its
-  ``"snapshot"``), saved with ``TensorDict.memmap``;
-* ``trees/run_XXX/``: each run's whole tree (``SearchTree.as_tensordict``, memmap);
-* ``tree.png``: the first run's tree and solution in the task's first two state
-  dimensions, normalised to [-1, 1] (the paper's Figure 2);
-* ``summary.json``: the config, a ``runs`` list (``seed``, ``success``, ``timesteps``,
-  ``trajectory_length``), and ``wall_seconds`` of the command.
-"""
+"""The script of ``r3l explore`` (:func:`explore`); the package's docstring says what it
+writes into ``--out``."""
 
 from __future__ import annotations
 

@@ -158,10 +158,9 @@ class GaussianRolloutActor(TensorDictModuleBase):
     ``"action_log_prob"``) with the same values, random draws included (it samples as
     ``ProbabilisticActor`` does, ``loc + scale * N(0, 1)`` from the global generator;
     tested bit-equal), under the same exploration types (the mean under
-    ``DETERMINISTIC``, ``MODE`` and ``MEAN``). On 20 rows of Reacher's 4 x 128 policy
-    one call took ~150 us against ``ProbabilisticActor``'s ~450 us (tensordict's
-    per-module key handling, which looks up an importlib spec twice per call). Losses
-    and behaviour cloning keep using ``actor``.
+    ``DETERMINISTIC``, ``MODE`` and ``MEAN``), without tensordict's per-module key
+    handling (what it saves: ``docs/performance.md``). Losses and behaviour cloning keep
+    using ``actor``.
     """
 
     _MEAN = (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN)

@@ -45,8 +45,8 @@ class RandomFourierFeatures:
         """``x [..., in_dim] -> phi [..., n_features]``.
 
         Batches of at least ``_TORCH_TRIG_MIN`` angles take PyTorch's vectorised cos
-        and sin (6x NumPy's on ``[64, 150]`` here; they may differ from NumPy's in the
-        last bit), a single input NumPy's (less call overhead).
+        and sin (faster there: ``docs/performance.md``; they may differ from NumPy's in
+        the last bit), a single input NumPy's (less call overhead).
         """
         z = x @ self.W.T
         if z.size >= _TORCH_TRIG_MIN:

@@ -8,7 +8,7 @@ lengthscale 0.3, prior precision 0.1, noise precision 1.0.
 
 The posterior is kept as covariance ``S = A^-1`` and mean ``mu`` and updated by a
 rank-1 (Sherman-Morrison) step per transition, O(D^2) with BLAS ``dsymv``/``dsyr``
-(about 14 microseconds for D = 300). For numerical stability over long runs the exact
+(its cost: ``docs/performance.md``). For numerical stability over long runs the exact
 precision ``A = alpha I + beta Phi^T Phi`` and ``b = beta Phi^T Y`` are accumulated too
 (in blocks, by one matrix product per block) and ``S`` and ``mu`` are recomputed from
 them by a Cholesky solve every ``refresh_every`` updates.

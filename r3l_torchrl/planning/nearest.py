@@ -15,9 +15,9 @@ neighbours as it holds removed ones until it is rebuilt over the live points onl
 
 :class:`KDForestIndex` (``B`` queries at a time: the batched planner) keeps several
 k-d trees instead, merged as a binary counter (the Bentley-Saxe logarithmic method),
-and a small buffer: a batch of queries costs 35-65 us per tree whatever its size, but
-about 5 ns per buffered point per query, so the big sqrt(n) buffer that suits single
-queries is what a batch of 64 pays most for.
+and a small buffer: a batch of queries costs about the same per tree whatever its
+size, but a buffered point costs every query, so the big sqrt(n) buffer that suits
+single queries is what a batch pays most for (measured: ``docs/performance.md``).
 """
 
 from __future__ import annotations
@@ -124,7 +124,7 @@ def _scan(points: np.ndarray, sqnorm: np.ndarray, query: np.ndarray) -> tuple[in
     """Index and squared distance of the point nearest ``query``.
 
     ``|p - q|^2 = |p|^2 - 2 p.q + |q|^2`` with ``|p|^2`` stored: one matrix-vector
-    product (3-4x faster than forming the differences).
+    product (faster than forming the differences: ``docs/performance.md``).
     """
     d2 = sqnorm - 2.0 * (points @ query)
     j = int(d2.argmin())
@@ -142,9 +142,8 @@ def _scan_batch(points: np.ndarray, sqnorm: np.ndarray, queries: np.ndarray
 def _kdtree(points: np.ndarray) -> cKDTree:
     """A sliding-midpoint k-d tree over a copy of ``points``.
 
-    scipy's default (median splits, compacted) took 2.7x as long to build at 40k points
-    and answered the planner's queries no faster: on Acrobot trees (20k nodes, 4-d),
-    single queries 20.4 vs 16.4 us, batched 8.1 vs 4.3 us per query.
+    scipy's default (median splits, compacted) builds slower and answers the planner's
+    queries no faster (``docs/performance.md``).
     """
     return cKDTree(points.copy(), balanced_tree=False, compact_nodes=False)
 
@@ -165,10 +164,8 @@ class KDTreeIndex(NearestNeighbors):
         capacity: initial storage (grows by doubling).
         min_buffer: the buffer may always hold this many points.
         buffer_factor: the buffer may hold ``buffer_factor * sqrt(n)`` points.
-        max_kd_dim: above this dimension no k-d tree is built, every query scans. k-d
-            trees lose to a scan in high dimensions (measured on 50k uniform points, one
-            thread: 13-d 32 us against 893 us; 20-d 2238 us against 556 us; 78-d,
-            HandReach's state, 14.4 ms against 2.5 ms).
+        max_kd_dim: above this dimension no k-d tree is built, every query scans: k-d
+            trees lose to a scan in high dimensions (``docs/performance.md``).
         max_removed: the k-d tree is rebuilt over the live points once it holds more
             removed ones than this (until then a query asks for that many more).
     """
@@ -264,10 +261,7 @@ class KDForestIndex(NearestNeighbors):
     k-d tree, and two trees of the same size are rebuilt as one (so about
     ``log2(n / leaf_size)`` trees exist, and a point is rebuilt into a bigger tree
     ``log2(n / leaf_size)`` times in its life). A query asks every tree and scans the
-    buffer. Measured (4-d, one thread, 64 queries): a query costs 35-65 us per tree
-    at any size and a scan about 5 ns per point and query. In the batched planner on
-    MountainCar (B = 64, 40k timesteps) it took 6 us per query against
-    :class:`KDTreeIndex`'s 13 (whose 2048+ point buffer alone took 0.8 ms per batch).
+    buffer (its costs against :class:`KDTreeIndex`'s: ``docs/performance.md``).
 
     Args:
         dim: point dimension.

@@ -180,7 +180,7 @@ def _eval(args: argparse.Namespace) -> int:
     cfg = load_config(args.run_dir)
     actor = load_policy(args.run_dir)
     seed = cfg.seed + 10_000 if args.seed is None else args.seed
-    result = evaluate(actor, cfg.task, args.episodes, seed)
+    result = evaluate(actor, cfg.env_name, args.episodes, seed)
     print(f"{cfg.label} on {cfg.task}: return {result['return']:.1f}, success {result['success_rate']:.0%} "
           f"over {args.episodes} episodes")
     if args.video:

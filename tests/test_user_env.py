@@ -132,3 +132,21 @@ def test_a_task_of_lambdas_is_named_before_workers_start():
     local = dataclasses.replace(POINT, is_goal=lambda s: np.all(np.asarray(s) > 0.6, axis=-1))
     with pytest.raises(ValueError, match="TaskSpec's is_goal cannot be pickled"):
         collect_demonstrations(Point64(), task=local, n_demos=1, num_workers=2)
+
+
+def test_r3l_train_runs_a_users_env_and_resumes(tmp_path):
+    import json
+
+    from r3l_torchrl.cli import main
+
+    out = tmp_path / "run"
+    args = ["train", "--env", "test_user_env:Point64", "--total-timesteps", "6000", "--n-demos", "2",
+            "--bc-steps", "100", "--num-envs", "10", "--eval-every", "1", "--eval-episodes", "4",
+            "--wandb", "disabled", "--no-progress", "--out", str(out)]
+    assert main(args) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["task"] == "test/Point64-v0" and summary["exploration"]["demos"] == 2
+    assert summary["pretrain"]["eval_success_rate"] > 0  # BC on the demonstrations reaches the corner
+    assert json.loads((out / "config.json").read_text())["env"] == "test_user_env:Point64"
+    assert main(["train", "--resume", str(out), "--total-timesteps", "8000"]) == 0  # finds its env again
+    assert main(["eval", str(out), "--episodes", "4"]) == 0

@@ -177,16 +177,18 @@ class LoopedTaskEnv(EnvBase):
     """
 
     def __init__(self, task_id: str, num_envs: int, *, seed: int = 0) -> None:
-        import gymnasium as gym
+        from r3l_torchrl.envs.user import make_task_env, resolve_task
 
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         super().__init__(batch_size=torch.Size([num_envs]), device="cpu")
-        self.task = get_task(task_id)
-        self.envs = [gym.make(task_id).unwrapped for _ in range(num_envs)]
+        self.task = resolve_task(task_id)  # a built-in id, or a user's env name (envs/user.py)
+        self.envs = [make_task_env(task_id) for _ in range(num_envs)]
         _declare_specs(self, self.envs[0], num_envs)
         self._rng = np.random.default_rng(seed)
         self._obs = np.zeros((num_envs, self.task.state_dim), dtype=np.float32)
+        # A user's env may not count its steps (the built-in ones do: elapsed_steps).
+        self._own_steps = np.zeros(num_envs, dtype=np.int64)
         self._goal = np.zeros(num_envs, dtype=bool)
         self._started = np.zeros(num_envs, dtype=bool)  # rows reset at least once
 
@@ -194,7 +196,8 @@ class LoopedTaskEnv(EnvBase):
         self._rng = np.random.default_rng(seed)
 
     def _observe(self) -> TensorDict:
-        steps = torch.tensor([[e.elapsed_steps] for e in self.envs], dtype=torch.int64)
+        steps = torch.tensor([[getattr(e, "elapsed_steps", own)] for e, own in zip(self.envs, self._own_steps)],
+                             dtype=torch.int64)
         return TensorDict({"observation": torch.from_numpy(self._obs.copy()),
                            "is_goal": torch.from_numpy(self._goal.copy()).unsqueeze(-1),
                            "step_count": steps}, batch_size=self.batch_size)
@@ -204,8 +207,9 @@ class LoopedTaskEnv(EnvBase):
         rows = range(len(self.envs)) if mask is None else mask.reshape(-1).nonzero().squeeze(-1).tolist()
         for i in rows:
             self._obs[i], info = self.envs[i].reset(seed=int(self._rng.integers(2**31)))
-            self._goal[i] = info["is_goal"]
+            self._goal[i] = self._is_goal(info, i)
             self._started[i] = True
+            self._own_steps[i] = 0
         return self._observe()
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -214,13 +218,19 @@ class LoopedTaskEnv(EnvBase):
         reward, terminated, truncated = np.zeros(n, np.float32), np.zeros(n, bool), np.zeros(n, bool)
         for i, env in enumerate(self.envs):
             self._obs[i], reward[i], terminated[i], truncated[i], info = env.step(actions[i])
-            self._goal[i] = info["is_goal"]
+            self._goal[i] = self._is_goal(info, i)
+        self._own_steps += 1
         out = self._observe()
         terminated, truncated = torch.from_numpy(terminated), torch.from_numpy(truncated)
         out.update({"reward": torch.from_numpy(reward).unsqueeze(-1),
                     "terminated": terminated.unsqueeze(-1), "truncated": truncated.unsqueeze(-1),
                     "done": (terminated | truncated).unsqueeze(-1)})
         return out
+
+    def _is_goal(self, info: dict[str, Any], row: int) -> bool:
+        """``info["is_goal"]`` where the env reports it, else the task's goal test."""
+        flag = info.get("is_goal")
+        return bool(self.task.is_goal(self._obs[row].astype(np.float64)) if flag is None else flag)
 
     def sim_state_dict(self) -> dict[str, Any]:
         """Every row's snapshot and the reset-seed generator, for checkpoints.
@@ -230,7 +240,7 @@ class LoopedTaskEnv(EnvBase):
         """
         started = bool(self._started.all())
         return {"snapshots": np.stack([e.save_snapshot() for e in self.envs]) if started else None,
-                "rng": self._rng.bit_generator.state}
+                "rng": self._rng.bit_generator.state, "steps": self._own_steps.copy()}
 
     def load_sim_state_dict(self, saved: dict[str, Any]) -> None:
         if saved["snapshots"] is not None:
@@ -239,3 +249,4 @@ class LoopedTaskEnv(EnvBase):
                 self._goal[i] = self.task.is_goal(self._obs[i].astype(np.float64))
             self._started[:] = True
         self._rng.bit_generator.state = saved["rng"]
+        self._own_steps[:] = saved["steps"]

@@ -13,7 +13,7 @@ from typing import Any
 
 import gymnasium as gym
 
-__all__ = ["EnvFactory", "is_user_env"]
+__all__ = ["EnvFactory", "is_user_env", "make_task_env", "resolve_task"]
 
 
 def is_user_env(name: str) -> bool:
@@ -68,3 +68,18 @@ class EnvFactory:
 
     def __repr__(self) -> str:
         return f"EnvFactory({self.name!r})"
+
+
+def resolve_task(name: str) -> Any:
+    """The ``TaskSpec`` of a built-in task id or of a user's env name."""
+    if is_user_env(name):
+        return EnvFactory(name).task
+    from r3l_torchrl.envs.tasks import get_task
+
+    return get_task(name)
+
+
+def make_task_env(name: str) -> Any:
+    """A new gymnasium env (``unwrapped``) of a built-in task id or a user's env name."""
+    env = EnvFactory(name)() if is_user_env(name) else gym.make(name)
+    return getattr(env, "unwrapped", env)

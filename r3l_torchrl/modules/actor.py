@@ -36,7 +36,8 @@ __all__ = [
 
 
 class ObservationNormalizer(nn.Module):
-    """``(x - loc) / scale`` with fixed buffers (from the task's bounds)."""
+    """``(x - loc) / scale`` with fixed buffers (from the task's bounds); an observation of
+    another dtype (a float64 env's) is taken in the buffers' (the network's) dtype."""
 
     def __init__(self, low: torch.Tensor, high: torch.Tensor) -> None:
         super().__init__()
@@ -45,7 +46,7 @@ class ObservationNormalizer(nn.Module):
         self.register_buffer("scale", (high - low) / 2)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return (x - self.loc) / self.scale
+        return (x.to(self.loc.dtype) - self.loc) / self.scale
 
 
 class ActionSquash(nn.Module):

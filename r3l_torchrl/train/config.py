@@ -20,6 +20,9 @@ class TrainConfig:
     """Settings of ``r3l train`` (defaults: R3L-TRPO on sparse MountainCar, minutes on a CPU)."""
 
     task: str = field(default="r3l/MountainCarSparse-v0", metadata={"help": "task id"})
+    env: str | None = field(default=None, metadata={
+        "help": "your own env instead of --task: MODULE:NAME (an env class, or a function returning an "
+                "env) or a gymnasium id you registered; the env carries its TaskSpec as env.task"})
     algo: str = field(default="trpo", metadata={"help": "RL algorithm", "choices": list(ALGOS)})
     seed: int = field(default=0, metadata={"help": "seeds torch, numpy, exploration and the envs"})
     out: str | None = field(default=None, metadata={
@@ -110,10 +113,16 @@ class TrainConfig:
     progress: bool = field(default=True, metadata={"help": "show progress bars"})
 
     def __post_init__(self) -> None:
-        from r3l_torchrl.envs import get_task
+        from r3l_torchrl.envs.tasks import get_task
+        from r3l_torchrl.envs.user import EnvFactory
         from r3l_torchrl.explore.config import check_hindsight, check_planner
 
-        task = get_task(self.task)
+        if self.env is not None:
+            task = EnvFactory(self.env).task
+            self.task = task.id
+        else:
+            task = get_task(self.task)
+        self._task_spec = task
         if self.baseline not in ("linear", "value"):
             raise ValueError(f"--baseline must be 'linear' or 'value', got {self.baseline!r}")
         if self.value_normalize and self.baseline != "value":
@@ -161,6 +170,22 @@ class TrainConfig:
             name = self.task.split("/")[-1]
             prefix = "r3l-" if self.explore else ""
             self.out = f"runs/train/{name}-{prefix}{self.label}-seed{self.seed}"
+
+    @property
+    def task_spec(self) -> Any:
+        """The trained task's :class:`~r3l_torchrl.envs.TaskSpec` (``--env``'s own one)."""
+        return self._task_spec
+
+    @property
+    def env_name(self) -> str:
+        """What the envs are made from: ``--env``'s name, or the task id."""
+        return self.task if self.env is None else self.env
+
+    def make_env(self) -> Any:
+        """What the exploration collectors build their env from (a task id, or a factory)."""
+        from r3l_torchrl.envs.user import EnvFactory
+
+        return self.task if self.env is None else EnvFactory(self.env)
 
     @property
     def discount(self) -> float:

@@ -9,7 +9,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import ProbabilisticActor
 
 from r3l_torchrl.envs.factory import make_rl_env
-from r3l_torchrl.envs.tasks import get_task
+from r3l_torchrl.envs.user import resolve_task
 from r3l_torchrl.modules.actor import GaussianPolicyNet, GaussianRolloutActor
 
 __all__ = ["evaluate", "rollout_policy"]
@@ -32,7 +32,7 @@ def evaluate(actor: torch.nn.Module, task_id: str, episodes: int, seed: int,
     was reached (the task's own predicate on the observations). Pass ``env`` (from
     ``make_rl_env(task_id, episodes, ...)``) to reuse one across evaluations.
     """
-    task = get_task(task_id)
+    task = resolve_task(task_id)
     policy = rollout_policy(actor)
     own = env is None
     env = make_rl_env(task_id, episodes, seed) if own else env

@@ -20,7 +20,6 @@ from r3l_torchrl._io import RunFolder, check_out_dir, code_version, memmap_check
 from r3l_torchrl.collectors import collect_demonstrations
 from r3l_torchrl.config import check_types
 from r3l_torchrl.envs.factory import make_rl_env
-from r3l_torchrl.envs.tasks import get_task
 from r3l_torchrl.explore.config import FORMAT
 from r3l_torchrl.modules.actor import make_actor
 from r3l_torchrl.pretrain import pretrain_bc
@@ -88,8 +87,8 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
     write_json(out / "config.json", {"format": FORMAT, **dataclasses.asdict(cfg)})
     seed_everything(cfg.seed)
     torch.set_num_threads(1)  # small MLPs: intra-op threads cost more than they bring
-    task = get_task(cfg.task)
-    env = make_rl_env(cfg.task, cfg.num_envs, cfg.seed)
+    task = cfg.task_spec
+    env = make_rl_env(cfg.env_name, cfg.num_envs, cfg.seed)
     # DDPG's actor is this policy's mean: bounded, as DDPG's actors are (Lillicrap et al.;
     # garage's tanh output), since the critic's action gradient pushed an unbounded mean
     # far out of the action range (|a| 2.5-21 on MountainCar), where the env's clipping
@@ -98,10 +97,10 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
     bounds = (space.low[0], space.high[0]) if cfg.algo == "ddpg" else None
     actor = make_actor(task, env.action_spec.shape[-1], hidden=cfg.hidden_sizes, activation=cfg.activation,
                        init_std=cfg.init_std, action_bounds=bounds)
-    eval_env = make_rl_env(cfg.task, cfg.eval_episodes, cfg.seed + 10_000)
+    eval_env = make_rl_env(cfg.env_name, cfg.eval_episodes, cfg.seed + 10_000)
 
     def run_eval() -> dict[str, float]:  # the same start states at every evaluation
-        return evaluate(actor, cfg.task, cfg.eval_episodes, cfg.seed + 10_000, env=eval_env)
+        return evaluate(actor, cfg.env_name, cfg.eval_episodes, cfg.seed + 10_000, env=eval_env)
 
     checkpoint = Checkpoint(out / "checkpoint.pt", env)
     saved = checkpoint.load() if resume else None
@@ -119,7 +118,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
     demo_path = out / "demos"
     if cfg.explore and state.explore is None:
         found = collect_demonstrations(
-            cfg.task, n_demos=cfg.n_demos, num_workers=cfg.explore_workers,
+            cfg.make_env(), n_demos=cfg.n_demos, num_workers=cfg.explore_workers,
             backend=cfg.explore_backend, frames_per_batch=2000, planner=cfg.planner,
             hindsight=cfg.hindsight, seed=cfg.seed * cfg.explore_seed_stride, progress=cfg.progress)
         used = {int(d["collector", "traj_ids"][0]) for d in found.demonstrations}

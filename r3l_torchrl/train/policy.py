@@ -8,7 +8,7 @@ import gymnasium as gym
 import torch
 from torchrl.modules import ProbabilisticActor
 
-from r3l_torchrl.envs.tasks import get_task
+from r3l_torchrl.envs.user import make_task_env, resolve_task
 from r3l_torchrl.modules.actor import make_actor
 from r3l_torchrl.train.pipeline import load_config
 
@@ -29,8 +29,8 @@ def load_policy(run_dir: Path | str) -> ProbabilisticActor:
     if not path.exists():
         raise SystemExit(f"{path} not found: the run has not finished; continue it with "
                          f"r3l train --resume {run_dir}")
-    task = get_task(cfg.task)
-    space = gym.make(cfg.task).unwrapped.action_space
+    task = resolve_task(cfg.env_name)
+    space = make_task_env(cfg.env_name).action_space
     assert isinstance(space, gym.spaces.Box) and space.shape is not None  # (every task's)
     bounds = None
     if cfg.algo == "ddpg":

@@ -150,3 +150,13 @@ def test_r3l_train_runs_a_users_env_and_resumes(tmp_path):
     assert json.loads((out / "config.json").read_text())["env"] == "test_user_env:Point64"
     assert main(["train", "--resume", str(out), "--total-timesteps", "8000"]) == 0  # finds its env again
     assert main(["eval", str(out), "--episodes", "4"]) == 0
+
+
+def test_a_snapshot_handed_to_a_users_env_is_checked_first():
+    from r3l_torchrl.envs import make_env
+
+    env = make_env(Point64())
+    td = env.reset()
+    td["snapshot"] = torch.tensor([0.1, 0.2, float("nan")], dtype=torch.float64)
+    with pytest.raises(ValueError, match=r"handed to Point64.restore_snapshot has non-finite values at \[2\]"):
+        env.reset(td.select("snapshot"), set_state=True)

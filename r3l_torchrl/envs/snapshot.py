@@ -105,24 +105,27 @@ def check_snapshot_env(env: object) -> SnapshotEnv:
     return inner  # type: ignore[return-value]
 
 
-def check_snapshot(env: SnapshotEnv, snapshot: object) -> np.ndarray:
-    """A snapshot an env handed over, checked against its protocol: a 1-d ``float64``
-    array of ``env.snapshot_size`` finite values.
+def check_snapshot(env: SnapshotEnv, snapshot: object, *, handed: bool = False) -> np.ndarray:
+    """A snapshot checked against ``env``'s protocol: a 1-d ``float64`` array of
+    ``env.snapshot_size`` finite values; one the env gave (``save_snapshot``), or one
+    about to be handed to it (``handed=True``: ``restore_snapshot``).
 
     Raises:
         ValueError: naming the env and what is wrong.
     """
     name = type(env).__name__
+    source = f"the snapshot handed to {name}.restore_snapshot" if handed else f"{name}.save_snapshot()"
+    verb = "has" if handed else "returned"
     arr = np.asarray(snapshot)
     if arr.shape != (env.snapshot_size,):
-        raise ValueError(f"{name}.save_snapshot() returned shape {tuple(arr.shape)}, but its snapshot_size "
+        raise ValueError(f"{source} {verb} shape {tuple(arr.shape)}, but its snapshot_size "
                          f"is {env.snapshot_size}: a snapshot is a 1-d array of snapshot_size values")
     if arr.dtype != np.float64:
-        raise ValueError(f"{name}.save_snapshot() returned dtype {arr.dtype}; snapshots are float64 "
+        raise ValueError(f"{source} {verb} dtype {arr.dtype}; snapshots are float64 "
                          "(anything narrower loses state)")
     if not np.isfinite(arr).all():
-        raise ValueError(f"{name}.save_snapshot() returned non-finite values at "
-                         f"{np.flatnonzero(~np.isfinite(arr)).tolist()}: the env's state is broken")
+        raise ValueError(f"{source} {verb} non-finite values at "
+                         f"{np.flatnonzero(~np.isfinite(arr)).tolist()}")
     return arr
 
 

@@ -25,7 +25,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import GymWrapper, Transform
 
-from r3l_torchrl.envs.snapshot import SnapshotEnv, check_snapshot_env
+from r3l_torchrl.envs.base import SparseTaskEnv
+from r3l_torchrl.envs.snapshot import SnapshotEnv, check_snapshot, check_snapshot_env
 
 __all__ = ["SnapshotGymWrapper", "SnapshotTransform"]
 
@@ -71,7 +72,10 @@ class SnapshotGymWrapper(GymWrapper):
         if not getattr(self._env, "has_reset", True):
             # gymnasium's OrderEnforcing refuses a step before any reset.
             self._env.reset()
-        obs = self.snapshot_env.restore_snapshot(snapshot.detach().cpu().numpy())
+        snapshot = snapshot.detach().cpu().numpy()
+        if not isinstance(self.snapshot_env, SparseTaskEnv):  # (the built-in tasks check their own)
+            check_snapshot(self.snapshot_env, snapshot, handed=True)
+        obs = self.snapshot_env.restore_snapshot(snapshot)
         out = TensorDict(self.read_obs(obs), batch_size=self.batch_size)
         return out.to(self.device) if self.device is not None else out
 

@@ -184,6 +184,8 @@ class R3LPlanner:
         # snapshots are checked here, each as the env hands it over.
         self._checked_snapshot = (_trusted if isinstance(inner, SparseTaskEnv)
                                   else functools.partial(check_snapshot, inner))
+        self._handed_snapshot = (_trusted if isinstance(inner, SparseTaskEnv)
+                                 else functools.partial(check_snapshot, inner, handed=True))
         self.status = PlannerStatus.NOT_STARTED
         self.tree: SearchTree | None = None
         self.timesteps = 0
@@ -200,7 +202,7 @@ class R3LPlanner:
         if start_snapshot is None:
             obs, _ = env.reset(seed=seed)
         else:
-            obs = env.restore_snapshot(start_snapshot)
+            obs = env.restore_snapshot(self._handed_snapshot(start_snapshot))
         self.rng = np.random.default_rng([seed, 0x52334C])  # "R3L"
         self.sampler.set_root(obs.astype(np.float64))
         snapshot = self._checked_snapshot(env.save_snapshot())
@@ -406,13 +408,13 @@ class R3LPlanner:
         self._norm[: len(self.tree)] = self.task.normalize(
             self.tree.observation[: len(self.tree)].astype(np.float64))
         self.sampler.set_root(self.tree.observation[0].astype(np.float64))
-        self.env.restore_snapshot(self.tree.snapshot[0])
+        self.env.restore_snapshot(self._handed_snapshot(self.tree.snapshot[0]))
         self._root_action = self._rest_action()
         self.index = self.nn_factory(self.task.state_dim)
         self.index.load_state_dict(state["index"])
         saved_goal = state["goal_index"]
         self._rebuild_goal_index(None if saved_goal is None else saved_goal["picks"])
-        self.env.restore_snapshot(state["env_snapshot"])
+        self.env.restore_snapshot(self._handed_snapshot(state["env_snapshot"]))
         self._env_at = int(state["env_at"])
         self.timesteps = int(state["timesteps"])
         self.success_nodes = list(state["success_nodes"])

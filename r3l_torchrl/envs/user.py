@@ -13,7 +13,7 @@ from typing import Any
 
 import gymnasium as gym
 
-__all__ = ["EnvFactory", "is_user_env", "make_task_env", "resolve_task"]
+__all__ = ["EnvFactory", "TaskChoice", "is_user_env", "make_task_env", "resolve_task"]
 
 
 def is_user_env(name: str) -> bool:
@@ -83,3 +83,31 @@ def make_task_env(name: str) -> Any:
     """A new gymnasium env (``unwrapped``) of a built-in task id or a user's env name."""
     env = EnvFactory(name)() if is_user_env(name) else gym.make(name)
     return getattr(env, "unwrapped", env)
+
+
+class TaskChoice:
+    """What ``r3l explore``'s and ``r3l train``'s configs share: a ``task`` id, or an ``env``
+    of the user's (``MODULE:NAME``), whose TaskSpec then names the task."""
+
+    task: str
+    env: str | None
+
+    def _resolve_task(self) -> Any:
+        """Sets ``task`` from ``--env``'s TaskSpec where given; returns the TaskSpec."""
+        spec = EnvFactory(self.env).task if self.env is not None else resolve_task(self.task)
+        self.task, self._task_spec = spec.id, spec
+        return spec
+
+    @property
+    def task_spec(self) -> Any:
+        """The task's :class:`~r3l_torchrl.envs.TaskSpec` (``--env``'s own one)."""
+        return self._task_spec
+
+    @property
+    def env_name(self) -> str:
+        """What the envs are made from: ``--env``'s name, or the task id."""
+        return self.task if self.env is None else self.env
+
+    def make_env(self) -> Any:
+        """What the collectors build their env from: the task id, or ``--env``'s factory."""
+        return self.task if self.env is None else EnvFactory(self.env)

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from r3l_torchrl.envs.user import TaskChoice
 from r3l_torchrl.planning.config import OptionError, PlannerConfig
 
 __all__ = ["FORMAT", "ExploreConfig", "check_hindsight", "check_identity", "check_planner"]
@@ -40,7 +41,7 @@ def check_planner(planner: PlannerConfig, task: Any) -> None:
 
 
 @dataclass
-class ExploreConfig:
+class ExploreConfig(TaskChoice):
     """Settings of ``r3l explore``."""
 
     task: str = field(default="r3l/MountainCarSparse-v0", metadata={"help": "task id"})
@@ -65,15 +66,8 @@ class ExploreConfig:
     progress: bool = field(default=True, metadata={"help": "show progress bars"})
 
     def __post_init__(self) -> None:
-        from r3l_torchrl.envs.tasks import get_task
-        from r3l_torchrl.envs.user import EnvFactory
 
-        if self.env is not None:
-            task = EnvFactory(self.env).task
-            self.task = task.id
-        else:
-            task = get_task(self.task)
-        self._task_spec = task
+        task = self._resolve_task()
         if self.seed < 0:
             raise ValueError(f"--seed must be >= 0, got {self.seed}")
         if self.n_demos <= 0:
@@ -89,17 +83,6 @@ class ExploreConfig:
         if self.out is None:
             name = self.task.split("/")[-1]
             self.out = f"runs/explore/{name}-seed{self.seed}"
-
-    @property
-    def task_spec(self) -> Any:
-        """The explored task's :class:`~r3l_torchrl.envs.TaskSpec` (``--env``'s own one)."""
-        return self._task_spec
-
-    def make_env(self) -> Any:
-        """What the collectors build their env from: the task id, or ``--env``'s factory."""
-        from r3l_torchrl.envs.user import EnvFactory
-
-        return self.task if self.env is None else EnvFactory(self.env)
 
     def identity(self) -> dict[str, Any]:
         """The settings that make runs what they are (a resumed folder must match them).

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from r3l_torchrl.config import config_from_dict
+from r3l_torchrl.envs.user import TaskChoice
 from r3l_torchrl.planning.config import PlannerConfig
 
 __all__ = ["ALGOS", "TrainConfig"]
@@ -16,7 +17,7 @@ ALGOS = ("trpo", "ddpg")
 
 
 @dataclass
-class TrainConfig:
+class TrainConfig(TaskChoice):
     """Settings of ``r3l train`` (defaults: R3L-TRPO on sparse MountainCar, minutes on a CPU)."""
 
     task: str = field(default="r3l/MountainCarSparse-v0", metadata={"help": "task id"})
@@ -113,16 +114,9 @@ class TrainConfig:
     progress: bool = field(default=True, metadata={"help": "show progress bars"})
 
     def __post_init__(self) -> None:
-        from r3l_torchrl.envs.tasks import get_task
-        from r3l_torchrl.envs.user import EnvFactory
         from r3l_torchrl.explore.config import check_hindsight, check_planner
 
-        if self.env is not None:
-            task = EnvFactory(self.env).task
-            self.task = task.id
-        else:
-            task = get_task(self.task)
-        self._task_spec = task
+        task = self._resolve_task()
         if self.baseline not in ("linear", "value"):
             raise ValueError(f"--baseline must be 'linear' or 'value', got {self.baseline!r}")
         if self.value_normalize and self.baseline != "value":
@@ -170,22 +164,6 @@ class TrainConfig:
             name = self.task.split("/")[-1]
             prefix = "r3l-" if self.explore else ""
             self.out = f"runs/train/{name}-{prefix}{self.label}-seed{self.seed}"
-
-    @property
-    def task_spec(self) -> Any:
-        """The trained task's :class:`~r3l_torchrl.envs.TaskSpec` (``--env``'s own one)."""
-        return self._task_spec
-
-    @property
-    def env_name(self) -> str:
-        """What the envs are made from: ``--env``'s name, or the task id."""
-        return self.task if self.env is None else self.env
-
-    def make_env(self) -> Any:
-        """What the exploration collectors build their env from (a task id, or a factory)."""
-        from r3l_torchrl.envs.user import EnvFactory
-
-        return self.task if self.env is None else EnvFactory(self.env)
 
     @property
     def discount(self) -> float:

@@ -217,6 +217,11 @@ def _guarded(command: str, work: Any, resume_hint: str) -> Any:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    import os
+
+    # TorchRL logs each storage it lays out at INFO: not the user's concern on a command
+    # line (RL_LOGGING_LEVEL set by the user wins). Read by TorchRL when it is imported.
+    os.environ.setdefault("RL_LOGGING_LEVEL", "WARNING")
     parser = _Parser(prog="r3l", description="R3L for TorchRL")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     import r3l_torchrl.explore as explore_module

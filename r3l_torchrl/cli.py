@@ -138,8 +138,6 @@ def _resume_config(parser: argparse.ArgumentParser, subparser: argparse.Argument
         parser.error(str(err))
 
 
-_INTERRUPTED = False
-
 #: The source checkout's configs/ (presets: T-A.toml; the paper's: paper/T-A.toml).
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -195,16 +193,15 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _guarded(command: str, work: Any, resume_hint: str) -> Any:
-    """Runs ``work()``; Ctrl-C and the machine's errors (a full disk, a folder that cannot be
-    written) end it with one line on stderr instead of a traceback (``None`` returned)."""
-    global _INTERRUPTED
-    _INTERRUPTED = False
+def _guarded(command: str, work: Any, resume_hint: str) -> tuple[Any, int]:
+    """``(work(), 0)``; Ctrl-C and the machine's errors (a full disk, a folder that cannot be
+    written) end it with one line on stderr instead of a traceback: ``(None, 130)`` and
+    ``(None, 1)``."""
     try:
-        return work()
+        return work(), 0
     except KeyboardInterrupt:
-        _INTERRUPTED = True
         print(f"r3l {command}: interrupted; what finished is kept; {resume_hint}", file=sys.stderr)
+        return None, 130
     except OSError as err:
         import errno
 
@@ -213,7 +210,7 @@ def _guarded(command: str, work: Any, resume_hint: str) -> Any:
             print(f"r3l {command}: no space left on device writing {where}", file=sys.stderr)
         else:
             print(f"r3l {command}: {err}", file=sys.stderr)
-    return None
+        return None, 1
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -283,10 +280,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     if args.command == "explore":
         cfg = build(explore_module.ExploreConfig)
-        summary = _guarded("explore", lambda: explore_module.explore(cfg),
-                           "rerun the same command to continue from the runs already written")
-        if summary is None:
-            return 130 if _INTERRUPTED else 1
+        summary, failed = _guarded("explore", lambda: explore_module.explore(cfg),
+                                   "rerun the same command to continue from the runs already written")
+        if failed:
+            return failed
         solved = sum(r["success"] for r in summary["runs"])
         print(f"{solved}/{len(summary['runs'])} runs solved; {summary['demos_found']} "
               f"demonstrations in {cfg.out}/demos; {summary['wall_seconds']} s")
@@ -301,10 +298,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             print(to_toml(cfg), end="")
             return 0
-        summary = _guarded("train", lambda: train_module.train(cfg, resume=bool(args.resume)),
-                           f"continue with: r3l train --resume {cfg.out}")
-        if summary is None:
-            return 130 if _INTERRUPTED else 1
+        summary, failed = _guarded("train", lambda: train_module.train(cfg, resume=bool(args.resume)),
+                                   f"continue with: r3l train --resume {cfg.out}")
+        if failed:
+            return failed
         print(f"{summary['algo']} on {summary['task']}: success {summary['final_eval_success_rate']:.0%}, "
               f"return {summary['final_eval_return']:.1f}, {summary['total_timesteps']} timesteps")
         return 0

@@ -68,6 +68,9 @@ def test_collector_takes_a_planner_config_and_its_fields_replace_it():
     assert len(demos) == 1 and bool(demos[0]["next", "is_goal"][-1])
     assert collector.runs[0].timesteps <= 5000
     assert R3LCollector(MC, planner=planner, p_g=0.0).planner == PlannerConfig(budget=5000, p_g=0.0)
+    # a keyword that needs the planner's own setting is checked against it, not the defaults
+    subspace = R3LCollector("r3l/ReacherSparse-v0", planner=PlannerConfig(goal_subspace=True), goal_lookahead=1.0)
+    assert subspace.planner == PlannerConfig(goal_subspace=True, goal_lookahead=1.0)
     with pytest.raises(ValueError, match="p_g must be in"):
         R3LCollector(MC, planner=planner, p_g=2.0)
 

@@ -35,7 +35,6 @@ from torchrl.collectors import BaseCollector
 
 from r3l_torchrl.collectors.hindsight import HINDSIGHT_KEY
 from r3l_torchrl.collectors.r3l import R3LCollector, RunSummary, check_collector_kwargs
-from r3l_torchrl.envs.tasks import get_task
 
 __all__ = ["BACKENDS", "DemoSet", "collect_demonstrations", "make_demo_buffer",
            "check_picklable", "make_parallel_collector", "prepare_demo_buffer"]
@@ -337,10 +336,10 @@ def check_picklable(create_env_fn: Any, r3l_kwargs: dict[str, Any], num_workers:
 def _horizon(task_or_env: Any) -> int:
     """The episode length of what a collector explores (a task id, a TaskSpec, a user's
     env name or factory), for sizing the demonstration buffer; 10k when it cannot tell."""
-    from r3l_torchrl.envs.user import EnvFactory, is_user_env
+    from r3l_torchrl.envs.user import EnvFactory, resolve_task
 
     if isinstance(task_or_env, str):
-        task_or_env = EnvFactory(task_or_env) if is_user_env(task_or_env) else get_task(task_or_env)
+        task_or_env = resolve_task(task_or_env)
     if isinstance(task_or_env, EnvFactory):
         task_or_env = task_or_env.task
     return int(getattr(task_or_env, "horizon", 10_000))

@@ -53,16 +53,20 @@ RunHook = Callable[[RunSummary, SearchTree, "TensorDict | None"], None]
 _IDLE_SLEEP = 0.05  # seconds an exhausted worker waits before each empty batch
 
 
-def check_collector_kwargs(kwargs: dict[str, Any]) -> None:
-    """Raises ``TypeError`` naming any keyword argument :class:`R3LCollector` does not take,
-    and an :class:`~r3l_torchrl.planning.OptionError` for a bad planner option (so a
-    parent finds both before it starts workers)."""
+def check_collector_kwargs(kwargs: dict[str, Any]) -> PlannerConfig:
+    """The planner options :class:`R3LCollector` would run with these keyword arguments
+    (``planner`` with its fields given as keywords replacing its own).
+
+    Raises:
+        TypeError: naming any keyword argument :class:`R3LCollector` does not take.
+        OptionError: a bad planner option (so a parent finds both before it starts workers).
+    """
     own = set(inspect.signature(R3LCollector.__init__).parameters) - {"self", "kwargs"}
     unknown = sorted(set(kwargs) - own - _PLANNER_FIELDS - _TORCHRL_KWARGS)
     if unknown:
         raise TypeError(f"R3LCollector got unexpected keyword argument{'s' * (len(unknown) > 1)} "
                         f"{', '.join(map(repr, unknown))}")
-    planner_config(kwargs.get("planner"), **{k: v for k, v in kwargs.items() if k in _PLANNER_FIELDS})
+    return planner_config(kwargs.get("planner"), **{k: v for k, v in kwargs.items() if k in _PLANNER_FIELDS})
 
 
 class R3LCollector(BaseCollector):
@@ -169,8 +173,7 @@ class R3LCollector(BaseCollector):
         **kwargs: Any,
     ) -> None:
         super().__init__()
-        check_collector_kwargs(kwargs)
-        self.planner = planner_config(planner, **{k: v for k, v in kwargs.items() if k in _PLANNER_FIELDS})
+        self.planner = check_collector_kwargs({**kwargs, "planner": planner})
         if create_env_fn is None:
             raise ValueError("R3LCollector needs create_env_fn: a task id or a snapshot-capable env")
         if frames_per_batch <= 0:

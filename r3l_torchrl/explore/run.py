@@ -41,16 +41,11 @@ def plot_tree(tree_td: TensorDict, task: Any, path: np.ndarray, out: Path) -> No
     parent = tree_td["parent"].numpy()
     norm = task.normalize(obs)[:, :2]
     child = np.arange(1, len(norm))
-    segs = np.stack([norm[parent[child]], norm[child]], axis=1)
-    # An angle's wrap (+pi to -pi) is one step in the state but a jump across the plot:
-    # such edges are left out (no real step moves half the normalised range).
-    segs = segs[np.abs(segs[:, 1] - segs[:, 0]).max(axis=1) < 1.0]
     fig, ax = plt.subplots(figsize=(5, 5), dpi=120)
-    ax.add_collection(LineCollection(segs, colors="tab:green", linewidths=0.5))
+    ax.add_collection(LineCollection(_edges(norm, parent[child], child), colors="tab:green", linewidths=0.5))
     if len(path):
-        steps = np.stack([norm[path[:-1]], norm[path[1:]]], axis=1)
-        steps = steps[np.abs(steps[:, 1] - steps[:, 0]).max(axis=1) < 1.0]
-        ax.add_collection(LineCollection(steps, colors="tab:red", linewidths=1.5, label="solution"))
+        ax.add_collection(LineCollection(_edges(norm, path[:-1], path[1:]), colors="tab:red", linewidths=1.5,
+                                         label="solution"))
     goal = _goal_in_plot(task, obs[0])
     if goal is not None:  # the goal's coordinates in the plotted dimensions it sets
         shown = {0, 1} & set(task.goal_dims)
@@ -70,6 +65,14 @@ def plot_tree(tree_td: TensorDict, task: Any, path: np.ndarray, out: Path) -> No
     fig.tight_layout()
     fig.savefig(out, format="png")
     plt.close(fig)
+
+
+def _edges(norm: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """Segments ``norm[start] -> norm[end]``, but those that jump across the plot: an
+    angle's wrap (+pi to -pi) is one step in the state, and no real step moves half the
+    normalised range."""
+    segs = np.stack([norm[start], norm[end]], axis=1)
+    return segs[np.abs(segs[:, 1] - segs[:, 0]).max(axis=1) < 1.0]
 
 
 def _goal_in_plot(task: Any, root: np.ndarray) -> tuple[float, float] | None:

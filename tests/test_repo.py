@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -38,7 +40,6 @@ def test_cli_demo_runs(capsys):
 
 def test_code_version_names_this_checkout(tmp_path, monkeypatch):
     import shutil
-    import subprocess
 
     import r3l_torchrl
     from r3l_torchrl import _io
@@ -68,7 +69,6 @@ def test_benchmarks_import_public_names_only():
 
 
 def test_the_cli_answers_help_and_mistakes_without_importing_torch():
-    import subprocess
     import sys
 
     probe = ("import sys\nfrom r3l_torchrl.cli import main\n"
@@ -107,3 +107,9 @@ def test_every_python_block_of_the_docs_runs(doc, tmp_path, monkeypatch):
 
 def test_the_readme_stays_short():
     assert len((ROOT / "README.md").read_text().splitlines()) <= 300
+
+
+def test_the_generated_benchmark_tables_match_their_json():
+    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "report.py"), "--check"],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr

@@ -37,6 +37,29 @@ _CLASSES = {c.task_id: c for c in (MountainCarSparseEnv, PendulumSparseEnv, Acro
 BATCHED_TASKS: tuple[str, ...] = tuple(_CLASSES)
 
 
+class _RLEnv(EnvBase):
+    """What both RL envs share: :meth:`keep_episodes`."""
+
+    _keep = False
+
+    def keep_episodes(self) -> None:
+        """Makes the next full ``reset()`` return the episodes the env holds, starting none.
+
+        For a TorchRL ``Collector`` built on a restored env (``load_sim_state_dict``):
+        its construction resets the env, which would otherwise end the episodes in
+        flight and draw start states (``r3l_torchrl.train.collection``). Partial resets
+        (``"_reset"``) are unaffected.
+        """
+        self._keep = True
+
+    def _kept(self, tensordict: TensorDictBase | None) -> bool:
+        """Whether this reset is the one :meth:`keep_episodes` asked to keep (once)."""
+        if self._keep and (tensordict is None or "_reset" not in tensordict.keys()):
+            self._keep = False
+            return True
+        return False
+
+
 def _declare_specs(env: EnvBase, single: Any, num_envs: int) -> None:
     """The specs of ``num_envs`` copies of the single task env ``single``, on ``env``."""
     d, dev = env.task.state_dim, env.device
@@ -61,7 +84,7 @@ def _declare_specs(env: EnvBase, single: Any, num_envs: int) -> None:
                               shape=(num_envs,), device=dev)
 
 
-class BatchedClassicEnv(EnvBase):
+class BatchedClassicEnv(_RLEnv):
     """``num_envs`` copies of a classic-control sparse task, stepped together.
 
     Args:
@@ -127,6 +150,8 @@ class BatchedClassicEnv(EnvBase):
         return torch.as_tensor(self.task.is_goal(states), device=self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        if self._kept(tensordict):
+            return self._observe()
         mask = None if tensordict is None else tensordict.get("_reset", None)
         if mask is None:
             self._state = self._start_states(self.batch_size[0])
@@ -159,7 +184,7 @@ class BatchedClassicEnv(EnvBase):
         return out
 
 
-class LoopedTaskEnv(EnvBase):
+class LoopedTaskEnv(_RLEnv):
     """``num_envs`` copies of any task (MuJoCo included), stepped one after another.
 
     The keys, specs and partial resets of :class:`BatchedClassicEnv`, for tasks without
@@ -203,6 +228,8 @@ class LoopedTaskEnv(EnvBase):
                            "step_count": steps}, batch_size=self.batch_size)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        if self._kept(tensordict):
+            return self._observe()
         mask = None if tensordict is None else tensordict.get("_reset", None)
         rows = range(len(self.envs)) if mask is None else mask.reshape(-1).nonzero().squeeze(-1).tolist()
         for i in rows:

@@ -3,6 +3,7 @@
 The package, a file a job: :mod:`~r3l_torchrl.train.config` (``TrainConfig``),
 :mod:`~r3l_torchrl.train.tracking` (wandb and CSV), :mod:`~r3l_torchrl.train.checkpoint`
 (``RunState`` and atomic checkpoints), :mod:`~r3l_torchrl.train.evaluation`,
+:mod:`~r3l_torchrl.train.collection` (the RL phase's TorchRL collectors),
 :mod:`~r3l_torchrl.train.trpo` and :mod:`~r3l_torchrl.train.ddpg` (the refinement loops),
 and :mod:`~r3l_torchrl.train.pipeline`, the linear script ``train(cfg)``:
 
@@ -39,6 +40,8 @@ _NAMES = {
     "BufferState": "checkpoint",
     "Checkpoint": "checkpoint",
     "Run": "run",
+    "NoisyRolloutActor": "ddpg",
+    "RLEnvFactory": "collection",
     "RunState": "checkpoint",
     "Tracker": "tracking",
     "TrainConfig": "config",
@@ -50,6 +53,8 @@ _NAMES = {
     "load_policy": "policy",
     "refine_ddpg": "ddpg",
     "refine_trpo": "trpo",
+    "rl_collector": "collection",
+    "rl_worker_collector": "collection",
     "rollout_policy": "evaluation",
     "seed_everything": "pipeline",
     "train": "pipeline",
@@ -63,6 +68,8 @@ __all__ = [
     "BufferState",
     "Checkpoint",
     "Run",
+    "NoisyRolloutActor",
+    "RLEnvFactory",
     "RunState",
     "Tracker",
     "TrainConfig",
@@ -74,6 +81,8 @@ __all__ = [
     "load_policy",
     "refine_ddpg",
     "refine_trpo",
+    "rl_collector",
+    "rl_worker_collector",
     "rollout_policy",
     "seed_everything",
     "train",

@@ -32,8 +32,9 @@ class RunState:
         pretrain: behaviour cloning's summary (loss, evaluation), once done.
         code: the code each stretch of the run ran (``from_timestep`` and the version).
         rl_start: DDPG: the timestep its noise decay starts from.
-        rl_episodes: DDPG: the episodes in flight (the env's last TensorDict), so a
-            resumed run goes on with them.
+
+    DDPG's episodes in flight are the RL env's (its ``sim_state_dict``, in the
+    checkpoint beside this state); a resumed run's collector goes on with them.
     """
 
     timestep: int = 0
@@ -44,7 +45,6 @@ class RunState:
     pretrain: dict[str, Any] | None = None
     code: list[dict[str, Any]] = field(default_factory=list)
     rl_start: int | None = None
-    rl_episodes: Any = None
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -95,7 +95,11 @@ class Checkpoint:
             raise SystemExit(f"{self.path} was written by another version of r3l_torchrl (format "
                              f"{found}, this one reads {FORMAT}); start a new run with another --out")
         self._objects = payload["objects"]
-        state = RunState(**payload["state"])
+        try:
+            state = RunState(**payload["state"])
+        except TypeError:  # a field this version does not have
+            raise SystemExit(f"{self.path} was written by another version of r3l_torchrl (its progress has "
+                             f"{sorted(payload['state'])}); start a new run with another --out") from None
         self._torch_rng = payload["torch_rng"]
         torch.set_rng_state(self._torch_rng)
         if payload["env"] is not None:

@@ -53,6 +53,9 @@ class TrainConfig(TaskChoice):
     bc_batch_size: int = field(default=256, metadata={"help": "behaviour-cloning minibatch"})
     num_envs: int = field(default=20, metadata={
         "help": "parallel envs; a TRPO batch is num_envs x horizon steps"})
+    rl_workers: int = field(default=1, metadata={
+        "help": "TRPO: processes collecting each batch (TorchRL's MultiSyncCollector), each stepping "
+                "num_envs / N envs (1: TorchRL's Collector in this process)"})
     gamma: float | None = field(default=None, metadata={
         "help": "discount (default: the task's, TaskSpec.discount: 0.99; 0.999 for Acrobot and "
                 "Cartpole Swingup)"})
@@ -133,11 +136,16 @@ class TrainConfig(TaskChoice):
         if self.seed < 0:
             raise ValueError(f"--seed must be >= 0, got {self.seed}")
         for name in ("total_timesteps", "n_demos", "explore_workers",
-                     "explore_seed_stride", "bc_steps", "num_envs",
+                     "explore_seed_stride", "bc_steps", "num_envs", "rl_workers",
                      "eval_every", "eval_episodes", "cg_iters", "ddpg_batch_size",
                      "ddpg_buffer_size", "ddpg_updates_per_step"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)}")
+        if self.rl_workers > 1 and self.algo != "trpo":
+            raise ValueError("--rl-workers goes with --algo trpo (DDPG updates after every vectorised step, "
+                             "which a multi-process collector would wait on; use --num-envs)")
+        if self.num_envs % self.rl_workers:
+            raise ValueError(f"--num-envs {self.num_envs} is not a multiple of --rl-workers {self.rl_workers}")
         check_planner(self.planner, task)
         check_hindsight(task, self.hindsight, relabels=self.explore)
         if self.gamma is None:

@@ -5,16 +5,19 @@ from __future__ import annotations
 from typing import Any
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from r3l_torchrl.modules.actor import deterministic_actor, make_critic
 from r3l_torchrl.objectives import demo_bc_loss
 from r3l_torchrl.train.checkpoint import BufferState
+from r3l_torchrl.train.collection import rl_collector
 from r3l_torchrl.train.run import Run
 
-__all__ = ["ddpg_update", "refine_ddpg"]
+__all__ = ["TRANSITION_KEYS", "NoisyRolloutActor", "ddpg_update", "refine_ddpg"]
 
 
 def ddpg_update(loss: Any, batch: TensorDict, opt_actor: torch.optim.Optimizer,
@@ -44,7 +47,8 @@ def ddpg_update(loss: Any, batch: TensorDict, opt_actor: torch.optim.Optimizer,
             **logs}
 
 
-_TRANSITION_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"),
+#: What DDPG's replay buffer keeps of each transition (the demonstrations' too).
+TRANSITION_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"),
                     ("next", "done"), ("next", "terminated"))
 
 
@@ -64,9 +68,8 @@ def refine_ddpg(run: Run) -> None:
     objects = {"actor": actor, "loss": loss, "opt_actor": opt_actor, "opt_critic": opt_critic,
                "buffer": BufferState(buffer)}
     if "buffer" not in checkpoint.restore(objects) and demos is not None and len(demos):
-        buffer.extend(demos[:].select(*_TRANSITION_KEYS))  # demonstrations mixed in
+        buffer.extend(demos[:].select(*TRANSITION_KEYS))  # demonstrations mixed in
     low, high = env.action_spec.space.low, env.action_spec.space.high
-    half_range = (high - low) / 2
     if state.rl_start is None:
         state.rl_start = state.timestep  # the noise decays from here
     start = state.rl_start
@@ -76,37 +79,65 @@ def refine_ddpg(run: Run) -> None:
     # R3L run starts in the block of its exploration offset: without this the counter
     # caught up one vectorised step at a time, evaluating at every eval_every-th of them.
     state.iteration = max(state.iteration, state.timestep // per_iteration)
-    # A resumed run goes on with its episodes (the env's states came with the checkpoint).
-    td, state.rl_episodes = state.rl_episodes, None
-    if td is None or getattr(env, "sim_state_dict", None) is None:
-        td = env.reset()
     with_bc = cfg.ddpg_bc_weight > 0 and demos is not None and len(demos) > 0
     losses = {"loss_actor": 0.0, "loss_value": 0.0, **({"loss_bc": 0.0, "bc_kept": 0.0} if with_bc else {})}
+    if state.timestep + n > cfg.total_timesteps:
+        return
+    explorer = NoisyRolloutActor(actor, low, high)
+    explorer.sigma = _noise_at(cfg, start, state.timestep)
+    # One vectorised step a batch; a resumed run goes on with the episodes the checkpoint
+    # restored in the env (state.iteration > 0 only after the first refinement checkpoint).
+    collector = rl_collector(env, explorer, frames_per_batch=n,
+                             reset_at_each_iter=False, resume=state.timestep > start)
+    try:
+        for batch in collector:
+            buffer.extend(batch.select(*TRANSITION_KEYS)[:, 0])  # [num_envs, 1] -> [num_envs]
+            state.timestep += n
+            bar.update(n)
+            if len(buffer) >= cfg.ddpg_warmup:
+                for _ in range(cfg.ddpg_updates_per_step):
+                    bc = demos.sample(cfg.ddpg_batch_size) if with_bc else None
+                    losses = ddpg_update(loss, buffer.sample(), opt_actor, opt_critic, target_update,
+                                         demos=bc, bc_weight=cfg.ddpg_bc_weight, q_filter=cfg.ddpg_q_filter)
+            if state.timestep // per_iteration > state.iteration:
+                state.iteration += 1
+                tracker.log({**{f"train/{k}": v for k, v in losses.items()},
+                             "train/noise_std": explorer.sigma, "train/buffer": len(buffer)}, state.timestep)
+                run.maybe_evaluate(lambda: checkpoint.save(objects, state))
+            if state.timestep + n > cfg.total_timesteps:
+                break
+            explorer.sigma = _noise_at(cfg, start, state.timestep)  # for the next step
+    finally:
+        collector.shutdown(close_env=False)
 
-    def save() -> None:
-        state.rl_episodes = td
-        checkpoint.save(objects, state)
-        state.rl_episodes = None
 
-    while state.timestep + n <= cfg.total_timesteps:
-        frac = (state.timestep - start) / max(1, cfg.total_timesteps - start)
-        sigma = cfg.noise_start + (cfg.noise_end - cfg.noise_start) * frac
-        with torch.no_grad():
-            td = policy(td)
-            noisy = td["action"] + sigma * half_range * torch.randn_like(td["action"])
-            td["action"] = torch.maximum(torch.minimum(noisy, high), low)
-        td, next_root = env.step_and_maybe_reset(td)
-        buffer.extend(td.select(*_TRANSITION_KEYS).clone())
-        td = next_root
-        state.timestep += n
-        bar.update(n)
-        if len(buffer) >= cfg.ddpg_warmup:
-            for _ in range(cfg.ddpg_updates_per_step):
-                bc = demos.sample(cfg.ddpg_batch_size) if with_bc else None
-                losses = ddpg_update(loss, buffer.sample(), opt_actor, opt_critic, target_update,
-                                     demos=bc, bc_weight=cfg.ddpg_bc_weight, q_filter=cfg.ddpg_q_filter)
-        if state.timestep // per_iteration > state.iteration:
-            state.iteration += 1
-            tracker.log({**{f"train/{k}": v for k, v in losses.items()},
-                         "train/noise_std": sigma, "train/buffer": len(buffer)}, state.timestep)
-            run.maybe_evaluate(save)
+def _noise_at(cfg: Any, start: int, timestep: int) -> float:
+    """The action noise's standard deviation (in half action ranges) at ``timestep``: linear decay."""
+    frac = (timestep - start) / max(1, cfg.total_timesteps - start)
+    return cfg.noise_start + (cfg.noise_end - cfg.noise_start) * frac
+
+
+class NoisyRolloutActor(TensorDictModuleBase):
+    """DDPG's collection policy: the actor's mean plus ``sigma`` half action ranges of Gaussian noise, clipped.
+
+    The values of ``TensorDictSequential(deterministic_actor(actor), noise)``, random
+    draws included (one ``randn_like`` from the global generator after the mean), in one
+    module without tensordict's per-module key handling (as
+    :class:`~r3l_torchrl.modules.actor.GaussianRolloutActor` is for TRPO; what it saves:
+    ``benchmarks/rl_collection.py``). ``sigma`` is set by the training loop before each
+    step (:func:`refine_ddpg` decays it linearly from ``noise_start`` to ``noise_end``).
+    """
+
+    def __init__(self, actor: ProbabilisticActor, low: torch.Tensor, high: torch.Tensor,
+                 observation_key: str = "observation") -> None:
+        super().__init__()
+        self.mean: torch.nn.Module = actor.module[0].module.mean
+        self.in_keys, self.out_keys = [observation_key], ["action"]
+        self.low, self.high, self.half_range = low, high, (high - low) / 2
+        self.sigma = 0.0
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = self.mean(tensordict.get(self.in_keys[0]))
+        noisy = action + self.sigma * self.half_range * torch.randn_like(action)
+        tensordict.set("action", torch.maximum(torch.minimum(noisy, self.high), self.low))
+        return tensordict

@@ -126,7 +126,8 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
         state.explore_timesteps = state.timestep = found.timesteps
         state.explore = {
             "runs": len(found.runs), "demos": len(solved), "timesteps": found.timesteps,
-            "demo_return": float(np.mean([r.demo_return for r in solved])) if solved else None,
+            "demo_return": float(np.mean(np.asarray([r.demo_return for r in solved], dtype=np.float64)))
+            if solved else None,
             "hindsight_demos": len(found.hindsight),
         }
         if solved or found.hindsight:

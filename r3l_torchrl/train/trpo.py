@@ -6,7 +6,6 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives.value.functional import generalized_advantage_estimate
 
 from r3l_torchrl.objectives import (
@@ -16,6 +15,7 @@ from r3l_torchrl.objectives import (
     ValueNetworkBaseline,
     dapg_demo_advantage,
 )
+from r3l_torchrl.train.collection import rl_collector, rl_worker_collector
 from r3l_torchrl.train.evaluation import rollout_policy
 from r3l_torchrl.train.run import Run
 
@@ -48,7 +48,7 @@ def advantages(batch: TensorDict, baseline: Any, gamma: float, lam: float) -> tu
 def refine_trpo(run: Run) -> None:
     """TRPO iterations of ``num_envs x horizon`` steps until the budget is spent."""
     cfg, task, env, actor, state = run.cfg, run.task, run.env, run.actor, run.state
-    tracker, checkpoint, demos, bar = run.tracker, run.checkpoint, run.demos, run.bar
+    checkpoint, demos = run.checkpoint, run.demos
     baseline = (LinearFeatureBaseline() if cfg.baseline == "linear"
                 else ValueNetworkBaseline(task.state_low, task.state_high,
                                           normalize_targets=cfg.value_normalize))
@@ -67,40 +67,59 @@ def refine_trpo(run: Run) -> None:
     dapg = None  # every demonstrated step, for DAPG's term
     if cfg.trpo_bc_weight > 0 and demos is not None and len(demos) > 0:
         dapg = demos[:].select("observation", "action")
-    while state.timestep + batch_steps <= cfg.total_timesteps:
-        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-            batch = env.rollout(task.horizon, policy, break_when_any_done=False)
-        state.timestep += batch_steps
-        state.iteration += 1
-        extrinsic = float(batch["next", "reward"].sum())
-        if vime is not None:  # the bonus from the model before it sees this batch
-            bonus = vime.bonus(batch)
-            tracker.log({"train/vime_bonus": float(bonus.mean()),
-                         **{f"train/vime_{k}": v for k, v in vime.update(batch).items()}},
-                        state.timestep)
-            batch["next", "reward"] = batch["next", "reward"] + bonus.to(batch["next", "reward"].dtype)
-        adv, target = advantages(batch, baseline, cfg.discount, cfg.gae_lambda)
-        baseline.fit(batch["observation"], batch["step_count"], target)
-        flat = batch.reshape(-1)
-        adv = adv.reshape(-1)
-        flat["advantage"] = (adv - adv.mean()) / (adv.std() + 1e-8)
-        flat_batch = is_flat_batch(batch)
-        if cfg.skip_flat_batches and flat_batch:
-            info = {"kl": 0.0, "improvement": 0.0, "accepted": False, "backtracks": 0}
-        elif dapg is not None:
-            w = dapg_demo_advantage(flat["advantage"], cfg.trpo_bc_weight, cfg.trpo_bc_decay,
-                                    state.iteration - 1)
-            info = {**step(flat, demos=dapg, demo_advantage=w).to_dict(), "demo_advantage": w}
-        else:
-            info = step(flat).to_dict()
-        episodes = max(int(batch["next", "done"].sum()), 1)
-        tracker.log({"train/kl": info["kl"], "train/improvement": info["improvement"],
-                     "train/accepted": info["accepted"], "train/backtracks": info["backtracks"],
-                     "train/flat_batch": flat_batch,
-                     "train/policy_std": float(actor.module[0].module.log_std.detach().exp().mean()),
-                     "train/batch_return": extrinsic / episodes,
-                     "train/episodes": episodes,
-                     **{f"train/{k}": info[k] for k in ("demo_advantage", "demo_log_prob") if k in info}},
+    if state.timestep + batch_steps > cfg.total_timesteps:
+        return
+    collector = (rl_collector(env, policy, frames_per_batch=batch_steps, reset_at_each_iter=True)
+                 if cfg.rl_workers == 1 else
+                 rl_worker_collector(cfg.env_name, policy, num_envs=cfg.num_envs, workers=cfg.rl_workers,
+                                     horizon=task.horizon, seed=cfg.seed, iteration=state.iteration))
+    try:
+        for batch in collector:  # [num_envs, horizon], new episodes in every batch
+            _trpo_iteration(run, batch, baseline, step, vime, dapg)
+            run.maybe_evaluate(lambda: checkpoint.save(objects, state))
+            if state.timestep + batch_steps > cfg.total_timesteps:
+                break
+            if cfg.rl_workers > 1:
+                collector.update_policy_weights_()
+    finally:  # (the in-process collector's env is the run's, which outlives it; workers close theirs)
+        collector.shutdown(close_env=cfg.rl_workers > 1)
+
+
+def _trpo_iteration(run: Run, batch: TensorDict, baseline: Any, step: TRPOStep, vime: Any,
+                    dapg: TensorDict | None) -> None:
+    """One TRPO iteration on a collected batch: baseline fit, advantages, the trust-region step."""
+    cfg, state, tracker, actor = run.cfg, run.state, run.tracker, run.actor
+    batch_steps = batch.numel()
+    state.timestep += batch_steps
+    state.iteration += 1
+    extrinsic = float(batch["next", "reward"].sum())
+    if vime is not None:  # the bonus from the model before it sees this batch
+        bonus = vime.bonus(batch)
+        tracker.log({"train/vime_bonus": float(bonus.mean()),
+                     **{f"train/vime_{k}": v for k, v in vime.update(batch).items()}},
                     state.timestep)
-        bar.update(batch_steps)
-        run.maybe_evaluate(lambda: checkpoint.save(objects, state))
+        batch["next", "reward"] = batch["next", "reward"] + bonus.to(batch["next", "reward"].dtype)
+    adv, target = advantages(batch, baseline, cfg.discount, cfg.gae_lambda)
+    baseline.fit(batch["observation"], batch["step_count"], target)
+    flat = batch.reshape(-1)
+    adv = adv.reshape(-1)
+    flat["advantage"] = (adv - adv.mean()) / (adv.std() + 1e-8)
+    flat_batch = is_flat_batch(batch)
+    if cfg.skip_flat_batches and flat_batch:
+        info = {"kl": 0.0, "improvement": 0.0, "accepted": False, "backtracks": 0}
+    elif dapg is not None:
+        w = dapg_demo_advantage(flat["advantage"], cfg.trpo_bc_weight, cfg.trpo_bc_decay,
+                                state.iteration - 1)
+        info = {**step(flat, demos=dapg, demo_advantage=w).to_dict(), "demo_advantage": w}
+    else:
+        info = step(flat).to_dict()
+    episodes = max(int(batch["next", "done"].sum()), 1)
+    tracker.log({"train/kl": info["kl"], "train/improvement": info["improvement"],
+                 "train/accepted": info["accepted"], "train/backtracks": info["backtracks"],
+                 "train/flat_batch": flat_batch,
+                 "train/policy_std": float(actor.module[0].module.log_std.detach().exp().mean()),
+                 "train/batch_return": extrinsic / episodes,
+                 "train/episodes": episodes,
+                 **{f"train/{k}": info[k] for k in ("demo_advantage", "demo_log_prob") if k in info}},
+                state.timestep)
+    run.bar.update(batch_steps)

@@ -110,6 +110,7 @@ def _apply_config_file(parser: argparse.ArgumentParser, subparser: argparse.Argu
 
 
 #: What ``--resume DIR`` takes beside it: the rest of the settings are the folder's.
+#: (``--print-config`` prints the resolved config, so it goes with it too.)
 _RESUME_FLAGS = ("total_timesteps", "progress")
 
 
@@ -121,7 +122,7 @@ def _resume_config(parser: argparse.ArgumentParser, subparser: argparse.Argument
 
     from r3l_torchrl.train import load_config
 
-    given = [a for a in subparser._actions if a.dest not in ("help", "resume", "config")
+    given = [a for a in subparser._actions if a.dest not in ("help", "resume", "config", "print_config")
              and getattr(args, a.dest, a.default) != a.default]
     refused = [a.option_strings[0] for a in given if a.dest not in _RESUME_FLAGS]
     if refused or args.config:
@@ -173,6 +174,13 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _eval(args: argparse.Namespace) -> int:
+    import os
+
+    if args.video:
+        # MuJoCo's offscreen renderer without a display: EGL (Mesa's software EGL where
+        # there is no GPU). Read when mujoco is first imported, so set before any import;
+        # the user's MUJOCO_GL wins.
+        os.environ.setdefault("MUJOCO_GL", "egl")
     from r3l_torchrl.train import evaluate, load_config, load_policy
 
     cfg = load_config(args.run_dir)
@@ -230,6 +238,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                              description=plain_text(explore_module.__doc__),
                              formatter_class=argparse.RawDescriptionHelpFormatter)
     add_dataclass_arguments(explore, explore_module.ExploreConfig)
+    explore.add_argument("--print-config", action="store_true",
+                         help="print the fully resolved config as TOML and exit")
     train_p = sub.add_parser("train", help="the R3L pipeline: explore, pretrain, refine",
                              description=plain_text(train_module.__doc__),
                              formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -280,6 +290,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     if args.command == "explore":
         cfg = build(explore_module.ExploreConfig)
+        if args.print_config:
+            from r3l_torchrl.config import to_toml
+
+            print(to_toml(cfg), end="")
+            return 0
         summary, failed = _guarded("explore", lambda: explore_module.explore(cfg),
                                    "rerun the same command to continue from the runs already written")
         if failed:

@@ -3,7 +3,8 @@
 The classic-control tasks are drawn with matplotlib from their observations (the hill
 and the car, the pendulum, the two links, the cart and its pole); the MuJoCo tasks by
 MuJoCo's offscreen renderer, where the machine has an OpenGL backend for it
-(``MUJOCO_GL=egl`` or ``osmesa``).
+(``MUJOCO_GL=egl``, which ``r3l eval --video`` sets when it is unset, or ``osmesa``;
+EGL works without a display or a GPU through Mesa's software renderer).
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ def episode_frames(task_id: str, policy: Any, *, seed: int = 0) -> list[np.ndarr
     from r3l_torchrl.envs.tasks import get_task
 
     task = get_task(task_id)
-    env = gym.make(task_id).unwrapped
+    env: Any = gym.make(task_id).unwrapped  # (a task env: its _sim where MuJoCo)
     renderer = _mujoco_renderer(env) if hasattr(env, "_sim") else None  # a MuJoCo task: its own
 
     def frame(obs: np.ndarray) -> np.ndarray:
@@ -102,7 +103,7 @@ def _classic_frame(task_id: str, s: np.ndarray) -> np.ndarray:
     _draw(ax, task_id, np.asarray(s, dtype=np.float64))
     fig.tight_layout()
     fig.canvas.draw()
-    frame = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    frame = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()  # type: ignore[attr-defined]  # (Agg's canvas)
     plt.close(fig)
     return frame
 

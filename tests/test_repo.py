@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -113,3 +114,49 @@ def test_the_generated_benchmark_tables_match_their_json():
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "report.py"), "--check"],
                             capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
+
+
+def _commands(path: Path) -> list[str]:
+    """The ``r3l`` command lines of a file's bash blocks (continuations joined, comments and
+    environment assignments dropped)."""
+    lines = []
+    for block in re.findall(r"```bash\n(.*?)\n```", path.read_text(), re.S):
+        for line in block.replace("\\\n", " ").splitlines():
+            words = shlex.split(line, comments=True)
+            while words and re.match(r"^[A-Z_]+=", words[0]):
+                words = words[1:]
+            if words and words[0] == "r3l":
+                lines.append(words[1:])
+    return lines
+
+
+@pytest.mark.parametrize("doc", ["README.md", "docs/guide.md", "docs/own_env.md"])
+def test_every_command_of_the_docs_resolves_to_a_config(doc, tmp_path, monkeypatch, capsys):
+    """Each ``r3l explore`` / ``r3l train`` line of the docs parses and resolves (``--print-config``);
+    ``--resume DIR`` against a folder made for it, ``--env mytasks:...`` with own_env.md's env."""
+    import dataclasses
+    import json
+
+    from r3l_torchrl.explore.config import FORMAT
+    from r3l_torchrl.train import TrainConfig
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "configs").symlink_to(ROOT / "configs")
+    own_env = _python_blocks(ROOT / "docs" / "own_env.md")
+    (tmp_path / "mytasks.py").write_text("\n".join(own_env[:2]))  # the env class and its task
+    monkeypatch.syspath_prepend(str(tmp_path))
+    commands = _commands(ROOT / doc)
+    assert commands
+    for words in commands:
+        if words[0] not in ("explore", "train"):
+            assert words[0] in ("eval", "tasks", "demo"), words  # (run by tests/test_eval.py and above)
+            continue
+        if "--resume" in words:
+            out = tmp_path / words[words.index("--resume") + 1]
+            out.mkdir(parents=True, exist_ok=True)
+            cfg = TrainConfig(out=str(out))
+            (out / "config.json").write_text(json.dumps({"format": FORMAT, **dataclasses.asdict(cfg)}))
+        code = main([*words, "--print-config"])
+        printed = capsys.readouterr()
+        assert code == 0 and printed.out.strip(), f"{doc}: r3l {' '.join(words)}: {printed.err}"
+    assert not list((tmp_path / "runs").glob("*/summary.json"))  # nothing ran

@@ -34,10 +34,10 @@ def test_bc_drives_the_demo_action_error_down_on_a_toy():
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(2000), batch_size=256)
     rb.extend(TensorDict({"observation": obs, "action": action}, [2000]))
     actor = make_actor(task, 1)
-    std_before = float(actor.module[0].module.log_std.exp())
+    std_before = float(actor.module[0].module.log_std.detach().exp())
     history = pretrain_bc(actor, rb, steps=600, lr=3e-3, log_every=50)
     assert history[-1][1] < 0.2 * history[0][1]
-    assert float(actor.module[0].module.log_std.exp()) == pytest.approx(std_before)  # untouched
+    assert float(actor.module[0].module.log_std.detach().exp()) == pytest.approx(std_before)  # untouched
     with pytest.raises(ValueError, match="empty"):
         pretrain_bc(actor, TensorDictReplayBuffer(storage=LazyTensorStorage(10)), steps=1)
 

@@ -97,6 +97,7 @@ def hindsight_demonstrations(tree: SearchTree, task: TaskSpec, n: int, rng: np.r
         run: the run's index, for ``("collector", "traj_ids")``.
     """
     paths = hindsight_paths(tree, task, n, rng)  # (raises for a task without a hindsight goal)
+    assert task.hindsight is not None  # (hindsight_paths raised otherwise)
     dims = list(task.hindsight.dims)
     demos = []
     for j, (path, goal) in enumerate(paths, start=1):

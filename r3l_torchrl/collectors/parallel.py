@@ -283,9 +283,9 @@ def collect_demonstrations(
             if board is None and time.monotonic() < next_poll:
                 continue
             next_poll = time.monotonic() + poll_seconds
-            n_runs, demos, timesteps, exhausted = tally()
-            bar.show(n_runs, demos, timesteps)
-            if demos >= n_demos or exhausted:
+            n_runs, found, timesteps, exhausted = tally()
+            bar.show(n_runs, found, timesteps)
+            if found >= n_demos or exhausted:
                 break
         for worker_runs in collector.get_distant_attr("runs"):  # (ends the batches in flight)
             runs.extend(worker_runs)
@@ -297,7 +297,7 @@ def collect_demonstrations(
     by_run = _split_by_run(buffer[:]) if len(buffer) else {}
     demos = [by_run[r.run, 0] for r in runs if r.success and (r.run, 0) in by_run][:n_demos]
     finished = {r.run for r in runs}
-    relabelled = [td for (run, j), td in sorted(by_run.items()) if j and run in finished]
+    relabelled = [td for (run_id, j), td in sorted(by_run.items()) if j and run_id in finished]
     return DemoSet(demos, runs, timesteps, relabelled)
 
 

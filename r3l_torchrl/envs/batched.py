@@ -248,10 +248,10 @@ class LoopedTaskEnv(_RLEnv):
             self._goal[i] = self._is_goal(info, i)
         self._own_steps += 1
         out = self._observe()
-        terminated, truncated = torch.from_numpy(terminated), torch.from_numpy(truncated)
+        ended, cut = torch.from_numpy(terminated), torch.from_numpy(truncated)
         out.update({"reward": torch.from_numpy(reward).unsqueeze(-1),
-                    "terminated": terminated.unsqueeze(-1), "truncated": truncated.unsqueeze(-1),
-                    "done": (terminated | truncated).unsqueeze(-1)})
+                    "terminated": ended.unsqueeze(-1), "truncated": cut.unsqueeze(-1),
+                    "done": (ended | cut).unsqueeze(-1)})
         return out
 
     def _is_goal(self, info: dict[str, Any], row: int) -> bool:

@@ -22,7 +22,7 @@ __all__ = ["HindsightGoal", "TaskSpec", "TASKS", "get_task", "register_task"]
 
 GoalPredicate = Callable[[np.ndarray], np.ndarray]
 GoalValues = Callable[[np.ndarray, np.random.Generator], np.ndarray]
-RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray | float]  # (a constant reward may be a float)
 GoalDraw = Callable[[np.random.Generator, int], np.ndarray]
 
 
@@ -163,6 +163,7 @@ class TaskSpec:
         derived: dict[str, Any] = {"reward": sparse_reward, "terminate_at_goal": True}
         if d is not None:
             derived["state_names"] = tuple(f"x{i}" for i in range(d))
+            assert space is not None  # (it has a shape)
             low, high = np.asarray(space.low, dtype=np.float64), np.asarray(space.high, dtype=np.float64)
             if np.isfinite(low).all() and np.isfinite(high).all():
                 derived["state_low"], derived["state_high"] = low, high
@@ -191,7 +192,8 @@ class TaskSpec:
 
     def normalize(self, states: np.ndarray) -> np.ndarray:
         """Maps states to the planner's ``[-1, 1]`` space (linear in the bounds)."""
-        return states * self._scale + self._offset
+        scale, offset = self.__dict__["_scale"], self.__dict__["_offset"]  # (set in __post_init__)
+        return states * scale + offset
 
     def outcome(self, states: np.ndarray, steps: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

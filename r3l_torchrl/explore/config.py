@@ -84,6 +84,12 @@ class ExploreConfig(TaskChoice):
             name = self.task.split("/")[-1]
             self.out = f"runs/explore/{name}-seed{self.seed}"
 
+    @property
+    def out_dir(self) -> Path:
+        """``out``, resolved (``runs/explore/...`` when the config left it unset)."""
+        assert self.out is not None  # set by __post_init__
+        return Path(self.out)
+
     def identity(self) -> dict[str, Any]:
         """The settings that make runs what they are (a resumed folder must match them).
 

@@ -67,7 +67,7 @@ def plot_tree(tree_td: TensorDict, task: Any, path: np.ndarray, out: Path) -> No
     plt.close(fig)
 
 
-def _edges(norm: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+def _edges(norm: np.ndarray, start: np.ndarray, end: np.ndarray) -> Any:
     """Segments ``norm[start] -> norm[end]``, but those that jump across the plot: an
     angle's wrap (+pi to -pi) is one step in the state, and no real step moves half the
     normalised range."""
@@ -159,7 +159,7 @@ def _relabel_saved_trees(cfg: ExploreConfig, out: Path, runs: list[int]) -> list
     from r3l_torchrl.planning.tree import SearchTree
 
     task, made = cfg.task_spec, cfg.make_env()
-    env = (gym.make(made) if isinstance(made, str) else made()).unwrapped
+    env: Any = (gym.make(made) if isinstance(made, str) else made()).unwrapped  # (a task with relabel_snapshot)
     relabelled = []
     for r in runs:
         tree = SearchTree.from_tensordict(TensorDict.load_memmap(out / "trees" / f"run_{r:03d}" / "tree"))
@@ -177,7 +177,7 @@ def explore(cfg: ExploreConfig) -> dict[str, Any]:
 
     The folder is this process's for the whole command (:class:`~r3l_torchrl.utils.RunFolder`).
     """
-    out = check_out_dir(cfg.out)
+    out = check_out_dir(cfg.out_dir)
     with RunFolder(out):
         return _explore(cfg, out)
 

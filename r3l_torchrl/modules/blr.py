@@ -38,6 +38,8 @@ class BLRModel:
         refresh_every: rows between exact recomputations (0: never).
     """
 
+    _cov: np.ndarray | None  # the covariance, formed on demand after a batched update (``cov``)
+
     def __init__(self, n_features: int, n_outputs: int, *, prior_precision: float, noise_precision: float,
                  refresh_every: int = 5000) -> None:
         if prior_precision <= 0 or noise_precision <= 0:

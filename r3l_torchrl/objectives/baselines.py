@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any, cast
+
 import torch
 
 __all__ = ["LinearFeatureBaseline", "ValueNetworkBaseline"]
@@ -112,7 +114,7 @@ class ValueNetworkBaseline:
         """
         loc, scale = float(y.mean()), max(float(y.std()), 1e-6)
         if self.fitted:
-            out = self.net[-1]
+            out = cast(torch.nn.Linear, self.net[-1])
             out.weight.mul_(self.scale / scale)
             out.bias.mul_(self.scale).add_(self.loc - loc).div_(scale)
         self.loc, self.scale, self.fitted = loc, scale, True
@@ -135,7 +137,7 @@ class ValueNetworkBaseline:
         return self.net(obs.float()) * self.scale + self.loc
 
     def state_dict(self) -> dict:
-        state = {"net": self.net.state_dict(), "optim": self.optim.state_dict()}
+        state: dict[str, Any] = {"net": self.net.state_dict(), "optim": self.optim.state_dict()}
         if self.normalize_targets:
             state.update(loc=self.loc, scale=self.scale, fitted=self.fitted)
         return state

@@ -17,6 +17,8 @@ the batch's largest advantage): :func:`dapg_demo_advantage` computes it and
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 
@@ -47,11 +49,12 @@ def q_filtered_bc(action: torch.Tensor, demo_action: torch.Tensor, q_action: tor
     if q_action is None:
         keep = torch.ones_like(error)
     else:
+        assert q_demo is not None  # (checked above: both or neither)
         keep = (q_demo.reshape(error.shape) > q_action.reshape(error.shape)).to(error.dtype)
     return (keep * error).mean(), keep.mean()
 
 
-def demo_bc_loss(loss: torch.nn.Module, demos: TensorDictBase, *, q_filter: bool = True) -> TensorDict:
+def demo_bc_loss(loss: Any, demos: TensorDictBase, *, q_filter: bool = True) -> TensorDict:
     """The behaviour-cloning term of ``loss``'s actor (a TorchRL ``DDPGLoss``) on ``demos``.
 
     ``demos`` holds ``observation`` and the demonstrated ``action`` (TorchRL's keys, the

@@ -199,6 +199,7 @@ def trpo_step(loss: TRPOLoss, tensordict: TensorDictBase, *, demos: TensorDictBa
     surrogate, kl, _ = loss.surrogate_and_kl(tensordict)
     with_demos = demos is not None and demos.numel() > 0 and demo_advantage > 0
     if with_demos:
+        assert demos is not None  # (with_demos says so)
         n, n_demo = tensordict.numel(), demos.numel()
         demo_before = loss.demo_log_prob(demos).detach()
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -72,7 +73,7 @@ class GoalBiasedSampler(StateSampler):
         self._dims = np.asarray(task.goal_dims, dtype=np.int64)
         self._static = np.asarray(task.static_dims, dtype=np.int64)
         self._root: np.ndarray | None = None
-        self._root_norm: np.ndarray | None = None
+        self._root_norm: Any = None  # the root, normalised (an array once set_root ran)
 
     def set_root(self, root_state: np.ndarray) -> None:
         root = np.asarray(root_state, dtype=np.float64)

@@ -15,6 +15,7 @@ from r3l_torchrl.modules.actor import deterministic_actor, make_critic
 from r3l_torchrl.objectives import demo_bc_loss
 from r3l_torchrl.train.checkpoint import BufferState
 from r3l_torchrl.train.collection import rl_collector
+from r3l_torchrl.train.config import TrainConfig
 from r3l_torchrl.train.run import Run
 
 __all__ = ["TRANSITION_KEYS", "NoisyRolloutActor", "ddpg_update", "refine_ddpg"]
@@ -85,8 +86,8 @@ def refine_ddpg(run: Run) -> None:
         return
     explorer = NoisyRolloutActor(actor, low, high)
     explorer.sigma = _noise_at(cfg, start, state.timestep)
-    # One vectorised step a batch; a resumed run goes on with the episodes the checkpoint
-    # restored in the env (state.iteration > 0 only after the first refinement checkpoint).
+    # One vectorised step a batch. A run resumed from a refinement checkpoint (past
+    # rl_start) goes on with the episodes that checkpoint restored in the env.
     collector = rl_collector(env, explorer, frames_per_batch=n,
                              reset_at_each_iter=False, resume=state.timestep > start)
     try:
@@ -111,7 +112,7 @@ def refine_ddpg(run: Run) -> None:
         collector.shutdown(close_env=False)
 
 
-def _noise_at(cfg: Any, start: int, timestep: int) -> float:
+def _noise_at(cfg: TrainConfig, start: int, timestep: int) -> float:
     """The action noise's standard deviation (in half action ranges) at ``timestep``: linear decay."""
     frac = (timestep - start) / max(1, cfg.total_timesteps - start)
     return cfg.noise_start + (cfg.noise_end - cfg.noise_start) * frac

@@ -1,16 +1,18 @@
 """RL collection through TorchRL's collectors: ``Collector`` in-process, ``MultiSyncCollector`` for workers.
 
 The refinement loops (:mod:`~r3l_torchrl.train.trpo`, :mod:`~r3l_torchrl.train.ddpg`)
-iterate a TorchRL collector as any TorchRL training loop does. Two things keep a run
-what it was when the loops stepped the env themselves, so a seed's curve does not
-depend on how it was collected:
+iterate a TorchRL collector as any TorchRL training loop does.
 
 - Building a ``Collector`` resets its env and calls the policy once (to learn its
   output keys). :func:`rl_collector` builds it with the env's episodes kept
   (:meth:`~r3l_torchrl.envs.batched.BatchedClassicEnv.keep_episodes`) and the torch
   generator restored, so neither draws a start state or an action the run would not
   have drawn. A resumed run's episodes in flight (restored with the env's
-  ``sim_state_dict``) thereby become the collector's first carrier.
+  ``sim_state_dict``) thereby become the collector's first carrier, and DDPG's steps
+  are those of its former hand-written loop, draw for draw. TRPO's batches are not
+  quite: the ``Collector`` also resets the rows truncated at a batch's last step before
+  ``reset_at_each_iter`` starts the next batch, so start states are drawn in another
+  order, from the same distribution.
 - Workers (:func:`rl_worker_collector`) build their own envs from :class:`RLEnvFactory`,
   seeded from the run's seed, the iteration the collector starts at and the worker's
   index; each worker seeds its own torch generator (its action noise) the same way.

@@ -99,8 +99,28 @@ def env_throughput() -> str:
         _source("env_throughput")
 
 
+def explore_speed() -> str:
+    """An exploration iteration beside its parts, and the authors' code as a dated reference."""
+    d = _load("explore_speed")
+    parts = ("sample", "nearest", "featurise", "act", "update", "blr_update", "restore_step")
+    ref = d["authors_reference"]
+    rows = []
+    for task, r in d["tasks"].items():
+        p = r["parts_us"]
+        authors = ref["ms_per_iteration"].get(task)
+        rows.append([NAMES.get(task, task), f"{r['us_per_iteration']:.0f}", *(f"{p[k]:.0f}" for k in parts),
+                     f"{r['parts_sum_us']:.0f}",
+                     f"{authors * 1e3:.0f} ({r['authors_reference_over_ours']:.1f}x)" if authors else "-"])
+    header = ["task", "us / iteration", *(f"{k}, us" for k in parts), "parts run, us",
+              f"authors, us ({ref['date']}; their / ours)"]
+    return (_table(header, rows) + "\n\n" + _source("explore_speed") + f" The authors' figures: {ref['method']}; "
+            "measured then beside this project's "
+            + ", ".join(f"{NAMES[t]} {v * 1e3:.0f} us" for t, v in ref["this_project_ms_per_iteration_then"].items())
+            + ", not re-measured by this script.")
+
+
 SECTIONS: dict[str, Callable[[], str]] = {"table1-glance": table1_glance, "rl-collection": rl_collection,
-                                          "env-throughput": env_throughput}
+                                          "env-throughput": env_throughput, "explore-speed": explore_speed}
 
 
 def render(text: str) -> tuple[str, list[str]]:

@@ -391,7 +391,7 @@ def test_the_demonstration_term_pulls_the_actor_to_the_demonstrations_and_leaves
             if p.requires_grad:
                 p.zero_()
     out = demo_bc_loss(loss, demos)
-    assert float(out["bc_kept"]) == 0.0 and float(out["loss_bc"]) == 0.0
+    assert float(out["bc_kept"]) == 0.0 and float(out["loss_bc"].detach()) == 0.0
     # DDPG updates on one replay batch: with the term the actor ends nearer the demonstrations
     batch = TensorDict({"observation": obs, "action": torch.rand(n, 1) * 2 - 1,
                         "next": {"observation": obs, "reward": -torch.ones(n, 1),

@@ -93,13 +93,14 @@ def _tiny(tmp_path, **kw):
 def test_rl_workers_run_trpo_reproducibly_per_seed(tmp_path):
     from r3l_torchrl.cli import main
 
-    args = ["train", "--rl-workers", "2", "--num-envs", "4", "--total-timesteps", "9000", "--n-demos", "1",
-            "--bc-steps", "20", "--eval-every", "1", "--eval-episodes", "2", "--wandb", "disabled",
-            "--no-progress"]
+    args = ["train", "--rl-workers", "2", "--num-envs", "4", "--no-explore", "--total-timesteps", "2400",
+            "--eval-every", "1", "--eval-episodes", "2", "--wandb", "disabled", "--no-progress"]
     assert main([*args, "--out", str(tmp_path / "a")]) == 0
     assert main([*args, "--out", str(tmp_path / "b")]) == 0
     a, b = (json.loads((tmp_path / d / "summary.json").read_text()) for d in "ab")
-    assert a["iterations"] >= 2 and a["eval_curve"] == b["eval_curve"]
+    assert a["iterations"] == 3 and a["eval_curve"] == b["eval_curve"]
+    a_policy, b_policy = (torch.load(tmp_path / d / "policy.pt") for d in "ab")
+    assert all(torch.equal(a_policy[k], b_policy[k]) for k in a_policy)  # the same weights, not just returns
     assert json.loads((tmp_path / "a" / "config.json").read_text())["rl_workers"] == 2
 
 

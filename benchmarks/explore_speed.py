@@ -9,10 +9,9 @@
   changed): ``sample`` (the goal-biased state sample), ``nearest`` (the nearest-node
   query), ``featurise`` (the local policy's features of ``[s, delta]``), ``act``
   (features, the posterior mean and variance, the draw), ``update`` (features and the
-  posterior's rank-1 update), ``blr_update`` (the rank-1 update alone) and
-  ``restore_step`` (restore a node's snapshot and step). ``parts_sum_us`` adds the
-  parts an iteration runs (sample, nearest, act, update, restore_step); the rest of
-  ``us_per_iteration`` is the planner's own bookkeeping.
+  posterior's rank-1 update) and ``blr_update`` (the rank-1 update alone).
+  ``parts_sum_us`` adds the parts an iteration runs (sample, nearest, act, update) and
+  ``step_restore_us``; the rest of ``us_per_iteration`` is the planner's own bookkeeping.
 * ``authors_reference``: the authors' exploration code (ICRA-2021/p2d2,
   R3L_exploration) measured side by side with this project on this machine type, as
   dated figures with their method (not re-measured here; issue 31). This run's ratio to
@@ -87,25 +86,15 @@ def parts_us(task_id: str, nodes: int, n: int) -> dict[str, float]:
     planner.run(nodes)
     rng = np.random.default_rng(0)
     d = planner.task.state_dim
-    k = len(planner.tree)
-    picks = rng.integers(0, k, size=n)
-    states = planner._norm[picks]  # the tree's nodes in the planner's space
+    picks = rng.integers(0, len(planner.tree), size=n)
+    states = planner.task.normalize(planner.tree.observation[picks].astype(np.float64))  # the planner's space
     deltas = rng.uniform(-1, 1, (n, d)) * 0.3 / np.sqrt(d)
+    x = np.concatenate([states, deltas], axis=-1)
     queries = rng.uniform(-1, 1, (n, d))
     sampler, index = copy.deepcopy(planner.sampler), copy.deepcopy(planner.index)
     policy = copy.deepcopy(planner.local_policy)
     actions = np.stack([policy.act(states[i], deltas[i], rng) for i in range(n)]).astype(np.float64)
-    phis = policy.features(np.concatenate([states, deltas], axis=-1))
-    env = gym.make(task_id).unwrapped
-    env.reset(seed=0)
-    snaps = planner.tree.snapshot[picks]
-    step_actions = actions.astype(np.float32).reshape(n, *env.action_space.shape)
-    x = np.concatenate([states, deltas], axis=-1)
-
-    def restore_step(i: int) -> None:
-        env.restore_snapshot(snaps[i])
-        env.step(step_actions[i])
-
+    phis = policy.features(x)
     sample_rng = np.random.default_rng(1)
     return {
         "sample": _timed(lambda i: sampler.sample(sample_rng), n),
@@ -114,7 +103,6 @@ def parts_us(task_id: str, nodes: int, n: int) -> dict[str, float]:
         "act": _timed(lambda i: policy.act(states[i], deltas[i], rng), n),
         "update": _timed(lambda i: policy.update(states[i], deltas[i], actions[i]), n),
         "blr_update": _timed(lambda i: policy.model.update(phis[i], actions[i]), n),
-        "restore_step": _timed(restore_step, n),
     }
 
 
@@ -163,7 +151,7 @@ def main() -> None:
             parts.append(parts_us(task_id, min(n, 5000), min(n, 2000)))
         it_us, sr_us = float(np.median(its)), float(np.median(srs))
         part = {k: round(float(np.median([p[k] for p in parts])), 2) for k in parts[0]}
-        ran = ("sample", "nearest", "act", "update", "restore_step")
+        ran = ("sample", "nearest", "act", "update")
         rows[task_id] = {
             "iterations": n,
             "windows_us_per_iteration": [round(x, 1) for x in its],
@@ -171,7 +159,7 @@ def main() -> None:
             "step_restore_us": round(sr_us, 2),
             "per_iteration_over_step_restore": round(it_us / sr_us, 3),
             "parts_us": part,
-            "parts_sum_us": round(sum(part[k] for k in ran), 2),
+            "parts_sum_us": round(sum(part[k] for k in ran) + sr_us, 2),  # (and the restore-plus-step)
             "parts_tree_nodes": min(n, 5000),
         }
         ref = AUTHORS_REFERENCE["ms_per_iteration"].get(task_id)

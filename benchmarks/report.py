@@ -102,16 +102,16 @@ def env_throughput() -> str:
 def explore_speed() -> str:
     """An exploration iteration beside its parts, and the authors' code as a dated reference."""
     d = _load("explore_speed")
-    parts = ("sample", "nearest", "featurise", "act", "update", "blr_update", "restore_step")
+    parts = ("sample", "nearest", "featurise", "act", "update", "blr_update")
     ref = d["authors_reference"]
     rows = []
     for task, r in d["tasks"].items():
         p = r["parts_us"]
         authors = ref["ms_per_iteration"].get(task)
         rows.append([NAMES.get(task, task), f"{r['us_per_iteration']:.0f}", *(f"{p[k]:.0f}" for k in parts),
-                     f"{r['parts_sum_us']:.0f}",
+                     f"{r['step_restore_us']:.0f}", f"{r['parts_sum_us']:.0f}",
                      f"{authors * 1e3:.0f} ({r['authors_reference_over_ours']:.1f}x)" if authors else "-"])
-    header = ["task", "us / iteration", *(f"{k}, us" for k in parts), "parts run, us",
+    header = ["task", "us / iteration", *(f"{k}, us" for k in parts), "restore + step, us", "parts run, us",
               f"authors, us ({ref['date']}; their / ours)"]
     return (_table(header, rows) + "\n\n" + _source("explore_speed") + f" The authors' figures: {ref['method']}; "
             "measured then beside this project's "

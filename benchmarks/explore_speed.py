@@ -1,17 +1,26 @@
 """Exploration speed: wall time per R3L iteration beside its parts, measured in one run.
 
-* ``us_per_iteration`` and ``per_iteration_over_step_restore``: per-iteration wall time
-  of a search that never stops at the goal (a fresh planner each window), over the raw
-  simulator's restore-plus-step time (``env_throughput``'s limit, re-measured here).
-  Target on the MuJoCo tasks: at most 2.
+* ``us_per_iteration``: per-iteration wall time of a search that never stops at the
+  goal (a fresh planner each window), with ``make_planner``'s planner: the compiled one
+  (:class:`~r3l_torchrl.planning.compiled.CompiledR3LPlanner`) on the classic tasks,
+  the Python loop elsewhere (``planner``). On the classic tasks
+  ``python_us_per_iteration`` is the Python loop's (``compiled=False``) in the same
+  windows, and ``compiled_speedup`` their ratio. ``per_iteration_over_step_restore``
+  divides by the env's own restore-plus-step (``env_throughput``'s limit, re-measured
+  here; target on the MuJoCo tasks: at most 2).
 * ``parts_us``: what one iteration is made of, each timed alone in the same windows on
-  the planner's own objects once its tree has grown (copies, so the planner is not
-  changed): ``sample`` (the goal-biased state sample), ``nearest`` (the nearest-node
-  query), ``featurise`` (the local policy's features of ``[s, delta]``), ``act``
-  (features, the posterior mean and variance, the draw), ``update`` (features and the
-  posterior's rank-1 update) and ``blr_update`` (the rank-1 update alone).
-  ``parts_sum_us`` adds the parts an iteration runs (sample, nearest, act, update) and
-  ``step_restore_us``; the rest of ``us_per_iteration`` is the planner's own bookkeeping.
+  copies of the planner's objects once its tree has grown. The compiled planner's
+  parts are its kernel's functions, each called in a compiled loop: ``nearest`` (the
+  k-d tree query of a uniform sample), ``featurise`` (300 random Fourier features),
+  ``act`` (features and the posterior mean), ``blr_update`` (the rank-1 posterior
+  update, deferred updates included), ``fold`` (one row's share of folding 512 rows
+  into the exact statistics) and ``step`` (the task's dynamics, goal test and reward).
+  ``parts_sum_us`` adds them with ``featurise`` a second time (an iteration featurises
+  to act and again to learn), so it is an iteration whose action came from the mean
+  (80% of them: the other 20% are uniform draws). The Python planner's parts are
+  ``sample``, ``nearest``, ``featurise``, ``act``, ``update`` and ``blr_update``, each
+  a Python call, and its ``parts_sum_us`` adds sample, nearest, act, update and the
+  env's restore-plus-step; the rest of ``us_per_iteration`` is the loop's bookkeeping.
 * ``authors_reference``: the authors' exploration code (ICRA-2021/p2d2,
   R3L_exploration) measured side by side with this project on this machine type, as
   dated figures with their method (not re-measured here; issue 31). This run's ratio to
@@ -36,10 +45,14 @@ import gymnasium as gym
 import numpy as np
 from _common import write_result
 from env_throughput import step_restore_rate
+from numba import njit
 
 import r3l_torchrl
 from r3l_torchrl.envs import get_task
 from r3l_torchrl.planning import MinReturn, R3LPlanner, make_planner
+from r3l_torchrl.planning import kernels as K
+from r3l_torchrl.planning.compiled import CompiledR3LPlanner
+from r3l_torchrl.planning.kdtree import KD_ROOT, kd_nearest
 
 NEVER = MinReturn(float("inf"))
 
@@ -57,15 +70,16 @@ AUTHORS_REFERENCE = {
 }
 
 
-def _planner(task_id: str, seed: int = 0, success=None) -> R3LPlanner:
-    planner = make_planner(gym.make(task_id).unwrapped, get_task(task_id), seed=seed, success=success)
+def _planner(task_id: str, seed: int = 0, success=None, compiled: bool = True) -> R3LPlanner:
+    planner = make_planner(gym.make(task_id).unwrapped, get_task(task_id), seed=seed, success=success,
+                           compiled=compiled)
     planner.start(seed=seed)
     return planner
 
 
-def per_iteration_us(task_id: str, iterations: int) -> float:
+def per_iteration_us(task_id: str, iterations: int, compiled: bool = True) -> float:
     """Mean wall time per iteration of a search that does not stop at the goal."""
-    planner = _planner(task_id, success=NEVER)
+    planner = _planner(task_id, success=NEVER, compiled=compiled)
     planner.run(min(200, iterations))  # warm-up
     t = time.perf_counter()
     done = planner.run(iterations)
@@ -103,6 +117,102 @@ def parts_us(task_id: str, nodes: int, n: int) -> dict[str, float]:
         "act": _timed(lambda i: policy.act(states[i], deltas[i], rng), n),
         "update": _timed(lambda i: policy.update(states[i], deltas[i], actions[i]), n),
         "blr_update": _timed(lambda i: policy.model.update(phis[i], actions[i]), n),
+    }
+
+
+@njit(cache=True)
+def _nearest_loop(points, items, left, right, split, lo, hi, root, queries, stack, bounds):
+    total = 0
+    for i in range(queries.shape[0]):
+        total += kd_nearest(points, items, left, right, split, lo, hi, root, queries[i], stack, bounds)
+    return total
+
+
+@njit(cache=True)
+def _features_loop(x, w, scale, phi):
+    for i in range(x.shape[0]):
+        K.features(x[i], w, scale, phi)
+
+
+@njit(cache=True)
+def _act_loop(x, w, scale, phi, mu, out):
+    for i in range(x.shape[0]):
+        K.features(x[i], w, scale, phi)
+        for c in range(mu.shape[1]):
+            total = 0.0
+            for j in range(phi.shape[0]):
+                total += phi[j] * mu[j, c]
+            out[i, c] = total
+
+
+@njit(cache=True)
+def _update_loop(phis, ys, cov, mu, beta, g, lr_g, lr_c, n_lr):
+    for i in range(phis.shape[0]):
+        n_lr = K.blr_update(cov, mu, phis[i], ys[i], beta, g, lr_g, lr_c, n_lr)
+    return n_lr
+
+
+@njit(cache=True)
+def _step_loop(kind, states, actions, out):
+    hits = 0
+    for i in range(states.shape[0]):
+        K.task_step(kind, states[i], actions[i], out)
+        hits += K.task_outcome(kind, out)[0]
+    return hits
+
+
+def _compiled_timed(call, n: int) -> float:
+    """Microseconds per item of ``call()``, which runs a compiled loop over ``n`` items (compiled first)."""
+    call()
+    t = time.perf_counter()
+    call()
+    return (time.perf_counter() - t) / n * 1e6
+
+
+def compiled_parts_us(task_id: str, nodes: int, n: int) -> dict[str, float]:
+    """The compiled planner's parts, each its kernel function in a compiled loop, on copies of a
+    planner's objects at ``nodes`` nodes."""
+    planner = _planner(task_id, success=NEVER)
+    assert isinstance(planner, CompiledR3LPlanner)
+    planner.run(nodes)
+    rng = np.random.default_rng(0)
+    d = planner.task.state_dim
+    picks = rng.integers(0, len(planner.tree), size=n)
+    states = planner.task.normalize(planner.tree.observation[picks].astype(np.float64))
+    deltas = rng.uniform(-1, 1, (n, d)) * 0.3 / np.sqrt(d)
+    x = np.ascontiguousarray(np.concatenate([states, deltas], axis=-1))
+    queries = rng.uniform(-1, 1, (n, d))
+    index = copy.deepcopy(planner.index)
+    pi = planner.local_policy
+    model = copy.deepcopy(pi.model)
+    w, scale = np.ascontiguousarray(pi.features.W), float(pi.features._scale)
+    phi, g = np.empty(pi.n_features), np.empty(pi.n_features)
+    phis = pi.features(x)
+    ys = rng.uniform(pi.low, pi.high, (n, len(pi.low)))
+    acts = np.empty((n, len(pi.low)))
+    sims = np.ascontiguousarray(planner.tree.snapshot[picks, 2:])
+    actions = rng.uniform(-1, 1, n)
+    out = np.empty(d)
+    root = int(index._state[KD_ROOT])
+    fold_model = copy.deepcopy(pi.model)
+    fold_rows = min(n, fold_model._pending_phi.shape[0])
+
+    def fold() -> None:
+        fold_model._pending_phi[:fold_rows] = phis[:fold_rows]
+        fold_model._pending_y[:fold_rows] = ys[:fold_rows]
+        fold_model._n_pending = fold_rows
+        fold_model._fold_pending()
+
+    return {
+        "nearest": _compiled_timed(lambda: _nearest_loop(index._points, index._items, index._left, index._right,
+                                                         index._split, index._lo, index._hi, root, queries,
+                                                         index._stack, index._bounds), n),
+        "featurise": _compiled_timed(lambda: _features_loop(x, w, scale, phi), n),
+        "act": _compiled_timed(lambda: _act_loop(x, w, scale, phi, model.mu, acts), n),
+        "blr_update": _compiled_timed(lambda: _update_loop(phis, ys, model.cov, model.mu, model.beta, g,
+                                                           model._lowrank_g, model._lowrank_c, 0), n),
+        "fold": _compiled_timed(fold, fold_rows),
+        "step": _compiled_timed(lambda: _step_loop(planner._kind, sims, actions, out), n),
     }
 
 
@@ -144,28 +254,43 @@ def main() -> None:
     for task_id in args.tasks:
         heavy = "Fetch" in task_id or "Hand" in task_id
         n = (300 if heavy else 3000) if args.quick else (1500 if heavy else 20_000)
-        its, srs, parts = [], [], []
+        compiled = isinstance(_planner(task_id), CompiledR3LPlanner)
+        its, pys, srs, parts = [], [], [], []
         for _ in range(args.repeats):  # alternating windows: the machine's speed drifts
             its.append(per_iteration_us(task_id, n))
+            if compiled:
+                pys.append(per_iteration_us(task_id, min(n, 5000), compiled=False))
             srs.append(1e6 / step_restore_rate(task_id, n))
-            parts.append(parts_us(task_id, min(n, 5000), min(n, 2000)))
+            parts.append(compiled_parts_us(task_id, min(n, 5000), min(n, 2000)) if compiled
+                         else parts_us(task_id, min(n, 5000), min(n, 2000)))
         it_us, sr_us = float(np.median(its)), float(np.median(srs))
         part = {k: round(float(np.median([p[k] for p in parts])), 2) for k in parts[0]}
-        ran = ("sample", "nearest", "act", "update")
+        if compiled:
+            parts_sum = sum(part.values()) + part["featurise"]
+        else:
+            parts_sum = sum(part[k] for k in ("sample", "nearest", "act", "update")) + sr_us
         rows[task_id] = {
+            "planner": "compiled" if compiled else "python",
             "iterations": n,
             "windows_us_per_iteration": [round(x, 1) for x in its],
             "us_per_iteration": round(it_us, 2),
             "step_restore_us": round(sr_us, 2),
             "per_iteration_over_step_restore": round(it_us / sr_us, 3),
             "parts_us": part,
-            "parts_sum_us": round(sum(part[k] for k in ran) + sr_us, 2),  # (and the restore-plus-step)
+            "parts_sum_us": round(parts_sum, 2),
             "parts_tree_nodes": min(n, 5000),
         }
+        if compiled:
+            py_us = float(np.median(pys))
+            rows[task_id].update({"python_us_per_iteration": round(py_us, 2),
+                                  "python_windows_us_per_iteration": [round(x, 1) for x in pys],
+                                  "python_iterations": min(n, 5000),
+                                  "compiled_speedup": round(py_us / it_us, 2)})
         ref = AUTHORS_REFERENCE["ms_per_iteration"].get(task_id)
         if ref is not None:
             rows[task_id]["authors_reference_over_ours"] = round(ref * 1e3 / it_us, 2)
-        print(f"{task_id:32s} {it_us:8.1f} us/iter  step+restore {sr_us:7.1f} us  ratio {it_us / sr_us:5.2f}  "
+        extra = f"  python loop {rows[task_id]['python_us_per_iteration']:.1f} us" if compiled else ""
+        print(f"{task_id:32s} {it_us:8.1f} us/iter{extra}  step+restore {sr_us:7.1f} us  "
               f"parts {part} (sum {rows[task_id]['parts_sum_us']})")
     big = 20_000 if args.quick else 100_000
     scaling = [tree_scaling(t, big, 300) for t in ("r3l/PendulumSparse-v0", "r3l/ReacherSparse-v0")]

@@ -100,23 +100,35 @@ def env_throughput() -> str:
 
 
 def explore_speed() -> str:
-    """An exploration iteration beside its parts, and the authors' code as a dated reference."""
+    """An exploration iteration beside its parts (compiled and Python planners), and the
+    authors' code as a dated reference."""
     d = _load("explore_speed")
-    parts = ("sample", "nearest", "featurise", "act", "update", "blr_update")
     ref = d["authors_reference"]
-    rows = []
+    compiled, python = [], []
     for task, r in d["tasks"].items():
         p = r["parts_us"]
-        authors = ref["ms_per_iteration"].get(task)
-        rows.append([NAMES.get(task, task), f"{r['us_per_iteration']:.0f}", *(f"{p[k]:.0f}" for k in parts),
-                     f"{r['step_restore_us']:.0f}", f"{r['parts_sum_us']:.0f}",
-                     f"{authors * 1e3:.0f} ({r['authors_reference_over_ours']:.1f}x)" if authors else "-"])
-    header = ["task", "us / iteration", *(f"{k}, us" for k in parts), "restore + step, us", "parts run, us",
-              f"authors, us ({ref['date']}; their / ours)"]
-    return (_table(header, rows) + "\n\n" + _source("explore_speed") + f" The authors' figures: {ref['method']}; "
-            "measured then beside this project's "
+        if r.get("planner") == "compiled":
+            authors = ref["ms_per_iteration"].get(task)
+            compiled.append([NAMES.get(task, task), f"{r['us_per_iteration']:.1f}",
+                             f"{r['python_us_per_iteration']:.0f} ({r['compiled_speedup']:.1f}x)",
+                             *(f"{p[k]:.1f}" for k in COMPILED_PARTS), f"{r['parts_sum_us']:.1f}",
+                             f"{authors * 1e3:.0f} ({r['authors_reference_over_ours']:.0f}x)" if authors else "-"])
+        else:
+            python.append([NAMES.get(task, task), f"{r['us_per_iteration']:.0f}",
+                           *(f"{p[k]:.0f}" for k in PYTHON_PARTS), f"{r['step_restore_us']:.0f}",
+                           f"{r['parts_sum_us']:.0f}"])
+    first = _table(["task", "us / iteration", "Python loop, us (speedup)", *(f"{k}, us" for k in COMPILED_PARTS),
+                    "parts sum, us", f"authors, us ({ref['date']}; their / ours)"], compiled)
+    second = _table(["task", "us / iteration", *(f"{k}, us" for k in PYTHON_PARTS), "restore + step, us",
+                     "parts run, us"], python)
+    return (first + "\n\n" + second + "\n\n" + _source("explore_speed") + f" The authors' figures: {ref['method']}; "
+            "measured then beside this project's (Python) planner "
             + ", ".join(f"{NAMES[t]} {v * 1e3:.0f} us" for t, v in ref["this_project_ms_per_iteration_then"].items())
             + ", not re-measured by this script.")
+
+
+COMPILED_PARTS = ("nearest", "featurise", "act", "blr_update", "fold", "step")
+PYTHON_PARTS = ("sample", "nearest", "featurise", "act", "update", "blr_update")
 
 
 SECTIONS: dict[str, Callable[[], str]] = {"table1-glance": table1_glance, "rl-collection": rl_collection,

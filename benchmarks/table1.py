@@ -223,6 +223,7 @@ def main() -> None:
             cache = saved["cells"]
     cells: dict = {}
     missing: list[str] = []
+    from_cache: list[str] = []
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         for task_id in args.tasks:
             heavy = "Fetch" in task_id or "Hand" in task_id
@@ -233,6 +234,7 @@ def main() -> None:
                 key = f"{task_id}|{p_g}|{policy}"
                 if key in cache and cache[key]["runs"] == n_runs:
                     cells[key] = cache[key]
+                    from_cache.append(key)
                     continue
                 if args.cached_only:
                     missing.append(key)
@@ -266,6 +268,7 @@ def main() -> None:
                                    "cells_computed_by": ("earlier `python benchmarks/table1.py --workers 2` "
                                                          "runs with these settings (the cache)"
                                                          if args.cached_only else "this command"),
+                                   "cells_from_cache": from_cache,
                                    "paper": {k: {f"{p}|{q}": v for (p, q), v in d.items()} for k, d in PAPER.items()}})
     print(md)
     print(json.dumps(goals, indent=1))

@@ -161,9 +161,9 @@ def test_batched_planner_indexes_with_a_kd_forest():
     planner.start(seed=0)
     assert isinstance(planner.index, KDForestIndex)
     assert planner.solve(5000).solved  # through the forest's merges (leaf 256)
-    serial = make_planner(gym.make(MC).unwrapped, get_task(MC), seed=0)
+    serial = make_planner(gym.make(MC).unwrapped, get_task(MC), seed=0, compiled=False)
     serial.start(seed=0)
-    assert type(serial.index) is KDTreeIndex
+    assert type(serial.index) is KDTreeIndex  # (the compiled planner's: IncrementalKDIndex)
 
 
 def test_batched_nearest_and_sampling_agree_with_one_at_a_time():

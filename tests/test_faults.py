@@ -61,8 +61,9 @@ def test_two_explores_on_one_folder_one_runs_the_other_is_refused(tmp_path):
 
 def test_sigint_exits_130_with_one_line_and_the_rerun_resumes(tmp_path):
     out = tmp_path / "run"
+    # The Python planner: the compiled one finds these demonstrations within the second.
     args = ("explore", "--task", "r3l/AcrobotSparse-v0", "--out", str(out), "--n-demos", "3",
-            "--budget", "30000", "--no-progress")
+            "--budget", "30000", "--no-progress", "--no-compiled")
     proc = _r3l(*args)
     deadline = time.monotonic() + 120
     while not (out / "config.json").exists() and time.monotonic() < deadline:

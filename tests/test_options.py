@@ -85,6 +85,8 @@ def _digest(tree) -> str:
 
 # Trees grown before PlannerConfig existed (commit 2d78f08, this machine type): the
 # first 16 hex digits of the sha256 of the tree's arrays, a run capped at 2500 timesteps.
+# They pin the Python planner (compiled=False); tests/test_compiled.py holds the
+# compiled one to it.
 DEFAULT_TREES = {
     "r3l/MountainCarSparse-v0": ("e69cdc6828f85b09", "9589b2c13c33b865", "00f091ab0f4869b9"),
     "r3l/PendulumSparse-v0": ("43c52f661f95ffab", "e154a01d8c8ba844", "bf63b98bd79dba24"),
@@ -98,7 +100,7 @@ DEFAULT_TREES = {
 def test_default_trees_are_bit_identical_to_those_before_the_options_object(task):
     for seed, want in enumerate(DEFAULT_TREES[task]):
         collector = R3LCollector(task, n_demos=1, max_runs=1, budget=2500, seed=seed,
-                                 frames_per_batch=100_000)
+                                 frames_per_batch=100_000, compiled=False)
         collector.collect()
         assert _digest(collector.last_tree) == want, (task, seed)
 
@@ -119,7 +121,7 @@ OPTION_TREES = [
 
 @pytest.mark.parametrize("task, options, digests", OPTION_TREES)
 def test_option_trees_are_bit_identical_to_those_before_the_options_object(task, options, digests):
-    planner = PlannerConfig(budget=2000, **options)
+    planner = PlannerConfig(budget=2000, compiled=False, **options)
     for seed, want in enumerate(digests):
         collector = R3LCollector(task, planner=planner, n_demos=1, max_runs=1, seed=seed,
                                  frames_per_batch=100_000)

@@ -16,6 +16,9 @@ from scipy.linalg import blas, cho_factor, cho_solve, solve_triangular
 __all__ = ["BLRModel"]
 
 _BLOCK = 512  # transitions folded into the exact statistics by one matrix product
+#: Rank-1 updates the compiled planner defers and applies to the covariance together
+#: (``_lowrank``; :func:`r3l_torchrl.planning._kernels.blr_update`).
+LOWRANK = 8
 
 
 class BLRModel:
@@ -65,15 +68,29 @@ class BLRModel:
         self._n_pending = 0
         self._factor: Any = None  # Cholesky factor of the precision, when the mean was solved by it
         self.n_updates = 0
+        # Updates not yet applied to ``cov``: the covariance is cov - sum_k c_k g_k g_k^T
+        # over the first _n_lowrank columns (only the compiled planner defers them).
+        self._lowrank_g = np.zeros((d, LOWRANK), order="F")
+        self._lowrank_c = np.zeros(LOWRANK)
+        self._n_lowrank = 0
+
+    def _apply_lowrank(self) -> None:
+        """Applies the deferred updates to ``cov`` (before anything here reads it)."""
+        for k in range(self._n_lowrank):
+            self.cov = blas.dsyr(-self._lowrank_c[k], self._lowrank_g[:, k], a=self.cov, lower=0,
+                                 overwrite_a=1)
+        self._n_lowrank = 0
 
     def predictive_var(self, phi: np.ndarray) -> np.ndarray | float:
         """The posterior predictive variance at ``phi`` (one row, or ``[B, D]``)."""
+        self._apply_lowrank()
         if phi.ndim == 1:
             return 1.0 / self.beta + phi @ blas.dsymv(1.0, self.cov, phi, lower=0)
         return 1.0 / self.beta + np.einsum("bi,bi->b", phi, blas.dsymm(1.0, self.cov, phi.T).T)
 
     def update(self, phi: np.ndarray, y: np.ndarray) -> None:
         """Rank-1 posterior update with one row (O(D^2))."""
+        self._apply_lowrank()
         g = blas.dsymv(1.0, self.cov, phi, lower=0)  # S phi
         denom = 1.0 / self.beta + phi @ g
         self.mu = blas.dger(1.0, g, (y - phi @ self.mu) / denom, a=self.mu, overwrite_a=1)
@@ -97,6 +114,7 @@ class BLRModel:
         go into the sufficient statistics and the mean is solved by Cholesky; the
         covariance is then formed only when something asks for it.
         """
+        self._apply_lowrank()
         n = len(phi)
         if 6 * n >= self.n_features:
             self._add_pending(phi, y)
@@ -159,6 +177,7 @@ class BLRModel:
 
     def refresh(self) -> None:
         """Recomputes the posterior exactly from the accumulated sufficient statistics."""
+        self._n_lowrank = 0  # (superseded)
         self._fold_pending()
         factor = cho_factor(self._precision, lower=False)
         self.mu = np.asfortranarray(cho_solve(factor, self._b))
@@ -166,6 +185,7 @@ class BLRModel:
 
     def covariance(self) -> np.ndarray:
         """The full (symmetric) posterior covariance."""
+        self._apply_lowrank()
         upper = np.triu(self.cov)
         return upper + np.triu(upper, 1).T
 
@@ -178,6 +198,8 @@ class BLRModel:
             "pending_phi": self._pending_phi[: self._n_pending].copy(),
             "pending_y": self._pending_y[: self._n_pending].copy(),
             "n_updates": self.n_updates,
+            "lowrank_g": self._lowrank_g[:, : self._n_lowrank].copy(),
+            "lowrank_c": self._lowrank_c[: self._n_lowrank].copy(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -194,3 +216,7 @@ class BLRModel:
         self._pending_y[:n] = state["pending_y"]
         self._n_pending = n
         self.n_updates = int(state["n_updates"])
+        lowrank_c = np.asarray(state.get("lowrank_c", np.zeros(0)))
+        self._n_lowrank = len(lowrank_c)
+        self._lowrank_c[: self._n_lowrank] = lowrank_c
+        self._lowrank_g[:, : self._n_lowrank] = np.asarray(state.get("lowrank_g", np.zeros((self.n_features, 0))))

@@ -107,6 +107,10 @@ class PlannerConfig:
         "help": "nodes expanded per planner iteration through batched dynamics (1: the paper's)"})
     expand_device: str | None = field(default=None, metadata={
         "help": "device of the batched classic-control dynamics (default NumPy; e.g. cuda)"})
+    compiled: bool = field(default=True, metadata={
+        "help": "run the serial planner in one compiled loop where its parts allow (the classic-control "
+                "tasks with the blr or random local policy): several times faster than the Python loop "
+                "(--no-compiled), whose trees it grows up to ties between equal nodes"})
 
     def __post_init__(self) -> None:
         if not _is_int(self.budget) or self.budget <= 0:
@@ -124,6 +128,8 @@ class PlannerConfig:
                                                 and not isinstance(self.steer_step, bool)
                                                 and self.steer_step > 0):
             raise OptionError("{steer_step} must be > 0 or None, got {v}", v=self.steer_step)
+        if not isinstance(self.compiled, bool):
+            raise OptionError("{compiled} must be true or false, got {v!r}", v=self.compiled)
         if not isinstance(self.goal_subspace, bool):
             raise OptionError("{goal_subspace} must be true or false, got {v!r}", v=self.goal_subspace)
         if not _is_int(self.goal_connect) or self.goal_connect < 0:

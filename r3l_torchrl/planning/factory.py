@@ -6,6 +6,7 @@ import dataclasses
 from collections.abc import Callable
 from typing import Any, Literal
 
+from r3l_torchrl.envs.classic import _ClassicControlEnv
 from r3l_torchrl.envs.tasks import TaskSpec
 from r3l_torchrl.modules.local_policy import (
     BLRLocalPolicy,
@@ -97,5 +98,10 @@ def make_planner(env: Any, task: TaskSpec, config: PlannerConfig | None = None, 
         return BatchedR3LPlanner(inner, task, pi, sampler, batch_size=config.expand_batch,
                                  propagator=make_propagator(inner, task, config.expand_device),
                                  config=config, success=success)
+    if config.compiled and not config.goal_connect and isinstance(inner, _ClassicControlEnv):
+        from r3l_torchrl.planning.compiled import CompiledR3LPlanner, compiled_kind  # (imports numba)
+
+        if compiled_kind(inner, task, pi, sampler, success, config) is not None:
+            return CompiledR3LPlanner(inner, task, pi, sampler, config=config, success=success)
     cls = GoalConnectPlanner if config.goal_connect else R3LPlanner
     return cls(inner, task, pi, sampler, config=config, success=success)

@@ -263,11 +263,15 @@ class R3LPlanner:
         if budget is not None:
             stop = min(stop, budget)
         with single_blas_thread():
-            while self.status is PlannerStatus.RUNNING and self.timesteps < stop:
-                self._iterate(stop - self.timesteps)
+            self._advance(stop)
         if self.status is PlannerStatus.RUNNING and budget is not None and self.timesteps >= budget:
             self.status = PlannerStatus.TIMEOUT
         return self.timesteps - begin
+
+    def _advance(self, stop: int) -> None:
+        """Iterates until solved or ``stop`` timesteps in all (a subclass may run them otherwise)."""
+        while self.status is PlannerStatus.RUNNING and self.timesteps < stop:
+            self._iterate(stop - self.timesteps)
 
     def solve(self, budget: int) -> PlannerResult:
         """Runs until solved or ``budget`` timesteps are spent; returns the result."""

@@ -64,7 +64,10 @@ def test_sigint_exits_130_with_one_line_and_the_rerun_resumes(tmp_path):
     # The Python planner: the compiled one finds these demonstrations within the second.
     args = ("explore", "--task", "r3l/AcrobotSparse-v0", "--out", str(out), "--n-demos", "3",
             "--budget", "30000", "--no-progress", "--no-compiled")
-    proc = _r3l(*args)
+    # The child's Ctrl-C as a terminal's: an earlier test in this process may have left
+    # SIGINT ignored here (seen: the whole suite), and an ignored signal stays ignored
+    # across exec, where Python then installs no KeyboardInterrupt handler.
+    proc = _r3l(*args, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while not (out / "config.json").exists() and time.monotonic() < deadline:
         time.sleep(0.1)

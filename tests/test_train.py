@@ -326,6 +326,13 @@ def test_ddpg_update_changes_the_weights_and_soft_updates_the_targets():
     for key, tgt in loss.target_value_network_params.items(True, True):
         expected = (1 - tau) * target_before[key] + tau * online_after[key].detach()
         torch.testing.assert_close(tgt, expected, rtol=1e-5, atol=1e-6)
+    # A critic-only update (--ddpg-actor-start): the critic moves, the actor does not.
+    actor_now = [p.detach().clone() for p in actor.parameters()]
+    critic_now = [p.detach().clone() for p in loss.value_network_params.values(True, True) if p.requires_grad]
+    ddpg_update(loss, batch, opt_a, opt_c, update, actor=False)
+    assert all(torch.equal(p.detach(), q) for p, q in zip(actor.parameters(), actor_now))
+    critic_after = [p.detach() for p in loss.value_network_params.values(True, True) if p.requires_grad]
+    assert all((a - b).abs().max() > 0 for a, b in zip(critic_after, critic_now))
 
 
 def test_q_filtered_bc_is_the_mean_squared_error_over_the_rows_the_critic_prefers():
@@ -570,6 +577,20 @@ def test_ddpg_evaluates_once_per_eval_every_iterations_from_the_exploration_offs
     rl = times[1:]
     assert 0 < rl[0] - offset <= 400 and len(rl) >= 5
     assert all(b - a >= 400 - 2 for a, b in zip(rl, rl[1:], strict=False))
+
+
+def test_ddpg_actor_start_keeps_the_pretrained_actor_until_then(tmp_path):
+    settings = dict(algo="ddpg", wandb="disabled", num_envs=2, eval_every=100, eval_episodes=1,
+                    ddpg_warmup=300, ddpg_updates_per_step=1, ddpg_actor_lr=1e-2)
+    weights = {}
+    for name, total, start in (("held", 3000, 100_000), ("held_shorter", 2400, 100_000), ("moved", 3000, 0)):
+        train(_tiny(tmp_path / name, total_timesteps=total, ddpg_actor_start=start, **settings))
+        weights[name] = torch.load(tmp_path / name / "run" / "policy.pt")
+    # The same pretrained actor after 600 more critic-only timesteps; a learning actor moves.
+    assert all(torch.equal(v, weights["held_shorter"][k]) for k, v in weights["held"].items())
+    assert any(not torch.equal(v, weights["moved"][k]) for k, v in weights["held"].items())
+    with pytest.raises(ValueError, match="--ddpg-actor-start must be >= 0"):
+        _tiny(tmp_path, ddpg_actor_start=-1, **settings)
 
 
 def test_interrupted_ddpg_run_resumes_exactly(tmp_path, monkeypatch):

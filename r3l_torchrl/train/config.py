@@ -95,6 +95,9 @@ class TrainConfig(TaskChoice):
     ddpg_warmup: int = field(default=10_000, metadata={"help": "transitions before DDPG updates start"})
     ddpg_updates_per_step: int = field(default=4, metadata={
         "help": "DDPG updates per vectorised step (of num_envs transitions)"})
+    ddpg_actor_start: int = field(default=0, metadata={
+        "help": "DDPG: refinement timesteps whose updates train the critic alone, before the actor's "
+                "start (the pretrained actor collects meanwhile; 0: the actor learns from the first)"})
     ddpg_bc_weight: float = field(default=0.0, metadata={
         "help": "DDPG: weight of a behaviour-cloning term on a minibatch of demonstrations in "
                 "the actor's loss, each update (Nair et al., 2018; 0: the paper's DDPG)"})
@@ -163,6 +166,8 @@ class TrainConfig(TaskChoice):
             raise ValueError("--max-kl and --init-std must be > 0")
         if not 0 < self.ddpg_tau <= 1 or self.noise_start < 0 or self.noise_end < 0:
             raise ValueError("--ddpg-tau must be in (0, 1] and the noise levels >= 0")
+        if self.ddpg_actor_start < 0:
+            raise ValueError(f"--ddpg-actor-start must be >= 0, got {self.ddpg_actor_start}")
         if self.ddpg_bc_weight < 0:
             raise ValueError(f"--ddpg-bc-weight must be >= 0, got {self.ddpg_bc_weight}")
         if self.trpo_bc_weight < 0 or not 0 < self.trpo_bc_decay <= 1:

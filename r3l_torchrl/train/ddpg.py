@@ -24,17 +24,18 @@ __all__ = ["TRANSITION_KEYS", "NoisyRolloutActor", "ddpg_update", "refine_ddpg"]
 def ddpg_update(loss: Any, batch: TensorDict, opt_actor: torch.optim.Optimizer,
                 opt_critic: torch.optim.Optimizer, target_update: Any, *,
                 demos: TensorDict | None = None, bc_weight: float = 0.0,
-                q_filter: bool = True) -> dict[str, float]:
+                q_filter: bool = True, actor: bool = True) -> dict[str, float]:
     """One DDPG step: critic and actor gradients from ``DDPGLoss``, then the soft target update.
 
     With ``demos`` and ``bc_weight > 0``, the actor's loss gains ``bc_weight`` times the
     behaviour-cloning term on those demonstration steps
     (:func:`~r3l_torchrl.objectives.demo_bc_loss`, Q-filtered unless ``q_filter`` is off).
+    With ``actor=False`` only the critic learns (the actor's loss is reported, not applied).
     """
     out = loss(batch)
-    total = out["loss_value"] + out["loss_actor"]
+    total = out["loss_value"] + out["loss_actor"] if actor else out["loss_value"]
     logs = {}
-    if demos is not None and bc_weight > 0:
+    if actor and demos is not None and bc_weight > 0:
         bc = demo_bc_loss(loss, demos, q_filter=q_filter)
         total = total + bc_weight * bc["loss_bc"]
         logs = {"loss_bc": float(bc["loss_bc"].detach()), "bc_kept": float(bc["bc_kept"])}
@@ -42,7 +43,8 @@ def ddpg_update(loss: Any, batch: TensorDict, opt_actor: torch.optim.Optimizer,
     opt_actor.zero_grad()
     total.backward()
     opt_critic.step()
-    opt_actor.step()
+    if actor:
+        opt_actor.step()
     target_update.step()
     return {"loss_actor": float(out["loss_actor"].detach()), "loss_value": float(out["loss_value"].detach()),
             **logs}
@@ -96,10 +98,12 @@ def refine_ddpg(run: Run) -> None:
             state.timestep += n
             bar.update(n)
             if len(buffer) >= cfg.ddpg_warmup:
+                learn_actor = state.timestep - start > cfg.ddpg_actor_start
                 for _ in range(cfg.ddpg_updates_per_step):
-                    bc = demos.sample(cfg.ddpg_batch_size) if with_bc else None
+                    bc = demos.sample(cfg.ddpg_batch_size) if with_bc and learn_actor else None
                     losses = ddpg_update(loss, buffer.sample(), opt_actor, opt_critic, target_update,
-                                         demos=bc, bc_weight=cfg.ddpg_bc_weight, q_filter=cfg.ddpg_q_filter)
+                                         demos=bc, bc_weight=cfg.ddpg_bc_weight, q_filter=cfg.ddpg_q_filter,
+                                         actor=learn_actor)
             if state.timestep // per_iteration > state.iteration:
                 state.iteration += 1
                 tracker.log({**{f"train/{k}": v for k, v in losses.items()},

@@ -17,7 +17,7 @@ __all__ = ["BLRModel"]
 
 _BLOCK = 512  # transitions folded into the exact statistics by one matrix product
 #: Rank-1 updates the compiled planner defers and applies to the covariance together
-#: (``_lowrank``; :func:`r3l_torchrl.planning._kernels.blr_update`).
+#: (``_lowrank_*``; :func:`r3l_torchrl.planning.kernels.blr_update`).
 LOWRANK = 8
 
 

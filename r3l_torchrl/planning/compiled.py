@@ -13,9 +13,13 @@ to Python for what is rare (growing the arrays, folding a block of rows into the
 posterior's exact statistics, its periodic refresh) and at the end of ``run``.
 
 The tree it grows is the Python planner's: the random draws are the same, in the same
-order, and the dynamics are the same bits (tested). Only the posterior's sums are
-taken in another order; that moves a float64 action in its last bits, which its
-rounding to float32 almost always absorbs (the tests compare the trees).
+order, and the dynamics are the same bits (tested). The posterior's sums are taken in
+another order, which moves a float64 action in its last bits, and its rounding to
+float32 almost always absorbs that. And a sample equidistant from two nodes that hold
+the same state (one node extended twice by the same clipped action) is answered with
+the first of them, where the Python planner's k-d tree (past 2048 nodes) may answer
+with the other: the same child either way, under another parent. The tests compare the
+trees node for node; Table 1's classic cells are the Python planner's run for run.
 
 :func:`compiled_kind` says whether a planner's parts are ones the kernel implements;
 :func:`~r3l_torchrl.planning.make_planner` uses this planner where they are

@@ -2,10 +2,11 @@
 
 Everything one iteration of :class:`~r3l_torchrl.planning.R3LPlanner` does on a
 classic-control task, written as loops that numba compiles: the goal-biased sample,
-an incremental k-d tree's nearest-node query (:mod:`r3l_torchrl.planning.kdtree`), the
-random Fourier features, the local
-policy's action and its rank-1 posterior update, and the task's dynamics, goal test and
-reward. Each function takes and fills preallocated arrays; none allocates per call.
+an incremental k-d tree's nearest-node query (:mod:`r3l_torchrl.planning.kdtree`),
+the random Fourier features, the local policy's action and its rank-1 posterior
+update, and the task's dynamics, goal test and reward. The functions fill arrays they
+are given; nothing is allocated per iteration (:func:`grow` makes its scratch once a
+call, a k-d tree rebuild its own).
 
 The dynamics are the equations of :mod:`r3l_torchrl.envs.classic`, one state at a time,
 in the same operations in the same order: the tests check that every step is the same

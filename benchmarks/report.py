@@ -99,6 +99,10 @@ def env_throughput() -> str:
         _source("env_throughput")
 
 
+COMPILED_PARTS = ("nearest", "featurise", "act", "blr_update", "fold", "step")
+PYTHON_PARTS = ("sample", "nearest", "featurise", "act", "update", "blr_update")
+
+
 def explore_speed() -> str:
     """An exploration iteration beside its parts (compiled and Python planners), and the
     authors' code as a dated reference."""
@@ -125,10 +129,6 @@ def explore_speed() -> str:
             "measured then beside this project's (Python) planner "
             + ", ".join(f"{NAMES[t]} {v * 1e3:.0f} us" for t, v in ref["this_project_ms_per_iteration_then"].items())
             + ", not re-measured by this script.")
-
-
-COMPILED_PARTS = ("nearest", "featurise", "act", "blr_update", "fold", "step")
-PYTHON_PARTS = ("sample", "nearest", "featurise", "act", "update", "blr_update")
 
 
 SECTIONS: dict[str, Callable[[], str]] = {"table1-glance": table1_glance, "rl-collection": rl_collection,

@@ -51,6 +51,9 @@ from r3l_torchrl.planning.samplers import GoalAtRest, GoalBiasedSampler, GoalRea
 
 __all__ = ["CompiledR3LPlanner", "compiled_kind"]
 
+# (Any: mypy cannot match a splatted tuple of the kernel's constants against its parameters)
+_grow: Any = K.grow
+
 _MAX_CALL = 4096  # iterations per kernel call at most (Ctrl-C is seen between calls)
 
 _KINDS = {MountainCarSparseEnv: K.MOUNTAIN_CAR, PendulumSparseEnv: K.PENDULUM,
@@ -110,7 +113,8 @@ class CompiledR3LPlanner(R3LPlanner):
 
     # ------------------------------------------------------------------ the kernel's inputs
     def _fixed_inputs(self) -> tuple:
-        """What the kernel reads and never changes: the task, the sampler, the policy's constants."""
+        """What the kernel reads and never changes (the task, the sampler, the policy's constants),
+        in :func:`~r3l_torchrl.planning.kernels.grow`'s order."""
         env: Any = self.env
         pi: Any = self.local_policy
         sampler: Any = self.sampler
@@ -140,7 +144,7 @@ class CompiledR3LPlanner(R3LPlanner):
                 float(self.min_move), self._action_low, self._action_high,
                 not isinstance(success, MinReturn), rest_dims, rest_speed, min_return, at_end,
                 policy, float(random_prob), np.asarray(pi.low, dtype=np.float64),
-                np.asarray(pi.high, dtype=np.float64), w, feat_scale, int(refresh_every), float(beta))
+                np.asarray(pi.high, dtype=np.float64), w, feat_scale, float(beta), int(refresh_every))
 
     def _posterior(self) -> tuple[np.ndarray, ...]:
         pi = self.local_policy
@@ -167,25 +171,19 @@ class CompiledR3LPlanner(R3LPlanner):
         assert tree is not None and isinstance(index, IncrementalKDIndex)
         model = pi.model if isinstance(pi, BLRLocalPolicy) else None
         c = self._counters
-        (scale, offset, horizon, term_at_goal, tag, p_g, goal_dims, goal_norm, steer, min_move, act_low,
-         act_high, need_goal, rest_dims, rest_speed, min_return, at_end, policy, random_prob, pol_low,
-         pol_high, w, feat_scale, refresh_every, beta) = self._fixed
         try:
             while self.status is PlannerStatus.RUNNING and self.timesteps < stop:
                 c[:] = (self.timesteps, len(tree), self._env_at, 0 if model is None else model._n_pending,
                         0 if model is None else model.n_updates, -1, 0, 0 if model is None else model._n_lowrank)
                 cov, mu, pend_phi, pend_y, lr_g, lr_c = self._posterior()
                 try:
-                    code = K.grow(self._kind, min(stop - self.timesteps, _MAX_CALL), self.rng, c,
+                    code = _grow(self._kind, min(stop - self.timesteps, _MAX_CALL), self.rng, c,
                                   tree.observation, tree.snapshot, tree.action, tree.reward, tree.parent,
                                   tree.ret, tree.depth, tree.is_goal, tree.terminated, tree.truncated,
                                   self._norm, index._points, index._items, index._left, index._right,
                                   index._split, index._lo, index._hi, index._state, index.depth_factor,
-                                  index._stack, index._bounds,
-                                  scale, offset, horizon, term_at_goal, tag, p_g, goal_dims, goal_norm, steer,
-                                  min_move, act_low, act_high, need_goal, rest_dims, rest_speed, min_return,
-                                  at_end, policy, random_prob, pol_low, pol_high, w, feat_scale, cov, mu, beta,
-                                  pend_phi, pend_y, refresh_every, lr_g, lr_c, self._env_snap)
+                                  index._stack, index._bounds, *self._fixed,
+                                  cov, mu, pend_phi, pend_y, lr_g, lr_c, self._env_snap)
                 finally:  # (a KeyboardInterrupt on the kernel's return still leaves a consistent planner)
                     self._sync(model)
                 if code == K.NON_FINITE:

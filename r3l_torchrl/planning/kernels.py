@@ -259,9 +259,9 @@ def grow(kind, max_iters, rng, counters,
          min_move, act_low, act_high,
          # the success criterion: in the goal set (at rest in rest_dims), a return reached
          need_goal, rest_dims, rest_speed, min_return, min_return_at_end,
-         # the local policy
-         policy, random_prob, pol_low, pol_high, w, feat_scale, cov, mu, beta, pend_phi, pend_y,
-         refresh_every, lr_g, lr_c,
+         # the local policy: its constants, then its posterior
+         policy, random_prob, pol_low, pol_high, w, feat_scale, beta, refresh_every,
+         cov, mu, pend_phi, pend_y, lr_g, lr_c,
          # scratch, and the state the env is left in
          env_snap):
     """Runs up to ``max_iters`` iterations of the planner; returns why it stopped.

@@ -6,8 +6,8 @@ and inter-quartile range of the deterministic evaluation return against timestep
 (exploration timesteps included, the dashed offset), with the mean return of the R3L
 demonstrations (orange). Every run is its own folder under ``runs/learning_curves/``
 (outside the source tree) and is skipped when already done, or when its summary is in
-``results/learning_curves_runs.json`` (every finished run is added there), so an
-interrupted benchmark resumes; the figures and ``learning_curves.json`` are
+``results/learning_curves_runs.json`` (each run is added there as it finishes, seeds in
+order), so an interrupted benchmark resumes, here or from a clean checkout; the figures and ``learning_curves.json`` are
 rewritten from all finished runs, and ``learning_curves.md`` tabulates every stored
 entry (``--markdown-only`` rewrites it from the JSON alone; ``--refresh`` also derives
 the stored entries' comparisons again from their curves, as every run does, and draws
@@ -42,7 +42,7 @@ from __future__ import annotations
 import argparse
 import json
 import textwrap
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -390,10 +390,20 @@ def main() -> None:
                 for seed in range(seeds):
                     jobs.append((task, algo, variant, seed, budget, str(cfg) if cfg.exists() else None,
                                  args.vime_updates, _label(args, variant) if own else ""))
+    # Seed by seed, every side of a seed before the next seed: an interrupted grid leaves
+    # whole seeds behind it.
+    jobs.sort(key=lambda job: job[3])
+    results: list[dict] = [{}] * len(jobs)
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        results = list(pool.map(one_run, *zip(*jobs)))
-    # Keep every run's summary with the aggregates (the run folders stay outside the tree).
-    archive({_archive_key(_run_dir(*job[:5], job[7])): summary for job, summary in zip(jobs, results)})
+        futures = {pool.submit(one_run, *job): i for i, job in enumerate(jobs)}
+        for n, done in enumerate(as_completed(futures), 1):
+            i = futures[done]
+            results[i] = done.result()
+            # Every finished run's summary is kept as it finishes (the run folders stay
+            # outside the tree), so an interrupted grid resumes from the archive.
+            key = _archive_key(_run_dir(*jobs[i][:5], jobs[i][7]))
+            archive({key: results[i]})
+            print(f"[{n}/{len(jobs)}] {key}: final return {results[i]['final_eval_return']:.1f}", flush=True)
     figures: dict = {}
     for task in args.tasks:
         budget = args.budget or PAPER[task]["budget"]

@@ -612,9 +612,19 @@ def test_interrupted_ddpg_run_resumes_exactly(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         train(cfg)
     monkeypatch.setattr(train_module, "evaluate", real)
+    saved = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["state"]
     resumed = train(cfg, resume=True)
     assert len(whole["eval_curve"]) >= 6
     assert resumed["eval_curve"] == whole["eval_curve"]
+    # Wall-clock at every evaluation: the interrupted stretch's as saved, then counting on
+    # from the checkpoint's seconds (the work redone after it is counted once).
+    times, walls = zip(*resumed["eval_wall_curve"], strict=True)
+    assert list(times) == [t for t, _ in resumed["eval_curve"]]
+    k = len(saved["curve_wall"])
+    assert k >= 2 and list(walls[:k]) == saved["curve_wall"]
+    assert all(0 < a < b for a, b in zip(walls, walls[1:], strict=False))
+    assert walls[k] > saved["wall_seconds"] >= walls[k - 1]
+    assert resumed["wall_seconds"] >= walls[-1]
     # The returns barely move in 14k steps; the weights tell the runs apart.
     a = torch.load(tmp_path / "whole" / "policy.pt")
     b = torch.load(tmp_path / "run" / "policy.pt")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import shutil
+import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,12 @@ class RunState:
             ``num_envs x horizon`` timesteps).
         explore_timesteps: exploration's share of ``timestep``.
         curve: ``(timestep, return, success_rate)`` of every evaluation.
+        curve_wall: the run's wall-clock seconds at each evaluation's timestep
+            (exploration, pretraining and earlier evaluations included), aligned with the end of ``curve``: a run
+            resumed from a checkpoint written before this field has fewer.
+        wall_seconds: the run's wall-clock seconds when its last checkpoint was written,
+            over every stretch of it (a resumed run counts on from there; work lost to an
+            interruption and done again is counted once).
         explore: exploration's summary (runs, demos, timesteps, demo return), once done.
         pretrain: behaviour cloning's summary (loss, evaluation), once done.
         code: the code each stretch of the run ran (``from_timestep`` and the version).
@@ -45,9 +52,29 @@ class RunState:
     pretrain: dict[str, Any] | None = None
     code: list[dict[str, Any]] = field(default_factory=list)
     rl_start: int | None = None
+    curve_wall: list[float] = field(default_factory=list)
+    wall_seconds: float = 0.0
+
+    def __post_init__(self) -> None:
+        self._since = time.perf_counter()  # this stretch's clock starts with the state
+
+    def count_from(self, since: float) -> None:
+        """Starts this stretch's clock at ``since`` (a ``time.perf_counter()`` reading)."""
+        self._since = since
+
+    def elapsed(self) -> float:
+        """The run's wall-clock seconds so far: ``wall_seconds`` plus this stretch's."""
+        return self.wall_seconds + time.perf_counter() - self._since
+
+    def add_evaluation(self, ev: dict[str, float], wall: float) -> None:
+        """Records an evaluation (``return``, ``success_rate``) at the current timestep,
+        reached at ``wall`` seconds (:meth:`elapsed`, read before evaluating)."""
+        self.curve.append((self.timestep, ev["return"], ev["success_rate"]))
+        self.curve_wall.append(round(wall, 2))
 
     def to_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        """The fields, ``wall_seconds`` brought up to now (what a checkpoint saves)."""
+        return {**{f.name: getattr(self, f.name) for f in fields(self)}, "wall_seconds": round(self.elapsed(), 2)}
 
 
 class Checkpoint:

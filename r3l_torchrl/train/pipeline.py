@@ -105,6 +105,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
     checkpoint = Checkpoint(out / "checkpoint.pt", env)
     saved = checkpoint.load() if resume else None
     state = saved or RunState()
+    state.count_from(t0)  # this process's seconds count from its start
     tracker = Tracker(cfg, out, resume_at=None if saved is None else saved.timestep)
     # The code each stretch of the run ran (a resumed run may run newer code).
     version = code_version()
@@ -141,12 +142,13 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
             + (f", {len(found.hindsight)} relabelled demonstrations" if cfg.hindsight else ""))
         if len(demos):
             history = pretrain_bc(actor, demos, steps=cfg.bc_steps, lr=cfg.bc_lr)
+            wall = state.elapsed()
             ev = run_eval()
             state.pretrain = {"bc_loss": history[-1][1], "eval_return": ev["return"],
                                  "eval_success_rate": ev["success_rate"]}
             tracker.log({"pretrain/bc_loss": history[-1][1], "pretrain/eval_return": ev["return"],
                          "pretrain/eval_success_rate": ev["success_rate"]}, state.timestep)
-            state.curve.append((state.timestep, ev["return"], ev["success_rate"]))
+            state.add_evaluation(ev, wall)
             say(f"pretrain: BC loss {history[-1][1]:.4f}, success {ev['success_rate']:.0%}, "
                 f"return {ev['return']:.1f}")
             checkpoint.save({"actor": actor}, state)
@@ -158,12 +160,14 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
                unit="step", desc=cfg.algo, disable=not cfg.progress, file=sys.stderr)
     REFINE[cfg.algo](Run(cfg, task, env, actor, state, tracker, checkpoint, demos, bar, run_eval))
     bar.close()
+    wall = state.elapsed()
     final = run_eval()
     if not state.curve or state.curve[-1][0] != state.timestep:
-        state.curve.append((state.timestep, final["return"], final["success_rate"]))
+        state.add_evaluation(final, wall)
         tracker.log({"eval/return": final["return"], "eval/success_rate": final["success_rate"]},
                     state.timestep)
     torch.save(actor.state_dict(), out / "policy.pt")
+    walls = [None] * (len(state.curve) - len(state.curve_wall)) + state.curve_wall
     summary = {
         "algo": cfg.label, "task": cfg.task,
         "seed": cfg.seed, "explore": cfg.explore,
@@ -172,8 +176,10 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
         "final_eval_return": final["return"], "final_eval_success_rate": final["success_rate"],
         "eval_curve": [[t, r] for t, r, _ in state.curve],
         "eval_success_curve": [[t, s] for t, _, s in state.curve],
+        # wall-clock seconds at each evaluation's timestep (None: before a resume from an old checkpoint)
+        "eval_wall_curve": [[t, w] for (t, _, _), w in zip(state.curve, walls, strict=True)],
         "exploration": state.explore, "pretrain": state.pretrain, "code": state.code,
-        "wandb_mode": tracker.wandb_mode, "wall_seconds": round(time.perf_counter() - t0, 2),
+        "wandb_mode": tracker.wandb_mode, "wall_seconds": round(state.elapsed(), 2),
     }
     write_json(out / "summary.json", summary)
     tracker.close()

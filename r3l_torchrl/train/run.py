@@ -47,8 +47,9 @@ class Run:
         """Every ``eval_every`` iterations: evaluates, logs ``eval/``, then ``save()``."""
         if self.state.iteration % self.cfg.eval_every:
             return
+        wall = self.state.elapsed()
         ev = self.evaluate()
-        self.state.curve.append((self.state.timestep, ev["return"], ev["success_rate"]))
+        self.state.add_evaluation(ev, wall)
         self.tracker.log({"eval/return": ev["return"], "eval/success_rate": ev["success_rate"],
                           "eval/episode_length": ev["episode_length"]}, self.state.timestep)
         save()

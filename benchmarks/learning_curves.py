@@ -76,7 +76,7 @@ def _name(algo: str, variant: str) -> str:
     return VARIANTS[variant].format(algo=algo)
 
 
-def _run_dir(task: str, algo: str, variant: str, seed: int, budget: int, label: str = "") -> Path:
+def run_dir(task: str, algo: str, variant: str, seed: int, budget: int, label: str = "") -> Path:
     """A run's folder; a budget other than the paper's is in its name (a finished run is
     reused), and so is the label of runs with their own config."""
     paper = PAPER.get(task, {}).get("budget")
@@ -85,7 +85,7 @@ def _run_dir(task: str, algo: str, variant: str, seed: int, budget: int, label: 
     return RUNS / task.split("/")[1] / f"{_name(algo, variant)}{label}{tag}-seed{seed}"
 
 
-def _archive_key(out: Path) -> str:
+def archive_key(out: Path) -> str:
     return f"{out.parent.name}/{out.name}"
 
 
@@ -106,10 +106,10 @@ def one_run(task: str, algo: str, variant: str, seed: int, budget: int, config: 
     from r3l_torchrl.config import load_settings
     from r3l_torchrl.train import TrainConfig, train
 
-    out = _run_dir(task, algo, variant, seed, budget, label)
+    out = run_dir(task, algo, variant, seed, budget, label)
     if (out / "summary.json").exists():
         return json.loads((out / "summary.json").read_text())
-    archived = _archived().get(_archive_key(out))
+    archived = _archived().get(archive_key(out))
     if archived is not None:
         return archived
     settings = {}
@@ -401,7 +401,7 @@ def main() -> None:
             results[i] = done.result()
             # Every finished run's summary is kept as it finishes (the run folders stay
             # outside the tree), so an interrupted grid resumes from the archive.
-            key = _archive_key(_run_dir(*jobs[i][:5], jobs[i][7]))
+            key = archive_key(run_dir(*jobs[i][:5], jobs[i][7]))
             archive({key: results[i]})
             print(f"[{n}/{len(jobs)}] {key}: final return {results[i]['final_eval_return']:.1f}", flush=True)
     figures: dict = {}

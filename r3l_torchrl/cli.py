@@ -47,7 +47,7 @@ def task_table() -> str:
     for task_id in r3l_torchrl.TASK_IDS:
         spec = get_task(task_id)
         env = gym.make(task_id).unwrapped
-        space = env.action_space
+        space: Any = env.action_space  # (a Box: these tasks' actions)
         env.close()
         names = spec.state_names
         state = f"{len(names)}-d: " + (", ".join(names) if len(names) <= 13 else
@@ -65,7 +65,7 @@ def _demo(task_id: str, seed: int) -> int:
 
     from r3l_torchrl.envs import make_env
 
-    env = gym.make(task_id).unwrapped
+    env: Any = gym.make(task_id).unwrapped  # (a SparseTaskEnv: snapshots, Box actions)
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     print(f"{task_id}: state {obs.shape[0]}-d, snapshot {env.snapshot_size} float64 values")

@@ -204,9 +204,10 @@ class R3LCollector(BaseCollector):
         self.env = _protocol_env(env_like)
         if isinstance(task, str):
             task = get_task(task)
-        self.task: TaskSpec = task if task is not None else getattr(self.env, "task", None)
-        if self.task is None:
+        found: TaskSpec | None = task if task is not None else getattr(self.env, "task", None)
+        if found is None:
             raise ValueError("the env carries no `task`; pass task=TaskSpec(...)")
+        self.task: TaskSpec = found
         if hindsight and self.task.hindsight is None:
             raise ValueError(f"hindsight={hindsight}: {self.task.id} keeps no goal in its state "
                              "(TaskSpec.hindsight is None), so its paths cannot be relabelled")
@@ -268,6 +269,8 @@ class R3LCollector(BaseCollector):
 
     def _finish_run(self) -> None:
         planner = self._planner
+        if planner is None:
+            raise RuntimeError("no run in progress")
         result = planner.result()
         demo_return = None
         if result.solved:
@@ -307,7 +310,10 @@ class R3LCollector(BaseCollector):
         while got < want:
             if self._planner is None and not self._start_next_run():
                 break
-            planner, tree = self._planner, self._planner.tree
+            planner = self._planner
+            tree = None if planner is None else planner.tree
+            if planner is None or tree is None:  # (_start_next_run started one)
+                raise RuntimeError("no run in progress")
             # Each timestep adds at most one node: run until the batch can be filled.
             while got + len(tree) - self._emitted_upto < want and planner.status is PlannerStatus.RUNNING:
                 before = planner.timesteps
@@ -465,7 +471,7 @@ class R3LCollector(BaseCollector):
         register one for their policy) and keeps none: R3L has no policy weights to
         receive. ``RayCollector(..., collector_class=R3LCollector)`` works with its
         defaults; its ``update_policy_weights_()`` has nothing to send."""
-        self._receiver_schemes = {}
+        self._receiver_schemes: dict[str, Any] = {}
 
     def __bool__(self) -> bool:  # not __len__'s: an unbounded collector has no length
         return True

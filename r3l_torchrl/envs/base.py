@@ -26,7 +26,9 @@ class SparseTaskEnv(gym.Env):
     """
 
     task_id: ClassVar[str]
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata: dict[str, Any] = {"render_modes": []}  # (an instance attribute of gym.Env)
+    action_space: gym.spaces.Box  # (gym.Env's are any Space; these tasks' are boxes)
+    observation_space: gym.spaces.Box
 
     def __init__(self) -> None:
         self.task: TaskSpec = get_task(self.task_id)

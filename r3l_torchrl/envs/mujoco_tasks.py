@@ -17,6 +17,7 @@ goal dimensions were their mistake 3).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import gymnasium as gym
 import mujoco
@@ -42,6 +43,9 @@ class _MujocoTask(SparseTaskEnv):
     """Snapshots and reset plumbing shared by the MuJoCo tasks."""
 
     goal_size: int = 0  # goal entries stored beside the MuJoCo state
+    #: The simulator, a gymnasium MuJoCo env, unwrapped: its ``model``, ``data``, ``goal``
+    #: and private step methods are read directly, and gym.Env's type has none of them.
+    _sim: Any
 
     def __init__(self) -> None:
         self._sim = self._make_sim()
@@ -155,7 +159,8 @@ def _reacher_goal(states: np.ndarray) -> np.ndarray:
         th0, th1, tx, ty = states[:4].tolist()
         dx = l1 * math.cos(th0) + l2 * math.cos(th0 + th1) - tx
         dy = l1 * math.sin(th0) + l2 * math.sin(th0 + th1) - ty
-        return np.bool_(dx * dx + dy * dy < 0.01**2)  # (NumPy's cos, sin: the same bits here)
+        # (NumPy's cos, sin: the same bits here; a NumPy bool, as the batched branch's 0-d)
+        return np.bool_(dx * dx + dy * dy < 0.01**2)  # type: ignore[return-value]
     th0, th01 = states[..., 0], states[..., 0] + states[..., 1]
     dx = l1 * np.cos(th0) + l2 * np.cos(th01) - states[..., 2]
     dy = l1 * np.sin(th0) + l2 * np.sin(th01) - states[..., 3]

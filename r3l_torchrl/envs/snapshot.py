@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -70,6 +70,14 @@ class SnapshotEnv(Protocol):
     """
 
     snapshot_size: int
+    # gymnasium's own members, which every env has (typed here because the planners
+    # call them on a snapshot env; they are not checked at wrap time):
+    action_space: Any
+    observation_space: Any
+
+    def step(self, action: Any) -> tuple[Any, ...]: ...
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, ...]: ...
 
     def save_snapshot(self) -> np.ndarray:
         """Returns a new 1-d ``float64`` array of length ``snapshot_size``."""
@@ -166,6 +174,7 @@ class SnapshotLayout:
 
     task_id: str
     payload_size: int
+    _tag: float = field(init=False, repr=False, compare=False)  # task_tag(task_id)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_tag", task_tag(self.task_id))  # once: unpack runs every step

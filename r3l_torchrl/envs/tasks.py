@@ -22,7 +22,8 @@ __all__ = ["HindsightGoal", "TaskSpec", "TASKS", "get_task", "register_task"]
 
 GoalPredicate = Callable[[np.ndarray], np.ndarray]
 GoalValues = Callable[[np.ndarray, np.random.Generator], np.ndarray]
-RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray | float]  # (a constant reward may be a float)
+# (in_goal: an array of bools, or one bool for one state; a constant reward may be a float)
+RewardFn = Callable[[np.ndarray, Any], np.ndarray | float]
 GoalDraw = Callable[[np.random.Generator, int], np.ndarray]
 
 

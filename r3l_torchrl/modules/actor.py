@@ -39,6 +39,9 @@ class ObservationNormalizer(nn.Module):
     """``(x - loc) / scale`` with fixed buffers (from the task's bounds); an observation of
     another dtype (a float64 env's) is taken in the buffers' (the network's) dtype."""
 
+    loc: torch.Tensor
+    scale: torch.Tensor
+
     def __init__(self, low: torch.Tensor, high: torch.Tensor) -> None:
         super().__init__()
         low, high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
@@ -51,6 +54,9 @@ class ObservationNormalizer(nn.Module):
 
 class ActionSquash(nn.Module):
     """``centre + radius * tanh(x)``: a mean inside the action bounds ``[low, high]``."""
+
+    centre: torch.Tensor
+    radius: torch.Tensor
 
     def __init__(self, low: torch.Tensor, high: torch.Tensor) -> None:
         super().__init__()

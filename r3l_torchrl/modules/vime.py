@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Any
+from typing import Any, cast
 
 import torch
 from tensordict import TensorDictBase
@@ -130,8 +130,10 @@ class BayesianDynamics(nn.Module):
         return -log_p.sum() / self.n_samples
 
     def kl_to_prior(self) -> torch.Tensor:
-        return sum(_kl_to_prior(layer.mu, layer.rho, self.prior_sd)
-                   + _kl_to_prior(layer.b_mu, layer.b_rho, self.prior_sd) for layer in self.layers)
+        layers = cast(list[BayesianLinear], list(self.layers))  # (a ModuleList's items are Modules)
+        total = sum(_kl_to_prior(layer.mu, layer.rho, self.prior_sd)
+                    + _kl_to_prior(layer.b_mu, layer.b_rho, self.prior_sd) for layer in layers)
+        return cast(torch.Tensor, total)  # (sum starts at 0: a tensor once a layer is added)
 
     def loss(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """The negative ELBO of a minibatch (as the authors weigh it)."""

@@ -202,7 +202,7 @@ class BatchedR3LPlanner(R3LPlanner):
 
     def _iterate(self, max_timesteps: int = 1) -> None:
         n = min(self.batch_size, max_timesteps)
-        rng, task, tree = self.rng, self.task, self.tree
+        rng, task, tree = self.rng, self.task, self._grown
         near, s_near, diff = self._targets(rng, n)
         kw = {"node_actions": self._node_actions(near)} if self._uses_node_action else {}
         actions = self._check_actions(

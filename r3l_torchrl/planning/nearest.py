@@ -199,11 +199,14 @@ class KDTreeIndex(NearestNeighbors):
 
     def _kd_query(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows and squared distances of the nearest live k-d tree points to ``[B, dim]`` queries."""
+        kd = self._kd
+        if kd is None:
+            raise RuntimeError("no k-d tree built yet")
         if not self._kd_removed:
-            d, j = self._kd.query(queries)
+            d, j = kd.query(queries)
             return self._kd_rows[j], d * d
         k = min(1 + self._kd_removed, len(self._kd_rows))
-        d, j = self._kd.query(queries, k=k)
+        d, j = kd.query(queries, k=k)
         d, j = d.reshape(len(queries), k), j.reshape(len(queries), k)
         rows = self._kd_rows[j]
         first = np.isfinite(self._sqnorm[rows]).argmax(axis=1)  # the nearest live one
@@ -224,8 +227,8 @@ class KDTreeIndex(NearestNeighbors):
                 best, best_d2 = int(self._kd_rows[j]), float(d) ** 2
         if self._n > self._kd_n:
             lo, hi = self._kd_n, self._n
-            j, d2 = _scan(self._points[lo:hi], self._sqnorm[lo:hi], query)
-            if d2 < best_d2:
+            j, scan_d2 = _scan(self._points[lo:hi], self._sqnorm[lo:hi], query)
+            if scan_d2 < best_d2:
                 best = self._kd_n + j
         return int(self._items[best])
 

@@ -222,6 +222,13 @@ class R3LPlanner:
         self.status = PlannerStatus.RUNNING
         return obs
 
+    @property
+    def _grown(self) -> SearchTree:
+        """The tree, once :meth:`setup` has planted it."""
+        if self.tree is None:
+            raise RuntimeError("no tree: call setup() first")
+        return self.tree
+
     def _rest_action(self) -> np.ndarray:
         """The root's ``node_action``: the env's ``rest_action()`` at the root, else zeros."""
         rest = getattr(self.env, "rest_action", None)
@@ -233,17 +240,18 @@ class R3LPlanner:
     def _node_actions(self, nodes: np.ndarray | int) -> np.ndarray:
         """The actions that led to ``nodes`` (the root's: :meth:`_rest_action`), float64."""
         if np.ndim(nodes) == 0:
-            return self._root_action.copy() if nodes == 0 else self.tree.action[nodes].astype(np.float64)
-        actions = self.tree.action[nodes].astype(np.float64)
+            return self._root_action.copy() if nodes == 0 else self._grown.action[nodes].astype(np.float64)
+        actions = self._grown.action[nodes].astype(np.float64)
         actions[np.asarray(nodes) == 0] = self._root_action
         return actions
 
     def _rebuild_goal_index(self, picks: np.ndarray | None = None) -> None:
         if self.goal_index is None:
             return
-        n = len(self.tree)
-        expandable = ~(self.tree.terminated[:n] | self.tree.truncated[:n])
-        self.goal_index.rebuild(self._norm[:n], self.tree.parent[:n], expandable, picks)
+        tree = self._grown
+        n = len(tree)
+        expandable = ~(tree.terminated[:n] | tree.truncated[:n])
+        self.goal_index.rebuild(self._norm[:n], tree.parent[:n], expandable, picks)
 
     @property
     def solved(self) -> bool:
@@ -297,7 +305,7 @@ class R3LPlanner:
         s_rand = self.sampler.sample(rng)
         goal_dims = self.sampler.last_goal_dims
         subspace = goal_dims if self.goal_index is not None else None
-        if subspace is None:
+        if subspace is None or self.goal_index is None:
             near = self.index.nearest(s_rand)
         else:
             near = self.goal_index.nearest(s_rand[subspace])
@@ -338,7 +346,7 @@ class R3LPlanner:
                   reward: float, is_goal: bool, terminated: bool, truncated: bool,
                   s_new: np.ndarray) -> int:
         """Step 5-6 for a transition that moved: the new node, indexed; success checked."""
-        tree = self.tree
+        tree = self._grown
         node = tree.add(near, obs, snapshot, action, reward, is_goal, terminated, truncated)
         self._grow_node_arrays(node + 1)
         self._norm[node] = s_new
@@ -358,7 +366,7 @@ class R3LPlanner:
             self._norm = np.concatenate([self._norm, np.empty_like(self._norm)])
 
     def _iterate(self, max_timesteps: int = 1) -> None:
-        rng, task, tree = self.rng, self.task, self.tree
+        rng, task, tree = self.rng, self.task, self._grown
         near, s_near, diff = self._choose(rng)
         kw = {"node_action": self._node_actions(near)} if self._uses_node_action else {}
         action = np.asarray(self.local_policy.act(s_near, diff, rng, **kw), dtype=np.float32).reshape(-1)
@@ -459,7 +467,7 @@ class GoalConnectPlanner(R3LPlanner):
         """The next extension of a goal connect in progress, or ``None`` if it has ended."""
         c = self._connect
         node = self._env_at
-        ended = node < 0 or bool(self.tree.terminated[node] or self.tree.truncated[node])
+        ended = node < 0 or bool(self._grown.terminated[node] or self._grown.truncated[node])
         if c is None or c.left == 0 or ended:
             self._connect = None
             return None

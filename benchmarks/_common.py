@@ -12,8 +12,7 @@ from typing import Any
 
 from r3l_torchrl.utils import atomic_file, code_version, write_json  # write_json re-exported
 
-__all__ = ["CONFIGS", "RESULTS", "config_path", "machine", "write_json", "write_result",
-           "write_text"]
+__all__ = ["CONFIGS", "RESULTS", "config_path", "machine", "write_json", "write_result", "write_text"]
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -48,8 +47,10 @@ def machine() -> dict[str, Any]:
 def stamp() -> dict[str, str]:
     """This invocation's command and the date (UTC), for a result and for each row that
     one invocation of a benchmark adds to a file that others wrote."""
-    return {"command": " ".join(shlex.quote(a) for a in [sys.executable.rsplit("/", 1)[-1], *sys.argv]),
-            "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    return {
+        "command": " ".join(shlex.quote(a) for a in [sys.executable.rsplit("/", 1)[-1], *sys.argv]),
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
 
 
 def write_result(name: str, figures: dict[str, Any]) -> Path:

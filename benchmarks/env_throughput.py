@@ -38,8 +38,11 @@ def _n_steps(task_id: str, scale: float) -> int:
 def raw_rate(task_id: str, n: int) -> float:
     env = gym.make(task_id).unwrapped
     env.reset(seed=0)
-    acts = np.random.default_rng(0).uniform(env.action_space.low, env.action_space.high,
-                                            size=(n, *env.action_space.shape)).astype(np.float32)
+    acts = (
+        np.random.default_rng(0)
+        .uniform(env.action_space.low, env.action_space.high, size=(n, *env.action_space.shape))
+        .astype(np.float32)
+    )
     t = time.perf_counter()
     for a in acts:
         if env.step(a)[2] or env.elapsed_steps >= env.task.horizon:
@@ -57,8 +60,9 @@ def step_restore_rate(task_id: str, n: int) -> float:
         snaps.append(env.save_snapshot())
         if env.elapsed_steps >= env.task.horizon - 1:
             env.reset()
-    acts = rng.uniform(env.action_space.low, env.action_space.high,
-                       size=(n, *env.action_space.shape)).astype(np.float32)
+    acts = rng.uniform(env.action_space.low, env.action_space.high, size=(n, *env.action_space.shape)).astype(
+        np.float32
+    )
     idx = rng.integers(0, len(snaps), size=n)
     t = time.perf_counter()
     for i, a in zip(idx, acts):

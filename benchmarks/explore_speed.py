@@ -60,19 +60,26 @@ NEVER = MinReturn(float("inf"))
 AUTHORS_REFERENCE = {
     "date": "2026-12-17",
     "method": "the authors' R3L_exploration (ICRA-2021/p2d2), patched only for today's NumPy and without "
-              "mujoco-py, and this project, each pinned to one core with one BLAS thread, goal success off "
-              "so both run exactly N iterations, 5 alternating windows of fresh processes, only the loop "
-              "timed; medians over trees of up to ~3k nodes (Acrobot: 10k iterations)",
-    "ms_per_iteration": {"r3l/MountainCarSparse-v0": 0.872, "r3l/PendulumSparse-v0": 0.981,
-                         "r3l/AcrobotSparse-v0": 1.071},
-    "this_project_ms_per_iteration_then": {"r3l/MountainCarSparse-v0": 0.197, "r3l/PendulumSparse-v0": 0.210,
-                                           "r3l/AcrobotSparse-v0": 0.275},
+    "mujoco-py, and this project, each pinned to one core with one BLAS thread, goal success off "
+    "so both run exactly N iterations, 5 alternating windows of fresh processes, only the loop "
+    "timed; medians over trees of up to ~3k nodes (Acrobot: 10k iterations)",
+    "ms_per_iteration": {
+        "r3l/MountainCarSparse-v0": 0.872,
+        "r3l/PendulumSparse-v0": 0.981,
+        "r3l/AcrobotSparse-v0": 1.071,
+    },
+    "this_project_ms_per_iteration_then": {
+        "r3l/MountainCarSparse-v0": 0.197,
+        "r3l/PendulumSparse-v0": 0.210,
+        "r3l/AcrobotSparse-v0": 0.275,
+    },
 }
 
 
 def _planner(task_id: str, seed: int = 0, success=None, compiled: bool = True) -> R3LPlanner:
-    planner = make_planner(gym.make(task_id).unwrapped, get_task(task_id), seed=seed, success=success,
-                           compiled=compiled)
+    planner = make_planner(
+        gym.make(task_id).unwrapped, get_task(task_id), seed=seed, success=success, compiled=compiled
+    )
     planner.start(seed=seed)
     return planner
 
@@ -204,13 +211,27 @@ def compiled_parts_us(task_id: str, nodes: int, n: int) -> dict[str, float]:
         fold_model._fold_pending()
 
     return {
-        "nearest": _compiled_timed(lambda: _nearest_loop(index._points, index._items, index._left, index._right,
-                                                         index._split, index._lo, index._hi, root, queries,
-                                                         index._stack, index._bounds), n),
+        "nearest": _compiled_timed(
+            lambda: _nearest_loop(
+                index._points,
+                index._items,
+                index._left,
+                index._right,
+                index._split,
+                index._lo,
+                index._hi,
+                root,
+                queries,
+                index._stack,
+                index._bounds,
+            ),
+            n,
+        ),
         "featurise": _compiled_timed(lambda: _features_loop(x, w, scale, phi), n),
         "act": _compiled_timed(lambda: _act_loop(x, w, scale, phi, model.mu, acts), n),
-        "blr_update": _compiled_timed(lambda: _update_loop(phis, ys, model.cov, model.mu, model.beta, g,
-                                                           model._lowrank_g, model._lowrank_c, 0), n),
+        "blr_update": _compiled_timed(
+            lambda: _update_loop(phis, ys, model.cov, model.mu, model.beta, g, model._lowrank_g, model._lowrank_c, 0), n
+        ),
         "fold": _compiled_timed(fold, fold_rows),
         "step": _compiled_timed(lambda: _step_loop(planner._kind, sims, actions, out), n),
     }
@@ -247,8 +268,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="*", default=list(r3l_torchrl.TASK_IDS))
     parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--repeats", type=int, default=3,
-                        help="alternating windows per task (medians kept)")
+    parser.add_argument("--repeats", type=int, default=3, help="alternating windows per task (medians kept)")
     args = parser.parse_args()
     rows = {}
     for task_id in args.tasks:
@@ -261,8 +281,11 @@ def main() -> None:
             if compiled:
                 pys.append(per_iteration_us(task_id, min(n, 5000), compiled=False))
             srs.append(1e6 / step_restore_rate(task_id, n))
-            parts.append(compiled_parts_us(task_id, min(n, 5000), min(n, 2000)) if compiled
-                         else parts_us(task_id, min(n, 5000), min(n, 2000)))
+            parts.append(
+                compiled_parts_us(task_id, min(n, 5000), min(n, 2000))
+                if compiled
+                else parts_us(task_id, min(n, 5000), min(n, 2000))
+            )
         it_us, sr_us = float(np.median(its)), float(np.median(srs))
         part = {k: round(float(np.median([p[k] for p in parts])), 2) for k in parts[0]}
         if compiled:
@@ -282,23 +305,33 @@ def main() -> None:
         }
         if compiled:
             py_us = float(np.median(pys))
-            rows[task_id].update({"python_us_per_iteration": round(py_us, 2),
-                                  "python_windows_us_per_iteration": [round(x, 1) for x in pys],
-                                  "python_iterations": min(n, 5000),
-                                  "compiled_speedup": round(py_us / it_us, 2)})
+            rows[task_id].update(
+                {
+                    "python_us_per_iteration": round(py_us, 2),
+                    "python_windows_us_per_iteration": [round(x, 1) for x in pys],
+                    "python_iterations": min(n, 5000),
+                    "compiled_speedup": round(py_us / it_us, 2),
+                }
+            )
         ref = AUTHORS_REFERENCE["ms_per_iteration"].get(task_id)
         if ref is not None:
             rows[task_id]["authors_reference_over_ours"] = round(ref * 1e3 / it_us, 2)
         extra = f"  python loop {rows[task_id]['python_us_per_iteration']:.1f} us" if compiled else ""
-        print(f"{task_id:32s} {it_us:8.1f} us/iter{extra}  step+restore {sr_us:7.1f} us  "
-              f"parts {part} (sum {rows[task_id]['parts_sum_us']})")
+        print(
+            f"{task_id:32s} {it_us:8.1f} us/iter{extra}  step+restore {sr_us:7.1f} us  "
+            f"parts {part} (sum {rows[task_id]['parts_sum_us']})"
+        )
     big = 20_000 if args.quick else 100_000
     scaling = [tree_scaling(t, big, 300) for t in ("r3l/PendulumSparse-v0", "r3l/ReacherSparse-v0")]
     for s in scaling:
-        print(f"{s['task']:32s} {s['nodes_small']} nodes {s['us_per_iteration_small']} us, "
-              f"{s['nodes_big']} nodes {s['us_per_iteration_big']} us, ratio {s['ratio']}")
-    path = write_result("explore_speed", {"tasks": rows, "tree_scaling": scaling,
-                                          "authors_reference": AUTHORS_REFERENCE, "quick": args.quick})
+        print(
+            f"{s['task']:32s} {s['nodes_small']} nodes {s['us_per_iteration_small']} us, "
+            f"{s['nodes_big']} nodes {s['us_per_iteration_big']} us, ratio {s['ratio']}"
+        )
+    path = write_result(
+        "explore_speed",
+        {"tasks": rows, "tree_scaling": scaling, "authors_reference": AUTHORS_REFERENCE, "quick": args.quick},
+    )
     print(f"wrote {path}")
 
 

@@ -23,31 +23,58 @@ from table1 import one_run
 from r3l_torchrl.planning import DEFAULT_STEER_STEP, PlannerConfig
 
 DEFAULT_SEEDS = {"r3l/ReacherSparse-v0": 200}
-TASKS = ["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0", "r3l/AcrobotSparse-v0",
-         "r3l/CartpoleSwingupSparse-v0", "r3l/ReacherSparse-v0"]
+TASKS = [
+    "r3l/MountainCarSparse-v0",
+    "r3l/PendulumSparse-v0",
+    "r3l/AcrobotSparse-v0",
+    "r3l/CartpoleSwingupSparse-v0",
+    "r3l/ReacherSparse-v0",
+]
 
 
-def seeded_row(pool: ProcessPoolExecutor, task_id: str, n: int, budget: int, label: str, *,
-               goal_subspace: bool = False, goal_connect: int = 0,
-               goal_lookahead: float = 0.0, goal_tries: int = 0, policy: str = "blr",
-               policy_kwargs: dict | None = None) -> dict:
+def seeded_row(
+    pool: ProcessPoolExecutor,
+    task_id: str,
+    n: int,
+    budget: int,
+    label: str,
+    *,
+    goal_subspace: bool = False,
+    goal_connect: int = 0,
+    goal_lookahead: float = 0.0,
+    goal_tries: int = 0,
+    policy: str = "blr",
+    policy_kwargs: dict | None = None,
+) -> dict:
     """Seeds ``0..n-1`` of one planner setting (goal bias 0.05; ``policy``: pi_l, by
     default the paper's learned one, ``policy_kwargs`` its constructor's): mean
     timesteps (failures at the budget), its standard error, median, success rate."""
     t = time.perf_counter()
-    planner = PlannerConfig(budget=budget, p_g=0.05, local_policy=policy,
-                            local_policy_kwargs=(policy_kwargs or {}) if policy != "random" else {},
-                            goal_subspace=goal_subspace, goal_connect=goal_connect,
-                            goal_lookahead=goal_lookahead, goal_tries=goal_tries)
+    planner = PlannerConfig(
+        budget=budget,
+        p_g=0.05,
+        local_policy=policy,
+        local_policy_kwargs=(policy_kwargs or {}) if policy != "random" else {},
+        goal_subspace=goal_subspace,
+        goal_connect=goal_connect,
+        goal_lookahead=goal_lookahead,
+        goal_tries=goal_tries,
+    )
     runs = list(pool.map(one_run, [task_id] * n, [planner] * n, range(n)))
     ts = np.array([r["timesteps"] for r in runs], dtype=float)
-    row = {"seeds": n, "success_rate": float(np.mean([r["success"] for r in runs])),
-           "timesteps_mean": round(float(ts.mean()), 1),
-           "timesteps_sem": round(float(ts.std(ddof=1) / np.sqrt(n)), 1),
-           "timesteps_median": float(np.median(ts))}
-    print(f"{task_id:32s} {label:14s} {row['timesteps_mean']:8.1f} +- {row['timesteps_sem']:6.1f}  "
-          f"median {row['timesteps_median']:7.0f}  success {row['success_rate']:.0%}  "
-          f"({time.perf_counter() - t:.0f} s)", flush=True)
+    row = {
+        "seeds": n,
+        "success_rate": float(np.mean([r["success"] for r in runs])),
+        "timesteps_mean": round(float(ts.mean()), 1),
+        "timesteps_sem": round(float(ts.std(ddof=1) / np.sqrt(n)), 1),
+        "timesteps_median": float(np.median(ts)),
+    }
+    print(
+        f"{task_id:32s} {label:14s} {row['timesteps_mean']:8.1f} +- {row['timesteps_sem']:6.1f}  "
+        f"median {row['timesteps_median']:7.0f}  success {row['success_rate']:.0%}  "
+        f"({time.perf_counter() - t:.0f} s)",
+        flush=True,
+    )
     return row
 
 
@@ -55,8 +82,7 @@ def seeded_parser(doc: str, tasks: list[str]) -> argparse.ArgumentParser:
     """The arguments every same-seeds comparison takes: tasks, seeds, budget, workers."""
     parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--tasks", nargs="*", default=tasks)
-    parser.add_argument("--seeds", type=int, default=None,
-                        help="seeds per task (default 20; Reacher 200)")
+    parser.add_argument("--seeds", type=int, default=None, help="seeds per task (default 20; Reacher 200)")
     parser.add_argument("--budget", type=int, default=50_000)
     parser.add_argument("--workers", type=int, default=2)
     return parser
@@ -69,9 +95,13 @@ def check_seeds(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
 
 def write_seeded(name: str, budget: int, tasks: dict) -> None:
     """``results/<name>.json``: the shared settings and each task's rows."""
-    path = write_result(name, {"settings": {"p_g": 0.05, "local_policy": "blr", "budget": budget,
-                                            "steer_step": DEFAULT_STEER_STEP},
-                               "tasks": tasks})
+    path = write_result(
+        name,
+        {
+            "settings": {"p_g": 0.05, "local_policy": "blr", "budget": budget, "steer_step": DEFAULT_STEER_STEP},
+            "tasks": tasks,
+        },
+    )
     print(f"wrote {path}")
 
 
@@ -86,8 +116,7 @@ def main() -> None:
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         for task_id in args.tasks:
             n = args.seeds or DEFAULT_SEEDS.get(task_id, 20)
-            rows = {k: seeded_row(pool, task_id, n, args.budget, f"K={k}", goal_connect=k)
-                    for k in args.connect}
+            rows = {k: seeded_row(pool, task_id, n, args.budget, f"K={k}", goal_connect=k) for k in args.connect}
             for k in args.connect:
                 rows[k]["mean_over_k0"] = round(rows[k]["timesteps_mean"] / rows[0]["timesteps_mean"], 3)
             out[task_id] = {str(k): v for k, v in rows.items()}

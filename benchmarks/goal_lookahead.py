@@ -23,23 +23,31 @@ from goal_connect import DEFAULT_SEEDS, TASKS, check_seeds, seeded_parser, seede
 
 def main() -> None:
     parser = seeded_parser(__doc__, [*TASKS, "r3l/FetchReachSparse-v0"])
-    parser.add_argument("--lookahead", type=float, nargs="*", default=[1.0],
-                        help="goal_lookahead values to run with goal_subspace (> 0)")
+    parser.add_argument(
+        "--lookahead",
+        type=float,
+        nargs="*",
+        default=[1.0],
+        help="goal_lookahead values to run with goal_subspace (> 0)",
+    )
     args = parser.parse_args()
     if not all(np.isfinite(v) and v > 0 for v in args.lookahead):
-        parser.error(f"--lookahead takes finite values > 0 (0 is goal_subspace alone, always run), "
-                     f"got {args.lookahead}")
+        parser.error(
+            f"--lookahead takes finite values > 0 (0 is goal_subspace alone, always run), got {args.lookahead}"
+        )
     check_seeds(parser, args)
     out = {}
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         for task_id in args.tasks:
             n = args.seeds or DEFAULT_SEEDS.get(task_id, 20)
-            rows = {"paper": seeded_row(pool, task_id, n, args.budget, "paper"),
-                    "subspace": seeded_row(pool, task_id, n, args.budget, "subspace",
-                                           goal_subspace=True)}
+            rows = {
+                "paper": seeded_row(pool, task_id, n, args.budget, "paper"),
+                "subspace": seeded_row(pool, task_id, n, args.budget, "subspace", goal_subspace=True),
+            }
             for v in args.lookahead:
-                rows[f"subspace-la{v:g}"] = seeded_row(pool, task_id, n, args.budget, f"lookahead {v:g}",
-                                                       goal_subspace=True, goal_lookahead=v)
+                rows[f"subspace-la{v:g}"] = seeded_row(
+                    pool, task_id, n, args.budget, f"lookahead {v:g}", goal_subspace=True, goal_lookahead=v
+                )
             for row in rows.values():
                 row["mean_over_paper"] = round(row["timesteps_mean"] / rows["paper"]["timesteps_mean"], 3)
             out[task_id] = rows

@@ -31,8 +31,9 @@ FIRST_VERSION = {"condition_on_state": False, "delta_dims": None}
 def main() -> None:
     parser = seeded_parser(__doc__, [TASK])
     parser.set_defaults(budget=20_000)
-    parser.add_argument("--tries", type=int, nargs="*", default=[10],
-                        help="goal_tries values for the goal_subspace rows (> 0)")
+    parser.add_argument(
+        "--tries", type=int, nargs="*", default=[10], help="goal_tries values for the goal_subspace rows (> 0)"
+    )
     args = parser.parse_args()
     if args.tasks != [TASK]:
         parser.error(f"this benchmark is for {TASK} alone")
@@ -43,22 +44,49 @@ def main() -> None:
     rows = {}
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         rows["paper"] = {"local_policy": "blr", **seeded_row(pool, TASK, n, args.budget, "paper")}
-        rows["residual-subspace"] = {"local_policy": "residual", "goal_subspace": True, **seeded_row(
-            pool, TASK, n, args.budget, "residual", goal_subspace=True, policy="residual")}
+        rows["residual-subspace"] = {
+            "local_policy": "residual",
+            "goal_subspace": True,
+            **seeded_row(pool, TASK, n, args.budget, "residual", goal_subspace=True, policy="residual"),
+        }
         for k in args.tries:
             for policy in ("residual", "random", "blr"):
                 rows[f"{policy}-subspace-tries{k}"] = {
-                    "local_policy": policy, "goal_subspace": True, "goal_tries": k,
-                    **seeded_row(pool, TASK, n, args.budget, f"{policy} tries {k}",
-                                 goal_subspace=True, goal_tries=k, policy=policy)}
+                    "local_policy": policy,
+                    "goal_subspace": True,
+                    "goal_tries": k,
+                    **seeded_row(
+                        pool,
+                        TASK,
+                        n,
+                        args.budget,
+                        f"{policy} tries {k}",
+                        goal_subspace=True,
+                        goal_tries=k,
+                        policy=policy,
+                    ),
+                }
             rows[f"residual-v1-subspace-tries{k}"] = {
-                "local_policy": "residual", "local_policy_kwargs": FIRST_VERSION,
-                "goal_subspace": True, "goal_tries": k,
-                **seeded_row(pool, TASK, n, args.budget, f"residual v1 tries {k}", goal_subspace=True,
-                             goal_tries=k, policy="residual", policy_kwargs=FIRST_VERSION)}
-    path = write_result("hand_reach", {"settings": {"p_g": 0.05, "budget": args.budget,
-                                                    "steer_step": DEFAULT_STEER_STEP},
-                                       "tasks": {TASK: rows}})
+                "local_policy": "residual",
+                "local_policy_kwargs": FIRST_VERSION,
+                "goal_subspace": True,
+                "goal_tries": k,
+                **seeded_row(
+                    pool,
+                    TASK,
+                    n,
+                    args.budget,
+                    f"residual v1 tries {k}",
+                    goal_subspace=True,
+                    goal_tries=k,
+                    policy="residual",
+                    policy_kwargs=FIRST_VERSION,
+                ),
+            }
+    path = write_result(
+        "hand_reach",
+        {"settings": {"p_g": 0.05, "budget": args.budget, "steer_step": DEFAULT_STEER_STEP}, "tasks": {TASK: rows}},
+    )
     print(f"wrote {path}")
 
 

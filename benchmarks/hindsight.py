@@ -35,11 +35,17 @@ def one_seed(seed: int, hindsight: int, bc_steps: list[int], episodes: int) -> d
 
     task = get_task(TASK)
     torch.set_num_threads(1)
-    found = collect_demonstrations(TASK, n_demos=10, seed=seed, budget=50_000, p_g=0.05,
-                                   frames_per_batch=2000, hindsight=hindsight)
+    found = collect_demonstrations(
+        TASK, n_demos=10, seed=seed, budget=50_000, p_g=0.05, frames_per_batch=2000, hindsight=hindsight
+    )
     sets = {"plain": found.demonstrations, f"hindsight{hindsight}": found.demonstrations + found.hindsight}
-    row = {"seed": seed, "explore_timesteps": found.timesteps, "plain_demos": len(found.demonstrations),
-           "hindsight_demos": len(found.hindsight), "cells": {}}
+    row = {
+        "seed": seed,
+        "explore_timesteps": found.timesteps,
+        "plain_demos": len(found.demonstrations),
+        "hindsight_demos": len(found.hindsight),
+        "cells": {},
+    }
     for name, demos in sets.items():
         data = torch.cat([d.select("observation", "action") for d in demos])
         for steps in bc_steps:
@@ -49,10 +55,17 @@ def one_seed(seed: int, hindsight: int, bc_steps: list[int], episodes: int) -> d
             buffer.extend(data)
             loss = pretrain_bc(actor, buffer, steps=steps, lr=1e-3)[-1][1]
             ev = evaluate(actor, TASK, episodes, seed + 10_000)
-            row["cells"][f"{name}-bc{steps}"] = {"transitions": len(data), "bc_loss": loss,
-                                                 "success_rate": ev["success_rate"], "return": ev["return"]}
-            print(f"seed {seed} {name} bc {steps}: success {ev['success_rate']:.2f}, "
-                  f"return {ev['return']:.1f} ({len(data)} transitions)", flush=True)
+            row["cells"][f"{name}-bc{steps}"] = {
+                "transitions": len(data),
+                "bc_loss": loss,
+                "success_rate": ev["success_rate"],
+                "return": ev["return"],
+            }
+            print(
+                f"seed {seed} {name} bc {steps}: success {ev['success_rate']:.2f}, "
+                f"return {ev['return']:.1f} ({len(data)} transitions)",
+                flush=True,
+            )
     return row
 
 
@@ -81,9 +94,11 @@ def main() -> None:
     for name in names:
         success = np.array([r["cells"][name]["success_rate"] for r in rows])
         returns = np.array([r["cells"][name]["return"] for r in rows])
-        summary[name] = {"success_mean": float(success.mean()),
-                         "success_stderr": float(success.std(ddof=1) / np.sqrt(len(rows))) if len(rows) > 1 else None,
-                         "return_mean": float(returns.mean())}
+        summary[name] = {
+            "success_mean": float(success.mean()),
+            "success_stderr": float(success.std(ddof=1) / np.sqrt(len(rows))) if len(rows) > 1 else None,
+            "return_mean": float(returns.mean()),
+        }
     base = summary[f"plain-bc{args.bc_steps[0]}"]["success_mean"]
     for name in names:  # against the planner's own demonstrations with the first --bc-steps (the config's 1000)
         summary[name]["success_ratio_to_plain"] = summary[name]["success_mean"] / base if base else None

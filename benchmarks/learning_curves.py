@@ -55,17 +55,35 @@ RUNS = Path(__file__).resolve().parents[1] / "runs" / "learning_curves"
 ARCHIVE = RESULTS / "learning_curves_runs.json"
 STORED = RESULTS / "learning_curves.json"  # every entry so far (write_result's file)
 PAPER = {  # (timestep, median return) points read off the authors' Figure 3
-    "r3l/MountainCarSparse-v0": {"budget": 2_000_000, "r3l-trpo": [[300_000, -70], [2_000_000, -65]],
-                                 "trpo": [[1_650_000, -200], [2_000_000, -105]],
-                                 "vime-trpo": [[500_000, -67]]},
-    "r3l/PendulumSparse-v0": {"budget": 4_000_000, "r3l-trpo": [[1_000_000, 0], [4_000_000, 15]],
-                              "trpo": [[4_000_000, -88]], "vime-trpo": [[4_000_000, -93]]},
-    "r3l/AcrobotSparse-v0": {"budget": 5_000_000, "r3l-trpo": [[1_000_000, -185], [5_000_000, -155]],
-                             "trpo": [[5_000_000, -205]], "vime-trpo": [[5_000_000, -185]]},
-    "r3l/CartpoleSwingupSparse-v0": {"budget": 10_000_000, "r3l-trpo": [[10_000_000, -330]],
-                                     "trpo": [[10_000_000, -355]]},
-    "r3l/ReacherSparse-v0": {"budget": 10_000_000, "r3l-trpo": [[2_600_000, -20], [10_000_000, -10]],
-                             "trpo": [[10_000_000, -50]], "vime-trpo": [[10_000_000, -50]]},
+    "r3l/MountainCarSparse-v0": {
+        "budget": 2_000_000,
+        "r3l-trpo": [[300_000, -70], [2_000_000, -65]],
+        "trpo": [[1_650_000, -200], [2_000_000, -105]],
+        "vime-trpo": [[500_000, -67]],
+    },
+    "r3l/PendulumSparse-v0": {
+        "budget": 4_000_000,
+        "r3l-trpo": [[1_000_000, 0], [4_000_000, 15]],
+        "trpo": [[4_000_000, -88]],
+        "vime-trpo": [[4_000_000, -93]],
+    },
+    "r3l/AcrobotSparse-v0": {
+        "budget": 5_000_000,
+        "r3l-trpo": [[1_000_000, -185], [5_000_000, -155]],
+        "trpo": [[5_000_000, -205]],
+        "vime-trpo": [[5_000_000, -185]],
+    },
+    "r3l/CartpoleSwingupSparse-v0": {
+        "budget": 10_000_000,
+        "r3l-trpo": [[10_000_000, -330]],
+        "trpo": [[10_000_000, -355]],
+    },
+    "r3l/ReacherSparse-v0": {
+        "budget": 10_000_000,
+        "r3l-trpo": [[2_600_000, -20], [10_000_000, -10]],
+        "trpo": [[10_000_000, -50]],
+        "vime-trpo": [[10_000_000, -50]],
+    },
 }
 
 
@@ -101,8 +119,16 @@ def archive(summaries: dict[str, dict]) -> None:
     atomic_file(ARCHIVE, lambda tmp: Path(tmp).write_text(text))
 
 
-def one_run(task: str, algo: str, variant: str, seed: int, budget: int, config: str | None,
-            vime_updates: int = 5000, label: str = "") -> dict:
+def one_run(
+    task: str,
+    algo: str,
+    variant: str,
+    seed: int,
+    budget: int,
+    config: str | None,
+    vime_updates: int = 5000,
+    label: str = "",
+) -> dict:
     from r3l_torchrl.config import load_settings
     from r3l_torchrl.train import TrainConfig, train
 
@@ -115,8 +141,16 @@ def one_run(task: str, algo: str, variant: str, seed: int, budget: int, config: 
     settings = {}
     if config:
         settings = load_settings(config)  # (extends resolved: configs/ablations/*.toml)
-    settings.update(task=task, algo=algo, seed=seed, explore=variant == "r3l", total_timesteps=budget,
-                    out=str(out), wandb="disabled", progress=False)
+    settings.update(
+        task=task,
+        algo=algo,
+        seed=seed,
+        explore=variant == "r3l",
+        total_timesteps=budget,
+        out=str(out),
+        wandb="disabled",
+        progress=False,
+    )
     if variant == "vime":
         settings.update(intrinsic="vime", vime_updates=vime_updates)
     resume = (out / "checkpoint.pt").exists()
@@ -151,13 +185,24 @@ def _moonshot(task: str, algo: str, r3l_runs: list[dict], budget: int) -> dict |
     returns = [float(np.interp(at, *np.array(s["eval_curve"], dtype=float).T)) for s in r3l_runs]
     median = float(np.median(returns))
     reached = True if median >= final else (False if at == half else None)
-    return {"timesteps": at, "paper_final_r3l_median": final, "paper_budget": paper["budget"],
-            "r3l_median": round(median, 3), "r3l_returns": [round(r, 3) for r in returns],
-            "reached": reached}
+    return {
+        "timesteps": at,
+        "paper_final_r3l_median": final,
+        "paper_budget": paper["budget"],
+        "r3l_median": round(median, 3),
+        "r3l_returns": [round(r, 3) for r in returns],
+        "reached": reached,
+    }
 
 
-COMPARISON_KEYS = ("r3l_median_above_at_every_point", "r3l_q25_above_at_every_point",
-                   "r3l_median_below_at", "r3l_q25_below_at", "r3l_median_tied_at", "r3l_q25_tied_at")
+COMPARISON_KEYS = (
+    "r3l_median_above_at_every_point",
+    "r3l_q25_above_at_every_point",
+    "r3l_median_below_at",
+    "r3l_q25_below_at",
+    "r3l_median_tied_at",
+    "r3l_q25_tied_at",
+)
 
 
 def _compare(grid: np.ndarray, ours: dict | None, theirs: dict | None) -> dict:
@@ -173,14 +218,21 @@ def _compare(grid: np.ndarray, ours: dict | None, theirs: dict | None) -> dict:
     valid = ~np.isnan(np.array(ours["median"], float)) & ~np.isnan(np.array(theirs["median"], float))
     median = [_points(grid, ours["median"], theirs["median"], valid, op) for op in (np.less, np.equal)]
     q25 = [_points(grid, ours["q25"], theirs["q25"], valid, op) for op in (np.less, np.equal)]
-    return dict(zip(COMPARISON_KEYS, (not (median[0] or median[1]), not (q25[0] or q25[1]),
-                                      median[0], q25[0], median[1], q25[1]), strict=True))
+    return dict(
+        zip(
+            COMPARISON_KEYS,
+            (not (median[0] or median[1]), not (q25[0] or q25[1]), median[0], q25[0], median[1], q25[1]),
+            strict=True,
+        )
+    )
 
 
 def _points(grid: np.ndarray, ours: list, theirs: list, valid: np.ndarray, op: np.ufunc) -> list:
     ours_, theirs_ = np.array(ours, float), np.array(theirs, float)
-    return [[int(grid[i]), round(float(ours_[i]), 3), round(float(theirs_[i]), 3)]
-            for i in np.flatnonzero(valid & op(ours_, theirs_))]
+    return [
+        [int(grid[i]), round(float(ours_[i]), 3), round(float(theirs_[i]), 3)]
+        for i in np.flatnonzero(valid & op(ours_, theirs_))
+    ]
 
 
 def _refresh(key: str, entry: dict) -> dict:
@@ -193,13 +245,15 @@ def _refresh(key: str, entry: dict) -> dict:
     grid = np.array(ours["timesteps"]) if ours else None
     entry = {**entry, **_compare(grid, ours, curves.get(algo))}
     if f"vime-{algo}" in curves:
-        entry["r3l_median_above_vime_at_every_point"] = _compare(
-            grid, ours, curves[f"vime-{algo}"])["r3l_median_above_at_every_point"]
+        entry["r3l_median_above_vime_at_every_point"] = _compare(grid, ours, curves[f"vime-{algo}"])[
+            "r3l_median_above_at_every_point"
+        ]
     return entry
 
 
-def plot(task: str, algo: str, stats: dict, offsets: list[int], demo_return: float | None, path: Path,
-         label: str = "") -> None:
+def plot(
+    task: str, algo: str, stats: dict, offsets: list[int], demo_return: float | None, path: Path, label: str = ""
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -237,7 +291,7 @@ def _label_of(key: str, entry: dict) -> str:
     algo, _, rest = name.partition("-")
     tag = f"{entry['budget'] // 1000}k"
     if rest == tag or rest.startswith(tag + "-"):
-        rest = rest[len(tag) + 1:]
+        rest = rest[len(tag) + 1 :]
     return rest
 
 
@@ -245,8 +299,15 @@ def replot(key: str, entry: dict) -> Path:
     """Draws a stored entry's figure again from its curves (``entry["figure"]``)."""
     task, name = key.split("|")
     path = RESULTS / entry["figure"]
-    plot(task, name.split("-")[0], entry["curves"], entry["exploration_offsets"], entry["demo_return"],
-         path, _label_of(key, entry))
+    plot(
+        task,
+        name.split("-")[0],
+        entry["curves"],
+        entry["exploration_offsets"],
+        entry["demo_return"],
+        path,
+        _label_of(key, entry),
+    )
     return path
 
 
@@ -263,8 +324,11 @@ def _flag(entry: dict, stat: str) -> str:
     value = entry.get(f"r3l_{stat}_above_at_every_point")
     if value is not False:
         return {True: "yes", None: "-"}[value]
-    where = [f"{what} at {len(entry[f'r3l_{stat}_{what}_at'])}" for what in ("below", "tied")
-             if entry.get(f"r3l_{stat}_{what}_at")]
+    where = [
+        f"{what} at {len(entry[f'r3l_{stat}_{what}_at'])}"
+        for what in ("below", "tied")
+        if entry.get(f"r3l_{stat}_{what}_at")
+    ]
     return f"no ({', '.join(where)})" if where else "no"
 
 
@@ -276,35 +340,45 @@ def markdown(figures: dict) -> str:
     two comparison flags and the moonshot (R3L's median at half the paper's budget
     against the paper's final R3L-TRPO median).
     """
-    rows = ["| entry | budget | seeds | R3L median (q25, q75) at budget | baseline | "
-            "paper final: R3L / baseline | R3L median above everywhere | "
-            "R3L q25 above everywhere | moonshot |",
-            "|---|---|---|---|---|---|---|---|---|"]
+    rows = [
+        "| entry | budget | seeds | R3L median (q25, q75) at budget | baseline | "
+        "paper final: R3L / baseline | R3L median above everywhere | "
+        "R3L q25 above everywhere | moonshot |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for key, entry in sorted(figures.items()):
         name = key.split("|")[1]
         algo = name.split("-")[0]
         curves = entry["curves"]
         paper = entry.get("paper_medians") or {}
-        finals = (f"{paper['r3l-trpo'][-1][1]} / {paper['trpo'][-1][1]} at {paper['budget'] / 1e6:g}M"
-                  if "r3l-trpo" in paper else "-")
+        finals = (
+            f"{paper['r3l-trpo'][-1][1]} / {paper['trpo'][-1][1]} at {paper['budget'] / 1e6:g}M"
+            if "r3l-trpo" in paper
+            else "-"
+        )
         moon = entry.get("moonshot")
         if moon is None:
             shot = "-"
         else:
             verdict = {True: "reached", False: "not reached", None: "undecided"}[moon["reached"]]
-            shot = (f"{verdict}: {moon['r3l_median']:.1f} at {moon['timesteps'] / 1e6:g}M "
-                    f"vs {moon['paper_final_r3l_median']}")
+            shot = (
+                f"{verdict}: {moon['r3l_median']:.1f} at {moon['timesteps'] / 1e6:g}M "
+                f"vs {moon['paper_final_r3l_median']}"
+            )
         configs = " / ".join(Path(c).stem for c in (entry.get("r3l_config"), entry.get("base_config")) if c)
         label = f"`{key.replace('|', chr(92) + '|')}`" + (f" ({configs})" if configs else "")
-        rows.append(f"| {label} | {entry['budget'] / 1e6:g}M | {entry['seeds']} | "
-                    f"{_end(curves.get(f'r3l-{algo}'))} | {_end(curves.get(algo))} | {finals} | "
-                    f"{_flag(entry, 'median')} | {_flag(entry, 'q25')} | {shot} |")
-    return ("Figure 3, every stored pair (`learning_curves.json`; rewritten by each run of "
-            "`learning_curves.py`). Medians over seeds of the deterministic evaluation "
-            "return; the baseline is the same algorithm without exploration. \"Above "
-            "everywhere\": strictly higher at every grid point from R3L's first evaluation "
-            "on; where not, the points below and tied are counted.\n\n"
-            + "\n".join(rows) + "\n")
+        rows.append(
+            f"| {label} | {entry['budget'] / 1e6:g}M | {entry['seeds']} | "
+            f"{_end(curves.get(f'r3l-{algo}'))} | {_end(curves.get(algo))} | {finals} | "
+            f"{_flag(entry, 'median')} | {_flag(entry, 'q25')} | {shot} |"
+        )
+    return (
+        "Figure 3, every stored pair (`learning_curves.json`; rewritten by each run of "
+        "`learning_curves.py`). Medians over seeds of the deterministic evaluation "
+        'return; the baseline is the same algorithm without exploration. "Above '
+        "everywhere\": strictly higher at every grid point from R3L's first evaluation "
+        "on; where not, the points below and tied are counted.\n\n" + "\n".join(rows) + "\n"
+    )
 
 
 def write_markdown(figures: dict) -> Path:
@@ -333,26 +407,49 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--points", type=int, default=50, help="timestep grid of the curves")
     parser.add_argument("--vime", action="store_true", help="add VIME-TRPO (TRPO runs only)")
-    parser.add_argument("--vime-seeds", type=int, default=None,
-                        help="seeds of the VIME-TRPO runs (default --seeds)")
-    parser.add_argument("--vime-updates", type=int, default=5000,
-                        help="VIME model updates per batch (the authors' 5000 cost ~7 s a batch here)")
-    parser.add_argument("--r3l-config", type=Path, default=None,
-                        help="config of the R3L runs (default: the task's); needs --label")
-    parser.add_argument("--base-config", type=Path, default=None,
-                        help="config of the baseline runs (default: the task's); needs --label")
-    parser.add_argument("--label", default="",
-                        help="names the --r3l-config and --base-config runs, figure and JSON entry")
-    parser.add_argument("--base-label", default=None,
-                        help="names the baseline's runs (default --label): an earlier label's "
-                             "finished runs are reused; needs --base-config, their config")
-    parser.add_argument("--variants", nargs="+", choices=["r3l", "base", "vime"], default=None,
-                        help="which sides to run (default: r3l and base, and vime with --vime)")
-    parser.add_argument("--markdown-only", action="store_true",
-                        help="rewrite results/learning_curves.md from the stored JSON; run nothing")
-    parser.add_argument("--refresh", action="store_true",
-                        help="derive every stored entry's comparisons again from its curves and "
-                             "rewrite the JSON, the table and the figures; run nothing")
+    parser.add_argument("--vime-seeds", type=int, default=None, help="seeds of the VIME-TRPO runs (default --seeds)")
+    parser.add_argument(
+        "--vime-updates",
+        type=int,
+        default=5000,
+        help="VIME model updates per batch (the authors' 5000 cost ~7 s a batch here)",
+    )
+    parser.add_argument(
+        "--r3l-config", type=Path, default=None, help="config of the R3L runs (default: the task's); needs --label"
+    )
+    parser.add_argument(
+        "--base-config",
+        type=Path,
+        default=None,
+        help="config of the baseline runs (default: the task's); needs --label",
+    )
+    parser.add_argument(
+        "--label", default="", help="names the --r3l-config and --base-config runs, figure and JSON entry"
+    )
+    parser.add_argument(
+        "--base-label",
+        default=None,
+        help="names the baseline's runs (default --label): an earlier label's "
+        "finished runs are reused; needs --base-config, their config",
+    )
+    parser.add_argument(
+        "--variants",
+        nargs="+",
+        choices=["r3l", "base", "vime"],
+        default=None,
+        help="which sides to run (default: r3l and base, and vime with --vime)",
+    )
+    parser.add_argument(
+        "--markdown-only",
+        action="store_true",
+        help="rewrite results/learning_curves.md from the stored JSON; run nothing",
+    )
+    parser.add_argument(
+        "--refresh",
+        action="store_true",
+        help="derive every stored entry's comparisons again from its curves and "
+        "rewrite the JSON, the table and the figures; run nothing",
+    )
     args = parser.parse_args()
     if args.markdown_only or args.refresh:
         flag = "--refresh" if args.refresh else "--markdown-only"
@@ -388,8 +485,18 @@ def main() -> None:
                 own = {"r3l": args.r3l_config, "base": args.base_config}.get(variant)
                 cfg = own or config
                 for seed in range(seeds):
-                    jobs.append((task, algo, variant, seed, budget, str(cfg) if cfg.exists() else None,
-                                 args.vime_updates, _label(args, variant) if own else ""))
+                    jobs.append(
+                        (
+                            task,
+                            algo,
+                            variant,
+                            seed,
+                            budget,
+                            str(cfg) if cfg.exists() else None,
+                            args.vime_updates,
+                            _label(args, variant) if own else "",
+                        )
+                    )
     # Seed by seed, every side of a seed before the next seed: an interrupted grid leaves
     # whole seeds behind it.
     jobs.sort(key=lambda job: job[3])
@@ -412,13 +519,18 @@ def main() -> None:
             stats, r3l_runs = {}, []
             for variant in VARIANTS:
                 name = _name(algo, variant)
-                runs = [s for (t, a, v, *_), s in zip(jobs, results, strict=True)
-                        if t == task and a == algo and v == variant]
+                runs = [
+                    s
+                    for (t, a, v, *_), s in zip(jobs, results, strict=True)
+                    if t == task and a == algo and v == variant
+                ]
                 if not runs:
                     continue
-                stats[name] = {**_curve_stats(runs, grid),
-                               "final_returns": [s["final_eval_return"] for s in runs],
-                               "final_success_rates": [s["final_eval_success_rate"] for s in runs]}
+                stats[name] = {
+                    **_curve_stats(runs, grid),
+                    "final_returns": [s["final_eval_return"] for s in runs],
+                    "final_success_rates": [s["final_eval_success_rate"] for s in runs],
+                }
                 if variant == "vime":
                     stats[name]["vime_updates_per_batch"] = args.vime_updates
                     stats[name]["seeds"] = len(runs)
@@ -432,20 +544,26 @@ def main() -> None:
             png = OUT / f"{task.split('/')[1]}-{algo}{tag}.png"
             plot(task, algo, stats, offsets, demo, png, args.label)
             key = f"{task}|{algo}{tag}"
-            figures[key] = _refresh(key, {  # + the comparisons, derived from the curves
-                "command": stamp()["command"],
-                "r3l_config": str(args.r3l_config) if args.r3l_config else None,
-                "base_config": str(args.base_config) if args.base_config else None,
-                "base_label": args.base_label,
-                "budget": budget, "seeds": args.seeds, "exploration_offsets": offsets,
-                "demo_return": demo, "curves": stats, "figure": str(png.relative_to(RESULTS)),
-                # Figure 3's values (the issue's table) are for the TRPO pair only
-                "paper_medians": PAPER.get(task, {}) if algo == "trpo" else None,
-                "moonshot": _moonshot(task, algo, r3l_runs, budget),
-            })
+            figures[key] = _refresh(
+                key,
+                {  # + the comparisons, derived from the curves
+                    "command": stamp()["command"],
+                    "r3l_config": str(args.r3l_config) if args.r3l_config else None,
+                    "base_config": str(args.base_config) if args.base_config else None,
+                    "base_label": args.base_label,
+                    "budget": budget,
+                    "seeds": args.seeds,
+                    "exploration_offsets": offsets,
+                    "demo_return": demo,
+                    "curves": stats,
+                    "figure": str(png.relative_to(RESULTS)),
+                    # Figure 3's values (the issue's table) are for the TRPO pair only
+                    "paper_medians": PAPER.get(task, {}) if algo == "trpo" else None,
+                    "moonshot": _moonshot(task, algo, r3l_runs, budget),
+                },
+            )
             finals = ", ".join(f"{name} {np.median(s['final_returns']):.1f}" for name, s in stats.items())
-            print(f"{task} {algo}: final medians {finals}"
-                  + (f"; offset {np.median(offsets):.0f}" if offsets else ""))
+            print(f"{task} {algo}: final medians {finals}" + (f"; offset {np.median(offsets):.0f}" if offsets else ""))
     # Tasks run by earlier invocations stay in the file; this one's replace their own.
     figures = {**_stored_entries(), **figures}
     path = write_result("learning_curves", {"runs": figures})

@@ -61,8 +61,10 @@ def main() -> None:
     out = measure(args.task, args.episodes, args.seed)
     for d in out["dims"]:
         flag = "" if d["bounds"][0] <= d["seen"][0] and d["seen"][1] <= d["bounds"][1] else "  <-- outside"
-        print(f"{d['name']:>12} seen [{d['seen'][0]:9.4f}, {d['seen'][1]:9.4f}]"
-              f"  bounds [{d['bounds'][0]:9.4f}, {d['bounds'][1]:9.4f}]{flag}")
+        print(
+            f"{d['name']:>12} seen [{d['seen'][0]:9.4f}, {d['seen'][1]:9.4f}]"
+            f"  bounds [{d['bounds'][0]:9.4f}, {d['bounds'][1]:9.4f}]{flag}"
+        )
     print(json.dumps({"task": out["task"], "episodes": out["episodes"]}))
 
 

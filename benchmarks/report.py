@@ -21,10 +21,15 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 README = HERE / "README.md"
 
-NAMES = {"r3l/MountainCarSparse-v0": "MountainCar", "r3l/PendulumSparse-v0": "Pendulum",
-         "r3l/AcrobotSparse-v0": "Acrobot", "r3l/CartpoleSwingupSparse-v0": "Cartpole Swingup",
-         "r3l/ReacherSparse-v0": "Reacher", "r3l/FetchReachSparse-v0": "Fetch Reach",
-         "r3l/HandReachSparse-v0": "Hand Reach"}
+NAMES = {
+    "r3l/MountainCarSparse-v0": "MountainCar",
+    "r3l/PendulumSparse-v0": "Pendulum",
+    "r3l/AcrobotSparse-v0": "Acrobot",
+    "r3l/CartpoleSwingupSparse-v0": "Cartpole Swingup",
+    "r3l/ReacherSparse-v0": "Reacher",
+    "r3l/FetchReachSparse-v0": "Fetch Reach",
+    "r3l/HandReachSparse-v0": "Hand Reach",
+}
 
 
 def _load(name: str) -> dict:
@@ -63,10 +68,12 @@ def table1_glance() -> str:
     row("r3l/FetchReachSparse-v0", "`--goal-subspace` (`goal_lookahead.py`'s seeds)", fetch)
     hand = _load("table1-subspace-tries10-residual")["cells"]["r3l/HandReachSparse-v0|0.05|residual"]
     row("r3l/HandReachSparse-v0", "`--goal-subspace --goal-tries 10 --local-policy residual`", hand)
-    header = ["task", "`python benchmarks/table1.py` options", "mean timesteps", "solved",
-              "paper's better column"]
-    return _table(header, rows) + "\n\n" + _source("table1", "table1-subspace-la1-batch32", "goal_lookahead",
-                                                   "table1-subspace-tries10-residual")
+    header = ["task", "`python benchmarks/table1.py` options", "mean timesteps", "solved", "paper's better column"]
+    return (
+        _table(header, rows)
+        + "\n\n"
+        + _source("table1", "table1-subspace-la1-batch32", "goal_lookahead", "table1-subspace-tries10-residual")
+    )
 
 
 def rl_collection() -> str:
@@ -76,27 +83,49 @@ def rl_collection() -> str:
     for key, r in d["tasks"].items():
         task, _, variant = key.partition("|")
         ref = "torchrl_gymenv" if "torchrl_gymenv_steps_per_s" in r else "raw_single_env"
-        cells = [f"{NAMES.get(task, task)}{f' ({variant})' if variant else ''}", str(r["num_envs"]),
-                 f"{r['collection_steps_per_s']:.0f}", f"{r[f'{ref}_steps_per_s']:.0f} ({ref.replace('_', ' ')})",
-                 f"{r[f'ratio_over_{ref}']:.2f}"]
+        cells = [
+            f"{NAMES.get(task, task)}{f' ({variant})' if variant else ''}",
+            str(r["num_envs"]),
+            f"{r['collection_steps_per_s']:.0f}",
+            f"{r[f'{ref}_steps_per_s']:.0f} ({ref.replace('_', ' ')})",
+            f"{r[f'ratio_over_{ref}']:.2f}",
+        ]
         if "ratio_over_env_rollout" in r:
             cells += [f"{r['ratio_over_env_rollout']:.2f}", f"{r['ddpg_ratio_over_step_loop']:.2f}"]
         else:
             cells += ["-", "-"]
         cells.append(r["date"][:10])
         rows.append(cells)
-    header = ["task", "envs", "collector steps/s", "reference steps/s", "ratio", "over env.rollout",
-              "DDPG over step loop", "measured"]
+    header = [
+        "task",
+        "envs",
+        "collector steps/s",
+        "reference steps/s",
+        "ratio",
+        "over env.rollout",
+        "DDPG over step loop",
+        "measured",
+    ]
     return _table(header, rows) + "\n\n" + _source("rl_collection")
 
 
 def env_throughput() -> str:
     """The simulators' limits: a raw step, step plus restore (the planner's pattern), a TorchRL step."""
     d = _load("env_throughput")
-    rows = [[NAMES.get(t, t), f"{r['raw_step_us']:.1f}", f"{r['step_restore_us']:.1f}",
-             f"{1e6 / r['torchrl_steps_per_s']:.0f}"] for t, r in d["tasks"].items()]
-    return _table(["task", "raw step, us", "step + restore, us", "TorchRL step, us"], rows) + "\n\n" + \
-        _source("env_throughput")
+    rows = [
+        [
+            NAMES.get(t, t),
+            f"{r['raw_step_us']:.1f}",
+            f"{r['step_restore_us']:.1f}",
+            f"{1e6 / r['torchrl_steps_per_s']:.0f}",
+        ]
+        for t, r in d["tasks"].items()
+    ]
+    return (
+        _table(["task", "raw step, us", "step + restore, us", "TorchRL step, us"], rows)
+        + "\n\n"
+        + _source("env_throughput")
+    )
 
 
 COMPILED_PARTS = ("nearest", "featurise", "act", "blr_update", "fold", "step")
@@ -113,26 +142,54 @@ def explore_speed() -> str:
         p = r["parts_us"]
         if r.get("planner") == "compiled":
             authors = ref["ms_per_iteration"].get(task)
-            compiled.append([NAMES.get(task, task), f"{r['us_per_iteration']:.1f}",
-                             f"{r['python_us_per_iteration']:.0f} ({r['compiled_speedup']:.1f}x)",
-                             *(f"{p[k]:.1f}" for k in COMPILED_PARTS), f"{r['parts_sum_us']:.1f}",
-                             f"{authors * 1e3:.0f} ({r['authors_reference_over_ours']:.0f}x)" if authors else "-"])
+            compiled.append(
+                [
+                    NAMES.get(task, task),
+                    f"{r['us_per_iteration']:.1f}",
+                    f"{r['python_us_per_iteration']:.0f} ({r['compiled_speedup']:.1f}x)",
+                    *(f"{p[k]:.1f}" for k in COMPILED_PARTS),
+                    f"{r['parts_sum_us']:.1f}",
+                    f"{authors * 1e3:.0f} ({r['authors_reference_over_ours']:.0f}x)" if authors else "-",
+                ]
+            )
         else:
-            python.append([NAMES.get(task, task), f"{r['us_per_iteration']:.0f}",
-                           *(f"{p[k]:.0f}" for k in PYTHON_PARTS), f"{r['step_restore_us']:.0f}",
-                           f"{r['parts_sum_us']:.0f}"])
-    first = _table(["task", "us / iteration", "Python loop, us (speedup)", *(f"{k}, us" for k in COMPILED_PARTS),
-                    "parts sum, us", f"authors, us ({ref['date']}; their / ours)"], compiled)
-    second = _table(["task", "us / iteration", *(f"{k}, us" for k in PYTHON_PARTS), "restore + step, us",
-                     "parts run, us"], python)
-    return (first + "\n\n" + second + "\n\n" + _source("explore_speed") + f" The authors' figures: {ref['method']}; "
-            "measured then beside this project's (Python) planner "
-            + ", ".join(f"{NAMES[t]} {v * 1e3:.0f} us" for t, v in ref["this_project_ms_per_iteration_then"].items())
-            + ", not re-measured by this script.")
+            python.append(
+                [
+                    NAMES.get(task, task),
+                    f"{r['us_per_iteration']:.0f}",
+                    *(f"{p[k]:.0f}" for k in PYTHON_PARTS),
+                    f"{r['step_restore_us']:.0f}",
+                    f"{r['parts_sum_us']:.0f}",
+                ]
+            )
+    first = _table(
+        [
+            "task",
+            "us / iteration",
+            "Python loop, us (speedup)",
+            *(f"{k}, us" for k in COMPILED_PARTS),
+            "parts sum, us",
+            f"authors, us ({ref['date']}; their / ours)",
+        ],
+        compiled,
+    )
+    second = _table(
+        ["task", "us / iteration", *(f"{k}, us" for k in PYTHON_PARTS), "restore + step, us", "parts run, us"], python
+    )
+    return (
+        first + "\n\n" + second + "\n\n" + _source("explore_speed") + f" The authors' figures: {ref['method']}; "
+        "measured then beside this project's (Python) planner "
+        + ", ".join(f"{NAMES[t]} {v * 1e3:.0f} us" for t, v in ref["this_project_ms_per_iteration_then"].items())
+        + ", not re-measured by this script."
+    )
 
 
-SECTIONS: dict[str, Callable[[], str]] = {"table1-glance": table1_glance, "rl-collection": rl_collection,
-                                          "env-throughput": env_throughput, "explore-speed": explore_speed}
+SECTIONS: dict[str, Callable[[], str]] = {
+    "table1-glance": table1_glance,
+    "rl-collection": rl_collection,
+    "env-throughput": env_throughput,
+    "explore-speed": explore_speed,
+}
 
 
 def render(text: str) -> tuple[str, list[str]]:
@@ -146,7 +203,7 @@ def render(text: str) -> tuple[str, list[str]]:
         body = make()
         if match.group(2) != body:
             changed.append(name)
-            text = text[:match.start(2)] + body + text[match.end(2):]
+            text = text[: match.start(2)] + body + text[match.end(2) :]
     return text, changed
 
 

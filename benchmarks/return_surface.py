@@ -101,13 +101,19 @@ class LinearGaussian(nn.Module):
 
 def make_linear_actor(theta: tuple[float, float]) -> ProbabilisticActor:
     module = TensorDictModule(LinearGaussian(theta), in_keys=["observation"], out_keys=["loc", "scale"])
-    return ProbabilisticActor(module, in_keys=["loc", "scale"], out_keys=["action"],
-                              distribution_class=IndependentNormal, return_log_prob=True,
-                              log_prob_key="action_log_prob")
+    return ProbabilisticActor(
+        module,
+        in_keys=["loc", "scale"],
+        out_keys=["action"],
+        distribution_class=IndependentNormal,
+        return_log_prob=True,
+        log_prob_key="action_log_prob",
+    )
 
 
-def trpo_trajectory(start: tuple[float, float], iterations: int, n_episodes: int,
-                    seed: int) -> tuple[np.ndarray, np.ndarray]:
+def trpo_trajectory(
+    start: tuple[float, float], iterations: int, n_episodes: int, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
     """TRPO parameter path ``[iterations + 1, 2]`` from ``start``, and each batch's
     share of episodes that reached the goal ``[iterations]``."""
     rng = np.random.default_rng(seed)
@@ -135,8 +141,10 @@ def trpo_trajectory(start: tuple[float, float], iterations: int, n_episodes: int
         with torch.no_grad():
             loc, scale = actor.module[0].module(obs)
         action = torch.as_tensor(ep["action"][v]).unsqueeze(-1)
-        batch = TensorDict({"observation": obs, "action": action, "loc": loc, "scale": scale,
-                            "advantage": adv.unsqueeze(-1)}, batch_size=[len(obs)])
+        batch = TensorDict(
+            {"observation": obs, "action": action, "loc": loc, "scale": scale, "advantage": adv.unsqueeze(-1)},
+            batch_size=[len(obs)],
+        )
         batch["action_log_prob"] = actor.build_dist_from_params(batch.select("loc", "scale")).log_prob(action)
         trpo_step(loss, batch, max_kl=0.01, damping=DAMPING)
         path.append(theta.detach().numpy().copy())
@@ -148,8 +156,9 @@ def glorot(seed: int) -> tuple[float, float]:
     return tuple(np.random.default_rng(1000 + seed).uniform(-bound, bound, 2))  # type: ignore[return-value]
 
 
-def plot(grid0: np.ndarray, grid1: np.ndarray, surface: np.ndarray, paths: list[np.ndarray],
-         title: str, out: Any) -> None:
+def plot(
+    grid0: np.ndarray, grid1: np.ndarray, surface: np.ndarray, paths: list[np.ndarray], title: str, out: Any
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -190,36 +199,47 @@ def main() -> None:
         first = int(np.argmax(solved > 0)) if solved.any() else None  # first batch with a success
         flat_walk = path[: (len(path) if first is None else first + 1)]
         start_ret, end_ret = expected_return(np.array([path[0], end]), 64, np.random.default_rng(1))
-        return {"start": [round(float(x), 4) for x in path[0]],
-                "end": [round(float(x), 4) for x in end],
-                "path_length": round(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()), 4),
-                "displacement": round(float(np.linalg.norm(path[-1] - path[0])), 4),
-                "start_return": round(float(start_ret), 2), "end_return": round(float(end_ret), 2),
-                "first_iteration_with_a_success": first,
-                "path_length_before_it": round(float(
-                    np.linalg.norm(np.diff(flat_walk, axis=0), axis=1).sum()), 4)}
+        return {
+            "start": [round(float(x), 4) for x in path[0]],
+            "end": [round(float(x), 4) for x in end],
+            "path_length": round(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()), 4),
+            "displacement": round(float(np.linalg.norm(path[-1] - path[0])), 4),
+            "start_return": round(float(start_ret), 2),
+            "end_return": round(float(end_ret), 2),
+            "first_iteration_with_a_success": first,
+            "path_length_before_it": round(float(np.linalg.norm(np.diff(flat_walk, axis=0), axis=1).sum()), 4),
+        }
 
     panels: dict[str, Any] = {}
-    for name, starts in (("glorot", [glorot(s) for s in range(args.seeds)]),
-                         ("handpicked", [HANDPICKED] * args.seeds)):
+    for name, starts in (("glorot", [glorot(s) for s in range(args.seeds)]), ("handpicked", [HANDPICKED] * args.seeds)):
         out = [trpo_trajectory(st, iters, 10, seed=s) for s, st in enumerate(starts)]
         paths = [p for p, _ in out]
         runs = [along(p, solved) for p, solved in out]
-        panels[name] = {"runs": runs,
-                        "paths": [p[:: max(1, iters // 200)].round(4).tolist() for p in paths]}
+        panels[name] = {"runs": runs, "paths": [p[:: max(1, iters // 200)].round(4).tolist() for p in paths]}
         label = "Glorot initialisation" if name == "glorot" else f"hand-picked start {HANDPICKED}"
         plot(grid0, grid1, surface, paths, f"TRPO from {label}", RESULTS / f"return_surface_{name}.png")
         print(name, [(r["end"], r["end_return"]) for r in runs], flush=True)
     g, h = panels["glorot"]["runs"], panels["handpicked"]["runs"]
     figures = {
-        "settings": {"std": STD, "gamma": GAMMA, "max_kl": 0.01, "cg_damping": DAMPING,
-                     "episodes_per_iteration": 10,
-                     "iterations": iters, "seeds": args.seeds, "grid": [n0, n1],
-                     "episodes_per_grid_point": per_point},
-        "grid": {"theta0": grid0.round(4).tolist(), "theta1": grid1.round(4).tolist(),
-                 "expected_return": surface.round(2).tolist()},
+        "settings": {
+            "std": STD,
+            "gamma": GAMMA,
+            "max_kl": 0.01,
+            "cg_damping": DAMPING,
+            "episodes_per_iteration": 10,
+            "iterations": iters,
+            "seeds": args.seeds,
+            "grid": [n0, n1],
+            "episodes_per_grid_point": per_point,
+        },
+        "grid": {
+            "theta0": grid0.round(4).tolist(),
+            "theta1": grid1.round(4).tolist(),
+            "expected_return": surface.round(2).tolist(),
+        },
         "flat_share_of_grid": round(float(flat.mean()), 3),
-        "glorot": panels["glorot"], "handpicked": panels["handpicked"],
+        "glorot": panels["glorot"],
+        "handpicked": panels["handpicked"],
         "glorot_median_end_return": float(np.median([r["end_return"] for r in g])),
         "handpicked_median_end_return": float(np.median([r["end_return"] for r in h])),
         "handpicked_all_improved": all(r["end_return"] > r["start_return"] for r in h),

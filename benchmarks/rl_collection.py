@@ -91,11 +91,11 @@ def _config_num_envs(task_id: str) -> int:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--num-envs", type=int, default=None,
-                        help="rows of the RL env (default: the task's TRPO config, else 20)")
+    parser.add_argument(
+        "--num-envs", type=int, default=None, help="rows of the RL env (default: the task's TRPO config, else 20)"
+    )
     parser.add_argument("--tasks", nargs="*", default=[*BATCHED_TASKS, *MUJOCO_TASKS])
-    parser.add_argument("--windows", type=int, default=3,
-                        help="alternating reference/collection windows")
+    parser.add_argument("--windows", type=int, default=3, help="alternating reference/collection windows")
     args = parser.parse_args()
     torch.set_num_threads(1)
     path = RESULTS / "rl_collection.json"
@@ -116,11 +116,17 @@ def main() -> None:
         ddpg_steps = max(task.horizon, 200)
         name = "torchrl_gymenv" if task_id in BATCHED_TASKS else "raw_single_env"
         single = GymEnv(task_id) if task_id in BATCHED_TASKS else None
-        windows: dict[str, list[float]] = {name: [], "collection": [], "env_rollout": [],
-                                           "ddpg_collection": [], "ddpg_step_loop": []}
+        windows: dict[str, list[float]] = {
+            name: [],
+            "collection": [],
+            "env_rollout": [],
+            "ddpg_collection": [],
+            "ddpg_step_loop": [],
+        }
         for _ in range(args.windows):  # alternate: the machine's speed drifts
-            windows[name].append(rate(single, policy, task.horizon, 2) if single is not None
-                                 else raw_rate(task_id, 2000))
+            windows[name].append(
+                rate(single, policy, task.horizon, 2) if single is not None else raw_rate(task_id, 2000)
+            )
             windows["collection"].append(collector_rate(trpo, 2))
             windows["env_rollout"].append(rate(env, policy, task.horizon, 2))
             ddpg = rl_collector(env, noisy, frames_per_batch=num_envs, reset_at_each_iter=False)
@@ -132,16 +138,22 @@ def main() -> None:
         # (timeit's argument for the minimum time); the medians are kept beside.
         best = {k: max(v) for k, v in windows.items()}
         median = {k: float(np.median(v)) for k, v in windows.items()}
-        rows[key] = {**stamp(), "num_envs": num_envs, "windows": args.windows,
-                     **{f"{k}_steps_per_s": round(v, 1) for k, v in best.items()},
-                     f"ratio_over_{name}": round(best["collection"] / best[name], 3),
-                     "ratio_over_env_rollout": round(best["collection"] / best["env_rollout"], 3),
-                     "ddpg_ratio_over_step_loop": round(best["ddpg_collection"] / best["ddpg_step_loop"], 3),
-                     **{f"median_{k}_steps_per_s": round(v, 1) for k, v in median.items()},
-                     "ratio_of_medians": round(median["collection"] / median[name], 3)}
-        print(f"{task_id:32s} {name} {best[name]:8.0f}/s  collection({num_envs}) {best['collection']:9.0f}/s "
-              f"x{best['collection'] / best[name]:.2f}; env.rollout {best['env_rollout']:9.0f}/s; "
-              f"DDPG collector {best['ddpg_collection']:8.0f}/s, step loop {best['ddpg_step_loop']:8.0f}/s")
+        rows[key] = {
+            **stamp(),
+            "num_envs": num_envs,
+            "windows": args.windows,
+            **{f"{k}_steps_per_s": round(v, 1) for k, v in best.items()},
+            f"ratio_over_{name}": round(best["collection"] / best[name], 3),
+            "ratio_over_env_rollout": round(best["collection"] / best["env_rollout"], 3),
+            "ddpg_ratio_over_step_loop": round(best["ddpg_collection"] / best["ddpg_step_loop"], 3),
+            **{f"median_{k}_steps_per_s": round(v, 1) for k, v in median.items()},
+            "ratio_of_medians": round(median["collection"] / median[name], 3),
+        }
+        print(
+            f"{task_id:32s} {name} {best[name]:8.0f}/s  collection({num_envs}) {best['collection']:9.0f}/s "
+            f"x{best['collection'] / best[name]:.2f}; env.rollout {best['env_rollout']:9.0f}/s; "
+            f"DDPG collector {best['ddpg_collection']:8.0f}/s, step loop {best['ddpg_step_loop']:8.0f}/s"
+        )
     print(f"wrote {write_result('rl_collection', {'tasks': rows})}")
 
 

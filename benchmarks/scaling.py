@@ -53,14 +53,19 @@ import r3l_torchrl  # noqa: F401  (registers the tasks)
 from r3l_torchrl.envs import get_task
 from r3l_torchrl.planning import MinReturn, make_planner
 
-CLASSIC = ["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0", "r3l/AcrobotSparse-v0",
-           "r3l/CartpoleSwingupSparse-v0"]
+CLASSIC = ["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0", "r3l/AcrobotSparse-v0", "r3l/CartpoleSwingupSparse-v0"]
 NEVER = MinReturn(math.inf, at_episode_end=False)
 
 
 def _planner_rate(task_id: str, batch: int, steps: int, device: Any = None, seed: int = 0) -> float:
-    p = make_planner(gym.make(task_id).unwrapped, get_task(task_id), seed=seed, success=NEVER,
-                     expand_batch=batch, expand_device=device)
+    p = make_planner(
+        gym.make(task_id).unwrapped,
+        get_task(task_id),
+        seed=seed,
+        success=NEVER,
+        expand_batch=batch,
+        expand_device=device,
+    )
     p.start(seed=seed)
     p.run(min(steps // 10, 2000))  # warm up (a tree of some size, caches)
     t = time.perf_counter()
@@ -88,10 +93,10 @@ def throughput(tasks: list[str], batches: list[int], steps: int, windows: int) -
             "raw_single_env_steps_per_s": round(raw_rate_),
             "step_restore_steps_per_s": round(restore_rate),
             "planner_steps_per_s": {k: round(float(np.median(v))) for k, v in rates.items()},
-            "ratio_to_raw_single_env": {k: round(float(np.median(v)) / raw_rate_, 3)
-                                        for k, v in rates.items()},
-            "per_timestep_over_step_restore": {k: round(restore_rate / float(np.median(v)), 3)
-                                               for k, v in rates.items()},
+            "ratio_to_raw_single_env": {k: round(float(np.median(v)) / raw_rate_, 3) for k, v in rates.items()},
+            "per_timestep_over_step_restore": {
+                k: round(restore_rate / float(np.median(v)), 3) for k, v in rates.items()
+            },
         }
         print(task_id, json.dumps(out[task_id]), flush=True)
     return out
@@ -116,15 +121,18 @@ def floor(tasks: list[str], batches: list[int], repeats: int = 30) -> dict[str, 
                 best = min(best, time.perf_counter() - t)
             update_us[f"B={b}"] = round(best / b * 1e6, 3)
     raw_us = {t: round(1e6 / max(raw_rate(t, 20_000) for _ in range(5)), 3) for t in tasks}
-    out = {"blr_update_us_per_transition": update_us, "raw_single_env_step_us": raw_us,
-           "max_ratio_to_raw_single_env": {t: {k: round(r / u, 3) for k, u in update_us.items()}
-                                           for t, r in raw_us.items()}}
+    out = {
+        "blr_update_us_per_transition": update_us,
+        "raw_single_env_step_us": raw_us,
+        "max_ratio_to_raw_single_env": {
+            t: {k: round(r / u, 3) for k, u in update_us.items()} for t, r in raw_us.items()
+        },
+    }
     print(json.dumps(out), flush=True)
     return out
 
 
-def efficiency(tasks: list[str], batches: list[int], seeds: int, budget: int,
-               lookahead: float = 0.0) -> dict[str, Any]:
+def efficiency(tasks: list[str], batches: list[int], seeds: int, budget: int, lookahead: float = 0.0) -> dict[str, Any]:
     """Rows keyed by task; with ``lookahead`` (goal_subspace and goal_lookahead on),
     by ``task|lookaheadL``."""
     out: dict[str, Any] = {}
@@ -134,16 +142,18 @@ def efficiency(tasks: list[str], batches: list[int], seeds: int, budget: int,
         for b in batches:
             ts, depth, solved = [], [], 0
             for seed in range(seeds):
-                p = make_planner(gym.make(task_id).unwrapped, get_task(task_id), seed=seed,
-                                 expand_batch=b, **options)
+                p = make_planner(gym.make(task_id).unwrapped, get_task(task_id), seed=seed, expand_batch=b, **options)
                 p.start(seed=seed)
                 res = p.solve(budget)
                 solved += res.solved
                 ts.append(res.timesteps)
                 depth.append(res.trajectory_length if res.solved else np.nan)
-            row[f"B={b}"] = {"solved": f"{solved}/{seeds}", "mean_timesteps": round(float(np.mean(ts)), 1),
-                             "mean_depth": round(float(np.nanmean(depth)), 1) if solved else None,
-                             "B_times_depth": round(b * float(np.nanmean(depth)), 1) if solved else None}
+            row[f"B={b}"] = {
+                "solved": f"{solved}/{seeds}",
+                "mean_timesteps": round(float(np.mean(ts)), 1),
+                "mean_depth": round(float(np.nanmean(depth)), 1) if solved else None,
+                "B_times_depth": round(b * float(np.nanmean(depth)), 1) if solved else None,
+            }
         base = row["B=1"]["mean_timesteps"]
         for b in batches:
             row[f"B={b}"]["ratio_to_B1"] = round(row[f"B={b}"]["mean_timesteps"] / base, 3)
@@ -154,8 +164,7 @@ def efficiency(tasks: list[str], batches: list[int], seeds: int, budget: int,
     return out
 
 
-def workers(task_id: str, counts: list[int], backends: list[str], n_demos: int,
-            budget: int) -> dict[str, Any]:
+def workers(task_id: str, counts: list[int], backends: list[str], n_demos: int, budget: int) -> dict[str, Any]:
     from r3l_torchrl.collectors import collect_demonstrations
 
     out: dict[str, Any] = {}
@@ -169,17 +178,21 @@ def workers(task_id: str, counts: list[int], backends: list[str], n_demos: int,
             if w == 1 and backend != backends[0]:
                 continue  # one worker runs in this process, whatever the backend
             t = time.perf_counter()
-            res = collect_demonstrations(task_id, n_demos=n_demos, max_runs=2 * n_demos, num_workers=w,
-                                         backend=backend, budget=budget)
+            res = collect_demonstrations(
+                task_id, n_demos=n_demos, max_runs=2 * n_demos, num_workers=w, backend=backend, budget=budget
+            )
             wall = time.perf_counter() - t
             key = "serial" if w == 1 else f"{backend} x{w}"
             busy = sum(r.wall_seconds for r in res.runs)  # time inside runs, start-up excluded
-            out[key] = {"wall_seconds": round(wall, 2), "demos": len(res.demonstrations),
-                        "runs": len(res.runs), "timesteps": res.timesteps,
-                        "demos_per_minute": round(60 * len(res.demonstrations) / wall, 2),
-                        "timesteps_per_s": round(res.timesteps / wall),
-                        "per_worker_timesteps_per_s_in_runs": round(
-                            sum(r.timesteps for r in res.runs) / busy)}
+            out[key] = {
+                "wall_seconds": round(wall, 2),
+                "demos": len(res.demonstrations),
+                "runs": len(res.runs),
+                "timesteps": res.timesteps,
+                "demos_per_minute": round(60 * len(res.demonstrations) / wall, 2),
+                "timesteps_per_s": round(res.timesteps / wall),
+                "per_worker_timesteps_per_s_in_runs": round(sum(r.timesteps for r in res.runs) / busy),
+            }
             print(key, json.dumps(out[key]), flush=True)
     serial = out["serial"]["demos_per_minute"]
     for _k, v in out.items():
@@ -193,19 +206,35 @@ def workers(task_id: str, counts: list[int], backends: list[str], n_demos: int,
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--parts", nargs="+", default=["throughput", "floor", "efficiency", "workers"],
-                    choices=["throughput", "floor", "efficiency", "workers"])
+    ap.add_argument(
+        "--parts",
+        nargs="+",
+        default=["throughput", "floor", "efficiency", "workers"],
+        choices=["throughput", "floor", "efficiency", "workers"],
+    )
     ap.add_argument("--tasks", nargs="+", default=CLASSIC + ["r3l/ReacherSparse-v0"])
     ap.add_argument("--batches", nargs="+", type=int, default=[1, 4, 16, 64, 256])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--efficiency-seeds", type=int, default=10,
-                    help="seeded runs per task and B in the efficiency part (4 with --quick)")
-    ap.add_argument("--efficiency-batches", nargs="+", type=int, default=None,
-                    help="B values of the efficiency part (default: those of --batches up to 64, "
-                         "and 1)")
-    ap.add_argument("--efficiency-goal-lookahead", type=float, default=0.0,
-                    help="efficiency part with goal_subspace and this goal_lookahead (rows "
-                         "keyed task|lookaheadL; 0: the paper's planner)")
+    ap.add_argument(
+        "--efficiency-seeds",
+        type=int,
+        default=10,
+        help="seeded runs per task and B in the efficiency part (4 with --quick)",
+    )
+    ap.add_argument(
+        "--efficiency-batches",
+        nargs="+",
+        type=int,
+        default=None,
+        help="B values of the efficiency part (default: those of --batches up to 64, and 1)",
+    )
+    ap.add_argument(
+        "--efficiency-goal-lookahead",
+        type=float,
+        default=0.0,
+        help="efficiency part with goal_subspace and this goal_lookahead (rows "
+        "keyed task|lookaheadL; 0: the paper's planner)",
+    )
     ap.add_argument("--workers-task", default="r3l/AcrobotSparse-v0")
     ap.add_argument("--backends", nargs="+", default=["process", "ray"], choices=["process", "ray"])
     args = ap.parse_args()
@@ -230,23 +259,33 @@ def main() -> None:
         return {**now, **rows}
 
     if "throughput" in args.parts:
-        figures["throughput"] = merged("throughput", throughput(args.tasks, args.batches, steps,
-                                                                1 if args.quick else 3))
+        figures["throughput"] = merged(
+            "throughput", throughput(args.tasks, args.batches, steps, 1 if args.quick else 3)
+        )
         save()
     if "floor" in args.parts:
         figures["floor"] = {**now, **floor(args.tasks, [b for b in args.batches if b > 1])}
         save()
     if "efficiency" in args.parts:
         eff_batches = sorted({1, *(args.efficiency_batches or [b for b in args.batches if b <= 64])})
-        figures["efficiency"] = merged("efficiency", efficiency(args.tasks, eff_batches,
-                                                                4 if args.quick else args.efficiency_seeds,
-                                                                50_000, args.efficiency_goal_lookahead))
+        figures["efficiency"] = merged(
+            "efficiency",
+            efficiency(
+                args.tasks,
+                eff_batches,
+                4 if args.quick else args.efficiency_seeds,
+                50_000,
+                args.efficiency_goal_lookahead,
+            ),
+        )
         save()
     if "workers" in args.parts:
         cores = os.cpu_count() or 1
         counts = sorted({1, 2, *([4] if cores >= 4 else []), *([cores] if cores >= 8 else [])})
-        figures["workers"] = {**now, **workers(args.workers_task, counts, args.backends,
-                                                 4 if args.quick else 16, 50_000)}
+        figures["workers"] = {
+            **now,
+            **workers(args.workers_task, counts, args.backends, 4 if args.quick else 16, 50_000),
+        }
         save()
     print(RESULTS / "scaling.json")
 

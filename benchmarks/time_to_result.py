@@ -76,10 +76,14 @@ def side(summaries: list[dict], target: float) -> dict:
         settled.append(settled_at(curve, walls, target))
     return {
         "seeds": len(summaries),
-        "first": first, "settled": settled,
-        "reached": sum(p is not None for p in first), "settled_count": sum(p is not None for p in settled),
-        "first_median_timesteps": median_of(first, 0), "first_median_seconds": median_of(first, 1),
-        "settled_median_timesteps": median_of(settled, 0), "settled_median_seconds": median_of(settled, 1),
+        "first": first,
+        "settled": settled,
+        "reached": sum(p is not None for p in first),
+        "settled_count": sum(p is not None for p in settled),
+        "first_median_timesteps": median_of(first, 0),
+        "first_median_seconds": median_of(first, 1),
+        "settled_median_timesteps": median_of(settled, 0),
+        "settled_median_seconds": median_of(settled, 1),
         "run_median_seconds": round(float(np.median([s["wall_seconds"] for s in summaries])), 2),
         "final_returns": [round(s["final_eval_return"], 3) for s in summaries],
     }
@@ -97,8 +101,9 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--label", default="", help="the pair's learning_curves.py --label")
     parser.add_argument("--base-label", default=None, help="the baseline's label, when it is another")
-    parser.add_argument("--target", type=float, default=None,
-                        help="the return to reach (default: the paper's final R3L-TRPO median)")
+    parser.add_argument(
+        "--target", type=float, default=None, help="the return to reach (default: the paper's final R3L-TRPO median)"
+    )
     args = parser.parse_args()
     paper = PAPER.get(args.task)
     budget = args.budget or (paper or {}).get("budget")
@@ -115,15 +120,24 @@ def main() -> None:
         missing += [k for k in keys if k not in runs or "eval_wall_curve" not in runs[k]]
         sides[variant] = [runs[k] for k in keys if k in runs]
     if missing:
-        sys.exit(f"time_to_result: {len(missing)} runs missing from {ARCHIVE.name}, or made before runs "
-                 f"recorded their wall-clock (eval_wall_curve), first {missing[0]}: run learning_curves.py first")
+        sys.exit(
+            f"time_to_result: {len(missing)} runs missing from {ARCHIVE.name}, or made before runs "
+            f"recorded their wall-clock (eval_wall_curve), first {missing[0]}: run learning_curves.py first"
+        )
     r3l, base = side(sides["r3l"], target), side(sides["base"], target)
     name = f"{args.algo}-{budget // 1000}k" + (f"-{args.label}" if args.label else "")
     pair = json.loads(STORED.read_text())["runs"].get(f"{args.task}|{name}", {}) if STORED.exists() else {}
     entry = {
-        **stamp(), "task": args.task, "algo": args.algo, "budget": budget, "label": args.label,
-        "target": target, "target_source": "--target" if args.target is not None else "paper's final R3L-TRPO median",
-        "runs_command": pair.get("command"), "r3l": r3l, "base": base,
+        **stamp(),
+        "task": args.task,
+        "algo": args.algo,
+        "budget": budget,
+        "label": args.label,
+        "target": target,
+        "target_source": "--target" if args.target is not None else "paper's final R3L-TRPO median",
+        "runs_command": pair.get("command"),
+        "r3l": r3l,
+        "base": base,
         "base_over_r3l_settled_seconds": _ratio(base["settled_median_seconds"], r3l["settled_median_seconds"]),
         "base_over_r3l_settled_timesteps": _ratio(base["settled_median_timesteps"], r3l["settled_median_timesteps"]),
     }
@@ -131,8 +145,10 @@ def main() -> None:
     stored[f"{args.task}|{name}"] = entry
     print(f"wrote {write_result('time_to_result', {'entries': stored})}")
     for what, s in (("R3L", r3l), ("baseline", base)):
-        print(f"{what}: reached {s['reached']}/{s['seeds']}, settled {s['settled_count']}/{s['seeds']}, "
-              f"median settled at {s['settled_median_timesteps']} timesteps, {s['settled_median_seconds']} s")
+        print(
+            f"{what}: reached {s['reached']}/{s['seeds']}, settled {s['settled_count']}/{s['seeds']}, "
+            f"median settled at {s['settled_median_timesteps']} timesteps, {s['settled_median_seconds']} s"
+        )
 
 
 if __name__ == "__main__":

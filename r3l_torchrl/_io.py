@@ -12,8 +12,18 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["FolderInUse", "RunFolder", "atomic_dir", "atomic_file", "check_out_dir", "clean_leftovers", "code_version",
-           "memmap_checked", "swap_dir", "write_json"]
+__all__ = [
+    "FolderInUse",
+    "RunFolder",
+    "atomic_dir",
+    "atomic_file",
+    "check_out_dir",
+    "clean_leftovers",
+    "code_version",
+    "memmap_checked",
+    "swap_dir",
+    "write_json",
+]
 
 _ROOT = Path(__file__).resolve().parents[1]  # the checkout, for an editable install
 
@@ -27,8 +37,11 @@ def code_version() -> dict[str, Any]:
     commit = dirty = None
     if (_ROOT / "pyproject.toml").is_file() and (_ROOT / ".git").exists():
         commit = _git("rev-parse", "HEAD")
-        status = _git("status", "--porcelain", "--untracked-files=no", "--",
-                      "r3l_torchrl", "configs", "benchmarks/*.py") if commit else None
+        status = (
+            _git("status", "--porcelain", "--untracked-files=no", "--", "r3l_torchrl", "configs", "benchmarks/*.py")
+            if commit
+            else None
+        )
         dirty = None if status is None else bool(status)
     return {"version": __version__, "git_commit": commit, "git_dirty": dirty}
 
@@ -36,8 +49,7 @@ def code_version() -> dict[str, Any]:
 def _git(*args: str) -> str | None:
     """``git -C <checkout> ARGS``'s output, or ``None`` when git fails or is missing."""
     try:
-        done = subprocess.run(["git", "-C", str(_ROOT), *args], capture_output=True, text=True,
-                              timeout=10)
+        done = subprocess.run(["git", "-C", str(_ROOT), *args], capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return None
     return done.stdout.strip() if done.returncode == 0 else None

@@ -1,9 +1,9 @@
 """The ``r3l`` command line.
 
-    r3l train [--task T --algo trpo ...]       explore -> pretrain -> refine (R3L-TRPO)
-    r3l explore --task T --seed S --out DIR   R3L exploration runs, demonstrations
-    r3l tasks                                  the task table (Markdown)
-    r3l demo [--task T]                        a task and its exact snapshots
+r3l train [--task T --algo trpo ...]       explore -> pretrain -> refine (R3L-TRPO)
+r3l explore --task T --seed S --out DIR   R3L exploration runs, demonstrations
+r3l tasks                                  the task table (Markdown)
+r3l demo [--task T]                        a task and its exact snapshots
 """
 
 from __future__ import annotations
@@ -50,8 +50,9 @@ def task_table() -> str:
         space: Any = env.action_space  # (a Box: these tasks' actions)
         env.close()
         names = spec.state_names
-        state = f"{len(names)}-d: " + (", ".join(names) if len(names) <= 13 else
-                                          "24 joint pos, 24 joint vel, 5 fingertip xyz, 5 goal xyz")
+        state = f"{len(names)}-d: " + (
+            ", ".join(names) if len(names) <= 13 else "24 joint pos, 24 joint vel, 5 fingertip xyz, 5 goal xyz"
+        )
         action = f"{space.shape[0]}-d in [{space.low.min():g}, {space.high.max():g}]"
         rows.append(
             f"| `{task_id}` | {state} | {action} | {spec.goal_text} | {spec.reward_text} "
@@ -72,8 +73,9 @@ def _demo(task_id: str, seed: int) -> int:
     for _ in range(10):
         env.step(rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32))
     snap = env.save_snapshot()
-    actions = rng.uniform(env.action_space.low, env.action_space.high,
-                          size=(50, *env.action_space.shape)).astype(np.float32)
+    actions = rng.uniform(env.action_space.low, env.action_space.high, size=(50, *env.action_space.shape)).astype(
+        np.float32
+    )
     first = [env.step(a)[:4] for a in actions]
     env.restore_snapshot(snap)
     again = [env.step(a)[:4] for a in actions]
@@ -90,8 +92,9 @@ def _demo(task_id: str, seed: int) -> int:
     return 0 if same and exact else 1
 
 
-def _apply_config_file(parser: argparse.ArgumentParser, subparser: argparse.ArgumentParser,
-                       path: str, cls: type) -> None:
+def _apply_config_file(
+    parser: argparse.ArgumentParser, subparser: argparse.ArgumentParser, path: str, cls: type
+) -> None:
     """Makes a TOML file's settings the subcommand's defaults (flags still override them);
     ``[planner]`` holds the exploration options."""
     import tomllib
@@ -114,20 +117,26 @@ def _apply_config_file(parser: argparse.ArgumentParser, subparser: argparse.Argu
 _RESUME_FLAGS = ("total_timesteps", "progress")
 
 
-def _resume_config(parser: argparse.ArgumentParser, subparser: argparse.ArgumentParser,
-                   args: argparse.Namespace) -> Any:
+def _resume_config(
+    parser: argparse.ArgumentParser, subparser: argparse.ArgumentParser, args: argparse.Namespace
+) -> Any:
     """The run folder's config, with ``--total-timesteps`` (to extend a run) and
     ``--progress`` applied; any other flag given beside ``--resume`` is refused by name."""
     import dataclasses
 
     from r3l_torchrl.train import load_config
 
-    given = [a for a in subparser._actions if a.dest not in ("help", "resume", "config", "print_config")
-             and getattr(args, a.dest, a.default) != a.default]
+    given = [
+        a
+        for a in subparser._actions
+        if a.dest not in ("help", "resume", "config", "print_config") and getattr(args, a.dest, a.default) != a.default
+    ]
     refused = [a.option_strings[0] for a in given if a.dest not in _RESUME_FLAGS]
     if refused or args.config:
-        parser.error(f"--resume {args.resume} continues the folder's own settings; it takes "
-                     f"--total-timesteps and --progress beside it, not {', '.join(refused or ['--config'])}")
+        parser.error(
+            f"--resume {args.resume} continues the folder's own settings; it takes "
+            f"--total-timesteps and --progress beside it, not {', '.join(refused or ['--config'])}"
+        )
     try:
         cfg = load_config(args.resume)
     except SystemExit as err:
@@ -148,8 +157,7 @@ def preset_name(task_id: str) -> str:
     return task_id.split("/")[-1].removesuffix("-v0").removesuffix("Sparse").lower()
 
 
-def _preset_file(parser: argparse.ArgumentParser, args: argparse.Namespace,
-                 argv: Sequence[str] | None) -> str | None:
+def _preset_file(parser: argparse.ArgumentParser, args: argparse.Namespace, argv: Sequence[str] | None) -> str | None:
     """The preset file ``r3l train`` takes its defaults from (``None``: the built-in ones)."""
     given = list(sys.argv[1:] if argv is None else argv)
     task_given = any(a == "--task" or a.startswith("--task=") for a in given)
@@ -187,8 +195,10 @@ def _eval(args: argparse.Namespace) -> int:
     actor = load_policy(args.run_dir)
     seed = cfg.seed + 10_000 if args.seed is None else args.seed
     result = evaluate(actor, cfg.env_name, args.episodes, seed)
-    print(f"{cfg.label} on {cfg.task}: return {result['return']:.1f}, success {result['success_rate']:.0%} "
-          f"over {args.episodes} episodes")
+    print(
+        f"{cfg.label} on {cfg.task}: return {result['return']:.1f}, success {result['success_rate']:.0%} "
+        f"over {args.episodes} episodes"
+    )
     if args.video:
         from r3l_torchrl.render import episode_frames, write_gif
 
@@ -234,43 +244,69 @@ def main(argv: Sequence[str] | None = None) -> int:
     from r3l_torchrl.config import add_dataclass_arguments, config_from_args
     from r3l_torchrl.planning.config import OptionError
 
-    explore = sub.add_parser("explore", help="R3L exploration: trees and demonstrations",
-                             description=plain_text(explore_module.__doc__),
-                             formatter_class=argparse.RawDescriptionHelpFormatter)
+    explore = sub.add_parser(
+        "explore",
+        help="R3L exploration: trees and demonstrations",
+        description=plain_text(explore_module.__doc__),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_dataclass_arguments(explore, explore_module.ExploreConfig)
-    explore.add_argument("--print-config", action="store_true",
-                         help="print the fully resolved config as TOML and exit")
-    train_p = sub.add_parser("train", help="the R3L pipeline: explore, pretrain, refine",
-                             description=plain_text(train_module.__doc__),
-                             formatter_class=argparse.RawDescriptionHelpFormatter)
+    explore.add_argument("--print-config", action="store_true", help="print the fully resolved config as TOML and exit")
+    train_p = sub.add_parser(
+        "train",
+        help="the R3L pipeline: explore, pretrain, refine",
+        description=plain_text(train_module.__doc__),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_dataclass_arguments(train_p, train_module.TrainConfig)
-    train_p.add_argument("--config", default=None, metavar="FILE",
-                         help="a TOML file of settings (configs/); flags given here override it")
-    train_p.add_argument("--preset", default=None, choices=["best", "paper", "none"],
-                         help="settings of record for --task and --algo: best (configs/T-A.toml, this "
-                              "project's best measured), paper (configs/paper/T-A.toml) or none (the "
-                              "built-in defaults); default: best when --task is given, else none (the "
-                              "quick start)")
-    train_p.add_argument("--print-config", action="store_true",
-                         help="print the fully resolved config as TOML and exit")
-    train_p.add_argument("--resume", default=None, metavar="DIR",
-                         help="continue the run in DIR (its config.json and checkpoint)")
-    sub.add_parser("tasks", help="print the task table (Markdown)",
-                   description="The seven sparse tasks: state, action, goal set, reward, horizon and the "
-                               "planner's sampling bounds, as a Markdown table.")
-    eval_p = sub.add_parser("eval", help="evaluate a trained policy; optionally watch it",
-                            description="Loads RUN_DIR/policy.pt as the run built it, evaluates it "
-                                        "(deterministic: the policy's mean) and prints its return and "
-                                        "goal success; --video writes one episode as a GIF.")
+    train_p.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE",
+        help="a TOML file of settings (configs/); flags given here override it",
+    )
+    train_p.add_argument(
+        "--preset",
+        default=None,
+        choices=["best", "paper", "none"],
+        help="settings of record for --task and --algo: best (configs/T-A.toml, this "
+        "project's best measured), paper (configs/paper/T-A.toml) or none (the "
+        "built-in defaults); default: best when --task is given, else none (the "
+        "quick start)",
+    )
+    train_p.add_argument("--print-config", action="store_true", help="print the fully resolved config as TOML and exit")
+    train_p.add_argument(
+        "--resume", default=None, metavar="DIR", help="continue the run in DIR (its config.json and checkpoint)"
+    )
+    sub.add_parser(
+        "tasks",
+        help="print the task table (Markdown)",
+        description="The seven sparse tasks: state, action, goal set, reward, horizon and the "
+        "planner's sampling bounds, as a Markdown table.",
+    )
+    eval_p = sub.add_parser(
+        "eval",
+        help="evaluate a trained policy; optionally watch it",
+        description="Loads RUN_DIR/policy.pt as the run built it, evaluates it "
+        "(deterministic: the policy's mean) and prints its return and "
+        "goal success; --video writes one episode as a GIF.",
+    )
     eval_p.add_argument("run_dir", metavar="RUN_DIR", help="a finished r3l train folder")
     eval_p.add_argument("--episodes", type=int, default=20, help="evaluation episodes (default: 20)")
-    eval_p.add_argument("--seed", type=int, default=None,
-                        help="start states' seed (default: the run's own evaluation seed, its seed + 10000)")
+    eval_p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="start states' seed (default: the run's own evaluation seed, its seed + 10000)",
+    )
     eval_p.add_argument("--video", default=None, metavar="FILE.gif", help="write one episode here")
-    demo = sub.add_parser("demo", help="show a task and its exact snapshots",
-                          description="Steps a task, saves a snapshot, replays 50 steps from it at the "
-                                      "gymnasium level and restores it through TorchRL's reset(td, "
-                                      "set_state=True): both must be exact.")
+    demo = sub.add_parser(
+        "demo",
+        help="show a task and its exact snapshots",
+        description="Steps a task, saves a snapshot, replays 50 steps from it at the "
+        "gymnasium level and restores it through TorchRL's reset(td, "
+        "set_state=True): both must be exact.",
+    )
     demo.add_argument("--task", default="r3l/MountainCarSparse-v0", help="task id")
     demo.add_argument("--seed", type=int, default=0, help="seed of the episode and actions")
     args = parser.parse_args(argv)
@@ -295,13 +331,18 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             print(to_toml(cfg), end="")
             return 0
-        summary, failed = _guarded("explore", lambda: explore_module.explore(cfg),
-                                   "rerun the same command to continue from the runs already written")
+        summary, failed = _guarded(
+            "explore",
+            lambda: explore_module.explore(cfg),
+            "rerun the same command to continue from the runs already written",
+        )
         if failed:
             return failed
         solved = sum(r["success"] for r in summary["runs"])
-        print(f"{solved}/{len(summary['runs'])} runs solved; {summary['demos_found']} "
-              f"demonstrations in {cfg.out}/demos; {summary['wall_seconds']} s")
+        print(
+            f"{solved}/{len(summary['runs'])} runs solved; {summary['demos_found']} "
+            f"demonstrations in {cfg.out}/demos; {summary['wall_seconds']} s"
+        )
         return 0 if summary["demos_found"] else 1
     if args.command == "train":
         if args.resume:
@@ -313,12 +354,17 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             print(to_toml(cfg), end="")
             return 0
-        summary, failed = _guarded("train", lambda: train_module.train(cfg, resume=bool(args.resume)),
-                                   f"continue with: r3l train --resume {cfg.out}")
+        summary, failed = _guarded(
+            "train",
+            lambda: train_module.train(cfg, resume=bool(args.resume)),
+            f"continue with: r3l train --resume {cfg.out}",
+        )
         if failed:
             return failed
-        print(f"{summary['algo']} on {summary['task']}: success {summary['final_eval_success_rate']:.0%}, "
-              f"return {summary['final_eval_return']:.1f}, {summary['total_timesteps']} timesteps")
+        print(
+            f"{summary['algo']} on {summary['task']}: success {summary['final_eval_success_rate']:.0%}, "
+            f"return {summary['final_eval_return']:.1f}, {summary['total_timesteps']} timesteps"
+        )
         return 0
     if args.command == "eval":
         if args.episodes <= 0 or (args.seed is not None and args.seed < 0):

@@ -37,12 +37,14 @@ def _parse_int_tuple(text: str) -> tuple[int, ...]:
 def nested_fields(cls: type) -> dict[str, type]:
     """The fields of ``cls`` that are config dataclasses themselves: name -> class."""
     hints = get_type_hints(cls)
-    return {f.name: hints[f.name] for f in dataclasses.fields(cls)
-            if isinstance(hints[f.name], type) and dataclasses.is_dataclass(hints[f.name])}
+    return {
+        f.name: hints[f.name]
+        for f in dataclasses.fields(cls)
+        if isinstance(hints[f.name], type) and dataclasses.is_dataclass(hints[f.name])
+    }
 
 
-def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *,
-                            exclude: tuple[str, ...] = ()) -> None:
+def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *, exclude: tuple[str, ...] = ()) -> None:
     """Adds one ``--field-name`` option per dataclass field (help from ``metadata["help"]``)
     but those in ``exclude``; a nested config dataclass adds its fields' options (those
     without ``cli: False``)."""
@@ -137,7 +139,8 @@ def _type_ok(kind: Any, value: Any) -> bool:
 
 def _type_name(kind: Any) -> str:
     return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(
-        kind, str(kind).replace("typing.", ""))
+        kind, str(kind).replace("typing.", "")
+    )
 
 
 def check_types(cls: type, d: Mapping[str, Any], source: str) -> None:
@@ -188,7 +191,6 @@ def flat_settings(cls: type, d: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-
 def options_reference() -> str:
     """``docs/options.md``: every option of ``PlannerConfig``, ``r3l explore`` and
     ``r3l train`` with its flag, default and help, generated from the config objects.
@@ -200,18 +202,29 @@ def options_reference() -> str:
     from r3l_torchrl.planning.config import PlannerConfig
     from r3l_torchrl.train.config import TrainConfig
 
-    parts = ["# Options", "",
-             "Generated from the config objects by `r3l_torchrl.config.options_reference()`; "
-             "a test checks that this file is current.", ""]
-    sections = [("PlannerConfig: exploration (`r3l explore` and `r3l train` flags, `[planner]` in a "
-                 "config file)", PlannerConfig), ("`r3l explore`", ExploreConfig), ("`r3l train`", TrainConfig)]
+    parts = [
+        "# Options",
+        "",
+        "Generated from the config objects by `r3l_torchrl.config.options_reference()`; "
+        "a test checks that this file is current.",
+        "",
+    ]
+    sections = [
+        (
+            "PlannerConfig: exploration (`r3l explore` and `r3l train` flags, `[planner]` in a config file)",
+            PlannerConfig,
+        ),
+        ("`r3l explore`", ExploreConfig),
+        ("`r3l train`", TrainConfig),
+    ]
     for title, cls in sections:
         parts += [f"## {title}", "", "| option | flag | default | what it sets |", "|---|---|---|---|"]
         nested = nested_fields(cls)
         for f in dataclasses.fields(cls):
             if f.name in nested:
-                parts.append(f"| `{f.name}` | (the flags above) | `{nested[f.name].__name__}()` | "
-                             "the exploration options |")
+                parts.append(
+                    f"| `{f.name}` | (the flags above) | `{nested[f.name].__name__}()` | the exploration options |"
+                )
                 continue
             default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc,operator]
             flag = "(Python only)" if not f.metadata.get("cli", True) else "`--" + f.name.replace("_", "-") + "`"

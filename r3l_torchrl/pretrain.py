@@ -22,8 +22,9 @@ __all__ = ["pretrain_bc"]
 _BC_ANNOTATION_WARNING = r"The name \w+ wasn't part of the annotations"
 
 
-def pretrain_bc(actor: torch.nn.Module, replay_buffer, *, steps: int = 2000, lr: float = 1e-3,
-                log_every: int = 100, callback=None) -> list[tuple[int, float]]:
+def pretrain_bc(
+    actor: torch.nn.Module, replay_buffer, *, steps: int = 2000, lr: float = 1e-3, log_every: int = 100, callback=None
+) -> list[tuple[int, float]]:
     """Behaviour-clones ``actor`` on samples from ``replay_buffer`` (``observation``, ``action``).
 
     Args:

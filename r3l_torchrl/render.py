@@ -114,8 +114,9 @@ def _mujoco_renderer(env: Any) -> Any:
     try:
         return mujoco.Renderer(env._sim.model, 240, 240)
     except Exception as err:  # (no OpenGL context: mujoco raises several kinds)
-        raise RuntimeError(f"no offscreen renderer for MuJoCo here ({err}); set MUJOCO_GL=egl or osmesa "
-                           "where the machine has one") from None
+        raise RuntimeError(
+            f"no offscreen renderer for MuJoCo here ({err}); set MUJOCO_GL=egl or osmesa where the machine has one"
+        ) from None
 
 
 def write_gif(frames: list[np.ndarray], path: Path | str, *, fps: int = 30) -> Path:

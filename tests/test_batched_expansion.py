@@ -59,7 +59,11 @@ def test_classic_batch_propagator_equals_the_single_env_row_by_row(task_id, devi
         np.testing.assert_allclose(step.observation[i], obs, rtol=0, atol=1e-6)
         np.testing.assert_allclose(step.snapshot[i], snap, rtol=0, atol=1e-9)
         assert (step.reward[i], step.terminated[i], step.truncated[i], step.is_goal[i]) == (
-            pytest.approx(r), term, trunc, goal)
+            pytest.approx(r),
+            term,
+            trunc,
+            goal,
+        )
     assert step.truncated[0] or step.terminated[0]
 
 
@@ -80,8 +84,7 @@ def test_env_propagator_equals_the_env_on_mujoco():
     for i, (obs, r, term, trunc, goal, snap) in enumerate(_row_by_row(env, snaps, actions)):
         np.testing.assert_array_equal(step.observation[i], obs)
         np.testing.assert_array_equal(step.snapshot[i], snap)
-        assert (step.reward[i], step.terminated[i], step.truncated[i], step.is_goal[i]) == (
-            r, term, trunc, goal)
+        assert (step.reward[i], step.terminated[i], step.truncated[i], step.is_goal[i]) == (r, term, trunc, goal)
 
 
 def test_rank_b_update_equals_rank_one_updates_and_the_closed_form():
@@ -94,7 +97,7 @@ def test_rank_b_update_equals_rank_one_updates_and_the_closed_form():
         seq.update(*x)
     i = 0
     for n in (1, 7, 64, 600, 628):  # crossing the 512-row blocks of exact statistics
-        bat.update_batch(s[i:i + n], d[i:i + n], a[i:i + n])
+        bat.update_batch(s[i : i + n], d[i : i + n], a[i : i + n])
         i += n
     np.testing.assert_allclose(bat.mu, seq.mu, atol=1e-10)
     np.testing.assert_allclose(bat.covariance(), seq.covariance(), atol=1e-10)
@@ -152,8 +155,7 @@ def test_kd_forest_agrees_with_brute_force_across_merges_and_resume():
     wide.add_batch(pts, np.arange(300))
     assert not wide.use_kd and not wide._blocks
     q = rng.uniform(-1, 1, (20, 40))
-    np.testing.assert_array_equal(wide.nearest_batch(q), np.linalg.norm(
-        pts[None] - q[:, None], axis=-1).argmin(axis=1))
+    np.testing.assert_array_equal(wide.nearest_batch(q), np.linalg.norm(pts[None] - q[:, None], axis=-1).argmin(axis=1))
 
 
 def test_batched_planner_indexes_with_a_kd_forest():
@@ -185,8 +187,9 @@ def test_batched_nearest_and_sampling_agree_with_one_at_a_time():
     s = sampler.sample_batch(rng, 4000)
     assert s.shape == (4000, task.state_dim) and np.all(np.abs(s) <= 1)
     static = list(task.static_dims)
-    np.testing.assert_allclose(s[:, static], np.broadcast_to(task.normalize(root.astype(np.float64))[static],
-                                                              (4000, len(static))))
+    np.testing.assert_allclose(
+        s[:, static], np.broadcast_to(task.normalize(root.astype(np.float64))[static], (4000, len(static)))
+    )
 
 
 def _batched(task_id, seed, batch):
@@ -226,8 +229,12 @@ def test_bad_batch_settings():
     with pytest.raises(ValueError, match="expand_batch"):
         R3LCollector(MC, expand_batch=0)
     with pytest.raises(ValueError, match="no batched dynamics"):
-        make_planner(gym.make("r3l/ReacherSparse-v0").unwrapped, get_task("r3l/ReacherSparse-v0"),
-                     expand_batch=4, expand_device="cpu")
+        make_planner(
+            gym.make("r3l/ReacherSparse-v0").unwrapped,
+            get_task("r3l/ReacherSparse-v0"),
+            expand_batch=4,
+            expand_device="cpu",
+        )
 
 
 def test_batched_planner_resumes_exactly():

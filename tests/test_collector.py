@@ -15,8 +15,15 @@ from r3l_torchrl.envs import make_env
 
 MC = "r3l/MountainCarSparse-v0"
 KEYS = [
-    "observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"),
-    ("next", "terminated"), ("next", "truncated"), ("collector", "traj_ids"), "snapshot",
+    "observation",
+    "action",
+    ("next", "observation"),
+    ("next", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+    ("next", "truncated"),
+    ("collector", "traj_ids"),
+    "snapshot",
 ]
 
 
@@ -45,12 +52,18 @@ def test_batches_are_tree_transitions():
     np.testing.assert_array_equal(data["next", "snapshot"].numpy(), tree.snapshot[node])
 
 
-@pytest.mark.parametrize("task_id, options", [
-    (MC, {}), ("r3l/PendulumSparse-v0", {}), ("r3l/ReacherSparse-v0", {}),
-    ("r3l/ReacherSparse-v0", {"goal_connect": 3}),
-    ("r3l/ReacherSparse-v0", {"goal_subspace": True, "goal_lookahead": 1.0}),
-    # the README's fast Reacher setting
-    ("r3l/ReacherSparse-v0", {"goal_subspace": True, "goal_lookahead": 1.0, "expand_batch": 32})])
+@pytest.mark.parametrize(
+    "task_id, options",
+    [
+        (MC, {}),
+        ("r3l/PendulumSparse-v0", {}),
+        ("r3l/ReacherSparse-v0", {}),
+        ("r3l/ReacherSparse-v0", {"goal_connect": 3}),
+        ("r3l/ReacherSparse-v0", {"goal_subspace": True, "goal_lookahead": 1.0}),
+        # the README's fast Reacher setting
+        ("r3l/ReacherSparse-v0", {"goal_subspace": True, "goal_lookahead": 1.0, "expand_batch": 32}),
+    ],
+)
 def test_every_demonstration_replays_and_reaches_the_goal(task_id, options):
     c = R3LCollector(task_id, frames_per_batch=1000, n_demos=3, budget=20_000, seed=0, **options)
     demos = c.collect()
@@ -71,8 +84,16 @@ def test_hand_reach_demonstrations_of_the_residual_policy_replay():
     # action at the root and the retired nodes all stay inside the planner; what comes
     # out must replay as any demonstration does.
     task_id = "r3l/HandReachSparse-v0"
-    c = R3LCollector(task_id, frames_per_batch=5000, n_demos=1, budget=10_000, seed=0,
-                     local_policy="residual", goal_subspace=True, goal_tries=10)
+    c = R3LCollector(
+        task_id,
+        frames_per_batch=5000,
+        n_demos=1,
+        budget=10_000,
+        seed=0,
+        local_policy="residual",
+        goal_subspace=True,
+        goal_tries=10,
+    )
     demos = c.collect()
     assert len(demos) == 1 and c.runs[0].success
     replay_demo(demos[0], task_id)
@@ -109,8 +130,7 @@ def test_resumed_collector_continues_exactly_as_the_uninterrupted_one():
 
 
 def test_random_local_policy_and_set_seed():
-    c = R3LCollector(MC, frames_per_batch=1000, n_demos=1, budget=20_000,
-                     local_policy="random", seed=0)
+    c = R3LCollector(MC, frames_per_batch=1000, n_demos=1, budget=20_000, local_policy="random", seed=0)
     assert c.set_seed(7) == 7
     c.collect()
     assert c.runs[0].seed == 7 and c.runs[0].success
@@ -131,12 +151,10 @@ def test_built_from_a_torchrl_env():
         ({"goal_connect": -2}, ValueError, "goal_connect must be an integer >= 0"),
         ({"goal_connect": 2, "expand_batch": 8}, ValueError, "goal_connect needs expand_batch 1"),
         ({"goal_lookahead": 1.0}, ValueError, "goal_lookahead needs goal_subspace=True"),
-        ({"goal_subspace": True, "goal_lookahead": -1.0}, ValueError,
-         "goal_lookahead must be a finite number >= 0"),
+        ({"goal_subspace": True, "goal_lookahead": -1.0}, ValueError, "goal_lookahead must be a finite number >= 0"),
         ({"goal_tries": 3}, ValueError, "goal_tries needs goal_subspace=True"),
         ({"goal_subspace": True, "goal_tries": -3}, ValueError, "goal_tries must be an integer >= 0"),
-        ({"goal_subspace": True, "goal_tries": 3, "expand_batch": 4}, ValueError,
-         "goal_tries needs expand_batch 1"),
+        ({"goal_subspace": True, "goal_tries": 3, "expand_batch": 4}, ValueError, "goal_tries needs expand_batch 1"),
         ({"hindsight": -1}, ValueError, "hindsight must be an integer >= 0"),
         ({"hindsight": 5}, ValueError, "MountainCarSparse-v0 keeps no goal in its state"),
     ],

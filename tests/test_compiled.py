@@ -22,21 +22,23 @@ from r3l_torchrl.planning.kdtree import IncrementalKDIndex
 from r3l_torchrl.planning.nearest import BruteForceIndex
 
 MC, PENDULUM, ACROBOT, CARTPOLE = CLASSIC_TASKS
-DYNAMICS = {MC: (K.MOUNTAIN_CAR, mountain_car_step), PENDULUM: (K.PENDULUM, pendulum_step),
-            ACROBOT: (K.ACROBOT, acrobot_step), CARTPOLE: (K.CARTPOLE, cartpole_swingup_step)}
+DYNAMICS = {
+    MC: (K.MOUNTAIN_CAR, mountain_car_step),
+    PENDULUM: (K.PENDULUM, pendulum_step),
+    ACROBOT: (K.ACROBOT, acrobot_step),
+    CARTPOLE: (K.CARTPOLE, cartpole_swingup_step),
+}
 
 
 def _digest(tree) -> str:
     h = hashlib.sha256()
-    for name in ("observation", "snapshot", "action", "reward", "parent", "ret", "is_goal", "terminated",
-                 "truncated"):
+    for name in ("observation", "snapshot", "action", "reward", "parent", "ret", "is_goal", "terminated", "truncated"):
         h.update(np.ascontiguousarray(getattr(tree, name)[: len(tree)]).tobytes())
     return h.hexdigest()
 
 
 def _planner(task_id, *, seed=0, compiled=True, **options):
-    planner = make_planner(gym.make(task_id).unwrapped, get_task(task_id), seed=seed, compiled=compiled,
-                           **options)
+    planner = make_planner(gym.make(task_id).unwrapped, get_task(task_id), seed=seed, compiled=compiled, **options)
     planner.start(seed=seed)
     return planner
 
@@ -75,8 +77,10 @@ def test_compiled_planner_grows_the_python_planners_tree(task_id, local_policy):
     assert trees[0] == trees[1]
 
 
-@pytest.mark.parametrize("options", [{"goal_at_rest": 0.5}, {"steer_step": None, "p_g": 0.0},
-                                     {"local_policy_kwargs": {"action_mode": "mean"}}])
+@pytest.mark.parametrize(
+    "options",
+    [{"goal_at_rest": 0.5}, {"steer_step": None, "p_g": 0.0}, {"local_policy_kwargs": {"action_mode": "mean"}}],
+)
 def test_compiled_planner_matches_the_python_planner_with_options(options):
     trees = []
     for compiled in (False, True):
@@ -88,10 +92,14 @@ def test_compiled_planner_matches_the_python_planner_with_options(options):
 def test_make_planner_compiles_only_what_its_kernel_implements():
     assert isinstance(_planner(MC), CompiledR3LPlanner)
     assert isinstance(_planner(MC, success=MinReturn(-50.0)), CompiledR3LPlanner)
-    for task_id, options in [(MC, {"compiled": False}), (MC, {"goal_connect": 3}),
-                             (MC, {"local_policy": "residual"}), (MC, {"expand_batch": 4}),
-                             (MC, {"local_policy_kwargs": {"action_mode": "sample"}}),
-                             ("r3l/ReacherSparse-v0", {})]:
+    for task_id, options in [
+        (MC, {"compiled": False}),
+        (MC, {"goal_connect": 3}),
+        (MC, {"local_policy": "residual"}),
+        (MC, {"expand_batch": 4}),
+        (MC, {"local_policy_kwargs": {"action_mode": "sample"}}),
+        ("r3l/ReacherSparse-v0", {}),
+    ]:
         planner = _planner(task_id, **options)
         assert not isinstance(planner, CompiledR3LPlanner), (task_id, options)
         assert isinstance(planner, R3LPlanner)
@@ -137,8 +145,9 @@ def test_kernel_posterior_is_the_closed_form():
     model = BLRModel(d, k, prior_precision=0.5, noise_precision=2.0)
     g = np.empty(d)
     for i in range(n):
-        model._n_lowrank = K.blr_update(model.cov, model.mu, phi[i], y[i], model.beta, g, model._lowrank_g,
-                                        model._lowrank_c, model._n_lowrank)
+        model._n_lowrank = K.blr_update(
+            model.cov, model.mu, phi[i], y[i], model.beta, g, model._lowrank_g, model._lowrank_c, model._n_lowrank
+        )
     assert model._n_lowrank == n % LOWRANK
     mean, cov = blr_posterior(phi, y, 0.5, 2.0)
     np.testing.assert_allclose(model.mu, mean, atol=1e-10)

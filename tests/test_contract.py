@@ -53,8 +53,14 @@ def test_reset_start_and_weight_updates_on_a_lone_collector():
 
 
 def test_multisync_state_dict_set_seed_and_reset_leave_the_workers_alive():
-    c = MultiSyncCollector([MC, MC], collector_class=functools.partial(R3LCollector, n_demos=2, budget=5000),
-                           frames_per_batch=400, total_frames=-1, use_buffers=False, cat_results="stack")
+    c = MultiSyncCollector(
+        [MC, MC],
+        collector_class=functools.partial(R3LCollector, n_demos=2, budget=5000),
+        frames_per_batch=400,
+        total_frames=-1,
+        use_buffers=False,
+        cat_results="stack",
+    )
     try:
         it = iter(c)
         next(it)
@@ -78,9 +84,15 @@ def test_a_users_own_buffer_gets_every_demonstration_key(make):
     demos = TensorDictReplayBuffer(storage=LazyTensorStorage(100_000))  # the user's own
     env = make()
     prepare_demo_buffer(demos, env)
-    c = MultiSyncCollector([env, env], use_buffers=False, cat_results="stack", replay_buffer=demos,
-                           collector_class=functools.partial(R3LCollector, n_demos=1, budget=5000),
-                           frames_per_batch=400, total_frames=-1)
+    c = MultiSyncCollector(
+        [env, env],
+        use_buffers=False,
+        cat_results="stack",
+        replay_buffer=demos,
+        collector_class=functools.partial(R3LCollector, n_demos=1, budget=5000),
+        frames_per_batch=400,
+        total_frames=-1,
+    )
     try:
         for _ in c:
             stats = c.stats(workers="per_worker")
@@ -97,8 +109,15 @@ def test_ray_collector_with_torchrls_defaults_yields_batches():
     pytest.importorskip("ray")
     from torchrl.collectors.distributed import RayCollector
 
-    c = RayCollector(MC, None, collector_class=R3LCollector, num_collectors=2, frames_per_batch=500,
-                     total_frames=2000, ray_init_config={"num_cpus": 2})
+    c = RayCollector(
+        MC,
+        None,
+        collector_class=R3LCollector,
+        num_collectors=2,
+        frames_per_batch=500,
+        total_frames=2000,
+        ray_init_config={"num_cpus": 2},
+    )
     try:
         sizes = [0 if b is None else b.shape[0] for b in c]
     finally:

@@ -28,9 +28,13 @@ def test_seven_ids_construct_and_match_their_specs(task_id):
     assert obs.shape == (spec.state_dim,) and obs.dtype == np.float32
     assert env.unwrapped.snapshot_size == env.unwrapped.save_snapshot().shape[0]
     expected_dims = {
-        "r3l/MountainCarSparse-v0": 2, "r3l/PendulumSparse-v0": 2, "r3l/AcrobotSparse-v0": 4,
-        "r3l/CartpoleSwingupSparse-v0": 4, "r3l/ReacherSparse-v0": 6,
-        "r3l/FetchReachSparse-v0": 13, "r3l/HandReachSparse-v0": 78,
+        "r3l/MountainCarSparse-v0": 2,
+        "r3l/PendulumSparse-v0": 2,
+        "r3l/AcrobotSparse-v0": 4,
+        "r3l/CartpoleSwingupSparse-v0": 4,
+        "r3l/ReacherSparse-v0": 6,
+        "r3l/FetchReachSparse-v0": 13,
+        "r3l/HandReachSparse-v0": 78,
     }
     assert spec.state_dim == expected_dims[task_id]
     assert len(ALL_TASKS) == 7

@@ -14,9 +14,21 @@ from r3l_torchrl.train import TrainConfig, evaluate, train
 @pytest.mark.parametrize("algo", ["trpo", "ddpg"])
 def test_eval_prints_the_runs_return_and_writes_a_gif(tmp_path, capsys, algo):
     out = tmp_path / "run"
-    summary = train(TrainConfig(out=str(out), algo=algo, total_timesteps=3000, n_demos=1, bc_steps=50,
-                                num_envs=10, eval_every=1, eval_episodes=5, ddpg_warmup=500,
-                                wandb="disabled", progress=False))
+    summary = train(
+        TrainConfig(
+            out=str(out),
+            algo=algo,
+            total_timesteps=3000,
+            n_demos=1,
+            bc_steps=50,
+            num_envs=10,
+            eval_every=1,
+            eval_episodes=5,
+            ddpg_warmup=500,
+            wandb="disabled",
+            progress=False,
+        )
+    )
     actor = r3l_torchrl.load_policy(out)  # the TorchRL actor, as the run built it
     again = evaluate(actor, summary["task"], 5, 10_000)
     assert again["return"] == pytest.approx(summary["final_eval_return"])  # the run's own evaluation
@@ -44,12 +56,28 @@ def test_a_mujoco_task_is_filmed_offscreen_without_a_display(tmp_path):
     import numpy as np
 
     out = tmp_path / "run"
-    train(TrainConfig(task="r3l/ReacherSparse-v0", out=str(out), explore=False, total_timesteps=400, num_envs=4,
-                      eval_every=1, eval_episodes=2, wandb="disabled", progress=False))
+    train(
+        TrainConfig(
+            task="r3l/ReacherSparse-v0",
+            out=str(out),
+            explore=False,
+            total_timesteps=400,
+            num_envs=4,
+            eval_every=1,
+            eval_episodes=2,
+            wandb="disabled",
+            progress=False,
+        )
+    )
     gif = tmp_path / "reacher.gif"
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY")}
-    done = subprocess.run([sys.executable, "-m", "r3l_torchrl.cli", "eval", str(out), "--episodes", "2",
-                           "--video", str(gif)], capture_output=True, text=True, env=env, timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-m", "r3l_torchrl.cli", "eval", str(out), "--episodes", "2", "--video", str(gif)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr
     assert "Traceback" not in done.stderr
     frames = Image.open(gif)

@@ -13,8 +13,23 @@ from r3l_torchrl.cli import main
 
 
 def _explore(out, *extra):
-    return main(["explore", "--task", "r3l/MountainCarSparse-v0", "--seed", "0", "--out", str(out),
-                 "--budget", "5000", "--n-demos", "2", "--no-progress", *extra])
+    return main(
+        [
+            "explore",
+            "--task",
+            "r3l/MountainCarSparse-v0",
+            "--seed",
+            "0",
+            "--out",
+            str(out),
+            "--budget",
+            "5000",
+            "--n-demos",
+            "2",
+            "--no-progress",
+            *extra,
+        ]
+    )
 
 
 def test_explore_writes_demos_tree_figure_and_summary(tmp_path):
@@ -74,8 +89,25 @@ def test_goal_at_rest_demonstrations_end_in_the_goal_set_at_rest(tmp_path):
     from r3l_torchrl.envs import get_task
 
     out = tmp_path / "pendulum"
-    assert main(["explore", "--task", "r3l/PendulumSparse-v0", "--out", str(out), "--budget", "20000",
-                 "--n-demos", "3", "--goal-at-rest", "0.5", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "explore",
+                "--task",
+                "r3l/PendulumSparse-v0",
+                "--out",
+                str(out),
+                "--budget",
+                "20000",
+                "--n-demos",
+                "3",
+                "--goal-at-rest",
+                "0.5",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     demos = TensorDict.load_memmap(out / "demos")
     ids = demos["collector", "traj_ids"]
     task = get_task("r3l/PendulumSparse-v0")
@@ -92,20 +124,25 @@ def test_resuming_with_other_settings_is_refused(tmp_path):
         _explore(out, "--p-g", "0.2")
 
 
-@pytest.mark.parametrize("args, named", [
-    (["--p-g", "2"], "--p-g"), (["--budget", "0"], "budget"), (["--task", "r3l/Nope-v0"], "unknown task"),
-    (["--goal-connect", "-1"], "--goal-connect must be an integer >= 0"),
-    (["--goal-connect", "2", "--expand-batch", "4"], "--goal-connect needs --expand-batch 1"),
-    (["--goal-lookahead", "1"], "--goal-lookahead needs --goal-subspace"),
-    (["--goal-subspace", "--goal-lookahead", "nan"], "--goal-lookahead must be a finite number >= 0"),
-    (["--goal-tries", "3"], "--goal-tries needs --goal-subspace"),
-    (["--goal-subspace", "--goal-tries", "-1"], "--goal-tries must be an integer >= 0"),
-    (["--goal-subspace", "--goal-tries", "3", "--expand-batch", "4"], "--goal-tries needs --expand-batch 1"),
-    (["--local-policy", "greedy"], "invalid choice: 'greedy'"),
-    (["--hindsight", "-1"], "--hindsight must be >= 0"),
-    (["--goal-at-rest", "-1"], "--goal-at-rest must be >= 0, got -1"),
-    (["--hindsight", "3"], "MountainCarSparse-v0 keeps no goal in its state"),
-])
+@pytest.mark.parametrize(
+    "args, named",
+    [
+        (["--p-g", "2"], "--p-g"),
+        (["--budget", "0"], "budget"),
+        (["--task", "r3l/Nope-v0"], "unknown task"),
+        (["--goal-connect", "-1"], "--goal-connect must be an integer >= 0"),
+        (["--goal-connect", "2", "--expand-batch", "4"], "--goal-connect needs --expand-batch 1"),
+        (["--goal-lookahead", "1"], "--goal-lookahead needs --goal-subspace"),
+        (["--goal-subspace", "--goal-lookahead", "nan"], "--goal-lookahead must be a finite number >= 0"),
+        (["--goal-tries", "3"], "--goal-tries needs --goal-subspace"),
+        (["--goal-subspace", "--goal-tries", "-1"], "--goal-tries must be an integer >= 0"),
+        (["--goal-subspace", "--goal-tries", "3", "--expand-batch", "4"], "--goal-tries needs --expand-batch 1"),
+        (["--local-policy", "greedy"], "invalid choice: 'greedy'"),
+        (["--hindsight", "-1"], "--hindsight must be >= 0"),
+        (["--goal-at-rest", "-1"], "--goal-at-rest must be >= 0, got -1"),
+        (["--hindsight", "3"], "MountainCarSparse-v0 keeps no goal in its state"),
+    ],
+)
 def test_bad_arguments_are_named(tmp_path, args, named, capsys):
     with pytest.raises(SystemExit):
         main(["explore", "--out", str(tmp_path / "x"), "--no-progress", *args])
@@ -117,15 +154,29 @@ def test_hindsight_relabels_the_saved_trees_as_the_collector_does(tmp_path):
     from r3l_torchrl.collectors import HINDSIGHT_KEY, R3LCollector
 
     out = tmp_path / "reacher"
-    args = ["explore", "--task", "r3l/ReacherSparse-v0", "--seed", "2", "--out", str(out),
-            "--budget", "20000", "--n-demos", "2", "--no-progress"]
+    args = [
+        "explore",
+        "--task",
+        "r3l/ReacherSparse-v0",
+        "--seed",
+        "2",
+        "--out",
+        str(out),
+        "--budget",
+        "20000",
+        "--n-demos",
+        "2",
+        "--no-progress",
+    ]
     assert main([*args, "--hindsight", "4"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     flat = TensorDict.load_memmap(out / "hindsight_demos")
-    assert summary["hindsight_demos_found"] == len(torch.unique(
-        torch.stack([flat["collector", "traj_ids"], flat[HINDSIGHT_KEY]], -1), dim=0)) > 0
-    c = R3LCollector("r3l/ReacherSparse-v0", n_demos=2, budget=20_000, seed=2, hindsight=4,
-                     frames_per_batch=5000)
+    assert (
+        summary["hindsight_demos_found"]
+        == len(torch.unique(torch.stack([flat["collector", "traj_ids"], flat[HINDSIGHT_KEY]], -1), dim=0))
+        > 0
+    )
+    c = R3LCollector("r3l/ReacherSparse-v0", n_demos=2, budget=20_000, seed=2, hindsight=4, frames_per_batch=5000)
     c.collect()
     assert (torch.cat(c.hindsight_demonstrations) == flat).all()
     assert main([*args, "--hindsight", "6"]) == 0  # the saved runs, relabelled again

@@ -22,14 +22,30 @@ ENV = {**os.environ, "MPLBACKEND": "Agg", "WANDB_MODE": "offline"}
 
 
 def _r3l(*args: str, **kwargs) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "r3l_torchrl.cli", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=ENV, **kwargs)
+    return subprocess.Popen(
+        [sys.executable, "-m", "r3l_torchrl.cli", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+        **kwargs,
+    )
 
 
 def test_a_second_process_on_a_folder_exits_at_once_naming_the_first(tmp_path):
-    holder = subprocess.Popen([sys.executable, "-c", (
-        "import sys, time; from r3l_torchrl._io import RunFolder; f = RunFolder(sys.argv[1]); "
-        "print('held', flush=True); time.sleep(60)"), str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            (
+                "import sys, time; from r3l_torchrl._io import RunFolder; f = RunFolder(sys.argv[1]); "
+                "print('held', flush=True); time.sleep(60)"
+            ),
+            str(tmp_path),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "held"
         with pytest.raises(FolderInUse, match=rf"is in use by process {holder.pid} \(started "):
@@ -54,16 +70,32 @@ def test_two_explores_on_one_folder_one_runs_the_other_is_refused(tmp_path):
     assert main(["explore", "--out", str(single), "--n-demos", "2", "--budget", "50000", "--no-progress"]) == 0
     for name in ("demos",):
         assert (TensorDict.load_memmap(out / name) == TensorDict.load_memmap(single / name)).all()
-    strip = lambda p: [{k: v for k, v in r.items() if k != "wall_seconds"}  # noqa: E731
-                       for r in json.loads((p / "summary.json").read_text())["runs"]]
+
+    def strip(p):
+        return [
+            {k: v for k, v in r.items() if k != "wall_seconds"}
+            for r in json.loads((p / "summary.json").read_text())["runs"]
+        ]
+
     assert strip(out) == strip(single)
 
 
 def test_sigint_exits_130_with_one_line_and_the_rerun_resumes(tmp_path):
     out = tmp_path / "run"
     # The Python planner: the compiled one finds these demonstrations within the second.
-    args = ("explore", "--task", "r3l/AcrobotSparse-v0", "--out", str(out), "--n-demos", "3",
-            "--budget", "30000", "--no-progress", "--no-compiled")
+    args = (
+        "explore",
+        "--task",
+        "r3l/AcrobotSparse-v0",
+        "--out",
+        str(out),
+        "--n-demos",
+        "3",
+        "--budget",
+        "30000",
+        "--no-progress",
+        "--no-compiled",
+    )
     # The child's Ctrl-C as a terminal's: an earlier test in this process may have left
     # SIGINT ignored here (seen: the whole suite), and an ignored signal stays ignored
     # across exec, where Python then installs no KeyboardInterrupt handler.
@@ -96,15 +128,18 @@ def test_user_mistakes_are_one_line_and_create_nothing(tmp_path, capsys):
     assert a_file.read_text() == "" and sorted(p.name for p in tmp_path.iterdir()) == ["file"]
 
 
-@pytest.mark.parametrize("text, named", [
-    ('explore = "no"\n', r"explore = 'no' is not true or false"),
-    ("total_timesteps = 20000.7\n", "total_timesteps = 20000.7 is not an integer"),
-    ('algo = "ppo"\n', "algo = 'ppo' is not one of trpo, ddpg"),
-    ("[planner]\np_g = \"x\"\n", r"\[planner\]: p_g = 'x' is not a number"),
-    ("[planner]\ngoal_try = 3\n", "unknown settings planner.goal_try"),
-    ("p_g = 0.1\n", "unknown settings p_g"),  # (exploration options live in [planner])
-    ("explore = \x01\n", "--config"),  # not TOML at all
-])
+@pytest.mark.parametrize(
+    "text, named",
+    [
+        ('explore = "no"\n', r"explore = 'no' is not true or false"),
+        ("total_timesteps = 20000.7\n", "total_timesteps = 20000.7 is not an integer"),
+        ('algo = "ppo"\n', "algo = 'ppo' is not one of trpo, ddpg"),
+        ('[planner]\np_g = "x"\n', r"\[planner\]: p_g = 'x' is not a number"),
+        ("[planner]\ngoal_try = 3\n", "unknown settings planner.goal_try"),
+        ("p_g = 0.1\n", "unknown settings p_g"),  # (exploration options live in [planner])
+        ("explore = \x01\n", "--config"),  # not TOML at all
+    ],
+)
 def test_config_files_are_type_checked_with_one_line_naming_file_and_key(tmp_path, capsys, text, named):
     path = tmp_path / "bad.toml"
     path.write_text(text)
@@ -171,8 +206,17 @@ def test_resume_appends_no_row_twice(tmp_path, monkeypatch):
     import r3l_torchrl.train.pipeline as pipeline
     from r3l_torchrl.train import TrainConfig, train
 
-    cfg = TrainConfig(out=str(tmp_path / "run"), total_timesteps=20_000, n_demos=2, bc_steps=50,
-                      num_envs=10, eval_every=1, eval_episodes=3, wandb="offline", progress=False)
+    cfg = TrainConfig(
+        out=str(tmp_path / "run"),
+        total_timesteps=20_000,
+        n_demos=2,
+        bc_steps=50,
+        num_envs=10,
+        eval_every=1,
+        eval_episodes=3,
+        wandb="offline",
+        progress=False,
+    )
     real, calls = pipeline.evaluate, []
 
     def interrupted(*args, **kwargs):
@@ -208,8 +252,16 @@ def test_parallel_explore_gives_the_serial_commands_runs(tmp_path):
 def test_a_damaged_checkpoint_is_named(tmp_path, capsys):
     from r3l_torchrl.train import TrainConfig, train
 
-    cfg = TrainConfig(out=str(tmp_path / "run"), explore=False, total_timesteps=4000, num_envs=10,
-                      eval_every=1, eval_episodes=3, wandb="disabled", progress=False)
+    cfg = TrainConfig(
+        out=str(tmp_path / "run"),
+        explore=False,
+        total_timesteps=4000,
+        num_envs=10,
+        eval_every=1,
+        eval_episodes=3,
+        wandb="disabled",
+        progress=False,
+    )
     train(cfg)
     (tmp_path / "run" / "checkpoint.pt").write_bytes(b"\x00" * 100)
     with pytest.raises(SystemExit, match="checkpoint.pt cannot be read .* it is damaged"):

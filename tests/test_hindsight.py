@@ -24,8 +24,15 @@ REACHER = "r3l/ReacherSparse-v0"
 @pytest.fixture(scope="module")
 def reacher_runs():
     trees = {}
-    c = R3LCollector(REACHER, frames_per_batch=2000, n_demos=2, budget=20_000, seed=0, hindsight=8,
-                     run_hook=lambda s, tree, d: trees.setdefault(s.run, tree))
+    c = R3LCollector(
+        REACHER,
+        frames_per_batch=2000,
+        n_demos=2,
+        budget=20_000,
+        seed=0,
+        hindsight=8,
+        run_hook=lambda s, tree, d: trees.setdefault(s.run, tree),
+    )
     c.collect()
     return c, trees
 

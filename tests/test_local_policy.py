@@ -133,7 +133,7 @@ def test_residual_policy_regresses_the_change_from_the_node_action_in_closed_for
         one.update(s[i], d[i], a[i], node_action=base[i])
     batched = ResidualBLRLocalPolicy(dim, -5 * np.ones(k), 5 * np.ones(k), refresh_every=0, **kw)
     for lo in range(0, n, 7):  # Woodbury steps of 7 rows
-        batched.update_batch(s[lo:lo + 7], d[lo:lo + 7], a[lo:lo + 7], node_actions=base[lo:lo + 7])
+        batched.update_batch(s[lo : lo + 7], d[lo : lo + 7], a[lo : lo + 7], node_actions=base[lo : lo + 7])
     mean, cov = blr_posterior(feats, a - base, 1.0, 1.0)
     for pi in (one, batched):
         np.testing.assert_allclose(pi.mu, mean, atol=1e-9, rtol=0)
@@ -149,8 +149,7 @@ def test_residual_policy_regresses_the_change_from_the_node_action_in_closed_for
     np.testing.assert_allclose(quiet.act(at, x, rng, node_action=node), want)
     np.testing.assert_allclose(quiet.act_batch(at[None], x[None], rng, node_actions=node[None])[0], want)
     noisy = ResidualBLRLocalPolicy(dim, -np.ones(k), 3 * np.ones(k), noise_std=0.1, **kw)
-    draws = noisy.act_batch(np.zeros((4000, dim)), np.zeros((4000, dim)), rng,
-                            node_actions=np.ones((4000, k)))
+    draws = noisy.act_batch(np.zeros((4000, dim)), np.zeros((4000, dim)), rng, node_actions=np.ones((4000, k)))
     np.testing.assert_allclose(draws.mean(0), 1.0, atol=0.01)
     np.testing.assert_allclose(draws.std(0), 0.2, atol=0.01)  # 0.1 x half of the range 4
 
@@ -164,12 +163,15 @@ def test_delta_features_pick_delta_coordinates_and_the_state():
     np.testing.assert_array_equal(f(x[0]), [7, 5, 0, 1, 2, 3, 1])  # one input, no batch
 
 
-@pytest.mark.parametrize("dims, match", [
-    ([], "dims must name at least one coordinate"),
-    ([0, 4], r"dims \[4\] are outside the 4-d state"),
-    ([-1], r"dims \[-1\] are outside"),
-    ([1, 1], r"dims \[1, 1\] repeat a coordinate"),
-])
+@pytest.mark.parametrize(
+    "dims, match",
+    [
+        ([], "dims must name at least one coordinate"),
+        ([0, 4], r"dims \[4\] are outside the 4-d state"),
+        ([-1], r"dims \[-1\] are outside"),
+        ([1, 1], r"dims \[1, 1\] repeat a coordinate"),
+    ],
+)
 def test_bad_delta_feature_dims(dims, match):
     with pytest.raises(ValueError, match=match):
         DeltaFeatures(4, dims=dims)

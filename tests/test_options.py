@@ -32,15 +32,18 @@ def test_unknown_keyword_arguments_raise_type_error_naming_them():
     R3LCollector(MC, split_trajs=False, exploration_type=None, traj_pool=None).shutdown()
 
 
-@pytest.mark.parametrize("options, match", [
-    ({"p_g": 1.5}, r"p_g must be in \[0, 1\], got 1.5"),
-    ({"budget": 0}, "budget must be a positive number"),
-    ({"budget": 10.5}, "budget must be a positive number"),
-    ({"steer_step": 0.0}, "steer_step must be > 0 or None"),
-    ({"local_policy": "greedy"}, "local_policy must be one of"),
-    ({"goal_subspace": "no"}, "goal_subspace must be true or false"),
-    ({"expand_batch": 0}, "expand_batch must be an integer >= 1"),
-])
+@pytest.mark.parametrize(
+    "options, match",
+    [
+        ({"p_g": 1.5}, r"p_g must be in \[0, 1\], got 1.5"),
+        ({"budget": 0}, "budget must be a positive number"),
+        ({"budget": 10.5}, "budget must be a positive number"),
+        ({"steer_step": 0.0}, "steer_step must be > 0 or None"),
+        ({"local_policy": "greedy"}, "local_policy must be one of"),
+        ({"goal_subspace": "no"}, "goal_subspace must be true or false"),
+        ({"expand_batch": 0}, "expand_batch must be an integer >= 1"),
+    ],
+)
 def test_planner_config_checks_its_values_once(options, match):
     with pytest.raises(ValueError, match=match):
         PlannerConfig(**options)
@@ -77,8 +80,7 @@ def test_collector_takes_a_planner_config_and_its_fields_replace_it():
 
 def _digest(tree) -> str:
     h = hashlib.sha256()
-    for name in ("observation", "snapshot", "action", "reward", "parent", "is_goal", "terminated",
-                 "truncated"):
+    for name in ("observation", "snapshot", "action", "reward", "parent", "is_goal", "terminated", "truncated"):
         h.update(np.ascontiguousarray(getattr(tree, name)[: len(tree)]).tobytes())
     return h.hexdigest()[:16]
 
@@ -99,8 +101,9 @@ DEFAULT_TREES = {
 @pytest.mark.parametrize("task", list(DEFAULT_TREES))
 def test_default_trees_are_bit_identical_to_those_before_the_options_object(task):
     for seed, want in enumerate(DEFAULT_TREES[task]):
-        collector = R3LCollector(task, n_demos=1, max_runs=1, budget=2500, seed=seed,
-                                 frames_per_batch=100_000, compiled=False)
+        collector = R3LCollector(
+            task, n_demos=1, max_runs=1, budget=2500, seed=seed, frames_per_batch=100_000, compiled=False
+        )
         collector.collect()
         assert _digest(collector.last_tree) == want, (task, seed)
 
@@ -108,14 +111,23 @@ def test_default_trees_are_bit_identical_to_those_before_the_options_object(task
 # The same for the options (2000 timesteps): goal lookahead with batching, goal connect,
 # success at rest, steering to s_rand, and Hand Reach's residual policy with goal tries.
 OPTION_TREES = [
-    ("r3l/ReacherSparse-v0", {"goal_subspace": True, "goal_lookahead": 1.0, "expand_batch": 32},
-     ("63081f81ab408049", "864686456fdad639")),
+    (
+        "r3l/ReacherSparse-v0",
+        {"goal_subspace": True, "goal_lookahead": 1.0, "expand_batch": 32},
+        ("63081f81ab408049", "864686456fdad639"),
+    ),
     (MC, {"goal_connect": 3}, ("48c26bff273e72de", "e85330d0485f71c5")),
     ("r3l/PendulumSparse-v0", {"goal_at_rest": 0.5}, ("fdbb4f18698a2529", "a62b4e2f2b606968")),
-    ("r3l/AcrobotSparse-v0", {"expand_batch": 16, "p_g": 0.1, "steer_step": None},
-     ("6c527bafff65e7c1", "b04f7438f20bb3fd")),
-    ("r3l/HandReachSparse-v0", {"goal_subspace": True, "goal_tries": 10, "local_policy": "residual"},
-     ("690e12dd9bf31cc5",)),
+    (
+        "r3l/AcrobotSparse-v0",
+        {"expand_batch": 16, "p_g": 0.1, "steer_step": None},
+        ("6c527bafff65e7c1", "b04f7438f20bb3fd"),
+    ),
+    (
+        "r3l/HandReachSparse-v0",
+        {"goal_subspace": True, "goal_tries": 10, "local_policy": "residual"},
+        ("690e12dd9bf31cc5",),
+    ),
 ]
 
 
@@ -123,8 +135,7 @@ OPTION_TREES = [
 def test_option_trees_are_bit_identical_to_those_before_the_options_object(task, options, digests):
     planner = PlannerConfig(budget=2000, compiled=False, **options)
     for seed, want in enumerate(digests):
-        collector = R3LCollector(task, planner=planner, n_demos=1, max_runs=1, seed=seed,
-                                 frames_per_batch=100_000)
+        collector = R3LCollector(task, planner=planner, n_demos=1, max_runs=1, seed=seed, frames_per_batch=100_000)
         collector.collect()
         assert _digest(collector.last_tree) == want, (task, options, seed)
 
@@ -141,9 +152,19 @@ def test_resume_applies_total_timesteps_and_refuses_other_flags(tmp_path, monkey
     cfg = TrainConfig(out=str(out), planner=PlannerConfig(p_g=0.1))
     (out / "config.json").write_text(json.dumps({"format": FORMAT, **dataclasses.asdict(cfg)}))
     seen = {}
-    monkeypatch.setattr("r3l_torchrl.train.train", lambda c, resume=False: seen.update(cfg=c, resume=resume) or {
-        "algo": c.algo, "task": c.task, "final_eval_success_rate": 0.0, "final_eval_return": 0.0,
-        "total_timesteps": 0})
+    monkeypatch.setattr(
+        "r3l_torchrl.train.train",
+        lambda c, resume=False: (
+            seen.update(cfg=c, resume=resume)
+            or {
+                "algo": c.algo,
+                "task": c.task,
+                "final_eval_success_rate": 0.0,
+                "final_eval_return": 0.0,
+                "total_timesteps": 0,
+            }
+        ),
+    )
     assert cli.main(["train", "--resume", str(out), "--total-timesteps", "300000"]) == 0
     assert seen["resume"] and seen["cfg"].total_timesteps == 300_000 and seen["cfg"].planner.p_g == 0.1
     with pytest.raises(SystemExit):

@@ -58,8 +58,7 @@ def _no_children_left(timeout=10.0):
 # ----------------------------------------------------------------------------- worker mode
 def test_worker_makes_its_own_runs_and_never_ends():
     # What TorchRL's workers do: total_frames=-1, worker_idx set, iterate forever.
-    c = R3LCollector(MC, frames_per_batch=400, n_demos=1, max_runs=2, budget=5000, worker_idx=1,
-                     total_frames=-1)
+    c = R3LCollector(MC, frames_per_batch=400, n_demos=1, max_runs=2, budget=5000, worker_idx=1, total_frames=-1)
     assert c.run_ids == [2, 3]
     it = iter(c)
     sizes = [next(it).shape[0] for _ in range(6)]
@@ -101,8 +100,15 @@ def test_process_workers_gather_valid_demonstrations_and_leave_nothing_behind():
 def test_multi_sync_collector_with_r3l_workers_and_a_shared_buffer():
     rb = make_demo_buffer(10_000)
     cls = functools.partial(R3LCollector, n_demos=1, max_runs=1, budget=5000)
-    c = MultiSyncCollector([MC, MC], collector_class=cls, frames_per_batch=400, total_frames=4000,
-                           use_buffers=False, cat_results="stack", replay_buffer=rb)
+    c = MultiSyncCollector(
+        [MC, MC],
+        collector_class=cls,
+        frames_per_batch=400,
+        total_frames=4000,
+        use_buffers=False,
+        cat_results="stack",
+        replay_buffer=rb,
+    )
     try:
         assert all(b is None for b in c)  # demonstrations go to the buffer
         runs = [r for worker in c.get_distant_attr("runs") for r in worker]
@@ -115,8 +121,7 @@ def test_multi_sync_collector_with_r3l_workers_and_a_shared_buffer():
 
 
 def test_parallel_collector_without_buffer_yields_tree_transitions():
-    c = make_parallel_collector(MC, num_workers=2, frames_per_batch=300, total_frames=1200,
-                                n_demos=1, budget=5000)
+    c = make_parallel_collector(MC, num_workers=2, frames_per_batch=300, total_frames=1200, n_demos=1, budget=5000)
     try:
         batches = list(c)
     finally:
@@ -133,8 +138,7 @@ def test_parallel_collector_without_buffer_yields_tree_transitions():
 def test_a_failing_process_worker_is_an_error_in_the_parent():
     t0 = time.monotonic()
     with pytest.raises(RuntimeError, match="process failed|worker"):
-        collect_demonstrations(make_failing_env, task=MC, n_demos=2, num_workers=2,
-                               backend="process", budget=2000)
+        collect_demonstrations(make_failing_env, task=MC, n_demos=2, num_workers=2, backend="process", budget=2000)
     assert time.monotonic() - t0 < 60
     assert _no_children_left()
 
@@ -143,8 +147,9 @@ def test_a_failing_process_worker_is_an_error_in_the_parent():
 @pytest.fixture(scope="module")
 def ray_cluster():
     ray = pytest.importorskip("ray")  # (conftest.py turned Ray's token authentication off)
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
-             runtime_env={"env_vars": {"PYTHONPATH": TESTS_DIR}})
+    ray.init(
+        num_cpus=2, include_dashboard=False, log_to_driver=False, runtime_env={"env_vars": {"PYTHONPATH": TESTS_DIR}}
+    )
     yield ray
     ray.shutdown()
 
@@ -166,16 +171,14 @@ def test_ray_workers_gather_valid_demonstrations(ray_cluster):
 def test_a_failing_ray_worker_is_an_error_in_the_parent(ray_cluster):
     t0 = time.monotonic()
     with pytest.raises(Exception, match="simulator exploded"):
-        collect_demonstrations(make_failing_env, task=MC, n_demos=2, num_workers=2,
-                               backend="ray", budget=2000)
+        collect_demonstrations(make_failing_env, task=MC, n_demos=2, num_workers=2, backend="ray", budget=2000)
     assert time.monotonic() - t0 < 120  # ~8 s on an idle 2-core machine; Ray is slow under load
     assert _cpus_back(ray_cluster)
 
 
 def test_unbounded_runs_are_stopped_by_the_parent():
     # max_runs large: the parent stops the workers once n_demos are in.
-    result = collect_demonstrations(MC, n_demos=2, num_workers=2, max_runs=1000, budget=5000,
-                                    poll_seconds=0.1)
+    result = collect_demonstrations(MC, n_demos=2, num_workers=2, max_runs=1000, budget=5000, poll_seconds=0.1)
     assert len(result.demonstrations) == 2
     assert len(result.runs) < 1000
     assert np.all([r.success for r in result.runs])

@@ -87,8 +87,7 @@ def test_removed_points_are_never_found_again(dim):
 
 
 def _planner(task_id, policy="blr", seed=0, p_g=0.05, **kw):
-    return make_planner(gym.make(task_id).unwrapped, get_task(task_id), p_g=p_g,
-                        local_policy=policy, seed=seed, **kw)
+    return make_planner(gym.make(task_id).unwrapped, get_task(task_id), p_g=p_g, local_policy=policy, seed=seed, **kw)
 
 
 @pytest.mark.parametrize("task_id", ["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0"])
@@ -195,15 +194,28 @@ def test_goal_at_rest_criterion_and_bad_input():
         dataclasses.replace(pendulum, velocity_dims=(2,))
 
 
-@pytest.mark.parametrize("task_id, options", [
-    ("r3l/PendulumSparse-v0", {}),
-    # load_state_dict rebuilds the goal index from the tree: the same keys as grown
-    ("r3l/ReacherSparse-v0", {"p_g": 0.3, "goal_subspace": True, "goal_lookahead": 1.0,
-                              "success": MinReturn(float("inf"))}),
-    # ... without the nodes goal_tries retired; the residual policy's posterior
-    ("r3l/ReacherSparse-v0", {"p_g": 0.5, "goal_subspace": True, "goal_tries": 2,
-                              "policy": "residual", "success": MinReturn(float("inf"))}),
-])
+@pytest.mark.parametrize(
+    "task_id, options",
+    [
+        ("r3l/PendulumSparse-v0", {}),
+        # load_state_dict rebuilds the goal index from the tree: the same keys as grown
+        (
+            "r3l/ReacherSparse-v0",
+            {"p_g": 0.3, "goal_subspace": True, "goal_lookahead": 1.0, "success": MinReturn(float("inf"))},
+        ),
+        # ... without the nodes goal_tries retired; the residual policy's posterior
+        (
+            "r3l/ReacherSparse-v0",
+            {
+                "p_g": 0.5,
+                "goal_subspace": True,
+                "goal_tries": 2,
+                "policy": "residual",
+                "success": MinReturn(float("inf")),
+            },
+        ),
+    ],
+)
 def test_state_dict_resume_continues_exactly(task_id, options):
     a = _planner(task_id, seed=5, **options)
     a.start(seed=5)
@@ -257,8 +269,7 @@ def test_batched_planner_grows_the_same_tree_without_step_from_batch():
     task_id = "r3l/ReacherSparse-v0"
     trees = []
     for env in (gym.make(task_id).unwrapped, _BareProtocol(gym.make(task_id).unwrapped)):
-        p = make_planner(env, get_task(task_id), seed=2, success=MinReturn(float("inf")),
-                         expand_batch=8)
+        p = make_planner(env, get_task(task_id), seed=2, success=MinReturn(float("inf")), expand_batch=8)
         assert (p.propagator._step_from_batch is None) == isinstance(env, _BareProtocol)
         p.start(seed=2)
         p.run(800)
@@ -339,9 +350,15 @@ def test_goal_subspace_index_holds_each_node_at_its_lookahead(lookahead, expand_
     # `lookahead` times their last step (0: where they stand); a brute-force scan of
     # those keys must find the index's node nearest (ties: equal children of one node),
     # whichever way the tree was grown.
-    p = _planner("r3l/ReacherSparse-v0", seed=3, p_g=0.3, goal_subspace=True,
-                 goal_lookahead=lookahead, expand_batch=expand_batch,
-                 success=MinReturn(float("inf")))
+    p = _planner(
+        "r3l/ReacherSparse-v0",
+        seed=3,
+        p_g=0.3,
+        goal_subspace=True,
+        goal_lookahead=lookahead,
+        expand_batch=expand_batch,
+        success=MinReturn(float("inf")),
+    )
     p.start(seed=3)
     p.run(600)
     keys, nodes = _goal_keys(p, lookahead)
@@ -373,8 +390,7 @@ def test_goal_tries_retires_a_node_after_k_goal_samples():
     # With every sample a goal sample the same node would answer them all (the trap
     # goal_tries exists for); with goal_tries=K no node answers more than K, a node that
     # answered K is out of the goal index, and the uniform-sample index keeps it.
-    trapped = _planner("r3l/ReacherSparse-v0", seed=1, p_g=1.0, goal_subspace=True,
-                       success=MinReturn(float("inf")))
+    trapped = _planner("r3l/ReacherSparse-v0", seed=1, p_g=1.0, goal_subspace=True, success=MinReturn(float("inf")))
     trapped.start(seed=1)
     picks = {}
     target = trapped._target
@@ -387,8 +403,9 @@ def test_goal_tries_retires_a_node_after_k_goal_samples():
     trapped._target = counting
     trapped.run(300)
     assert max(picks.values()) > 50
-    p = _planner("r3l/ReacherSparse-v0", seed=1, p_g=1.0, goal_subspace=True, goal_tries=3,
-                 success=MinReturn(float("inf")))
+    p = _planner(
+        "r3l/ReacherSparse-v0", seed=1, p_g=1.0, goal_subspace=True, goal_tries=3, success=MinReturn(float("inf"))
+    )
     p.start(seed=1)
     p.run(300)
     n = len(p.tree)
@@ -478,8 +495,7 @@ def test_residual_policy_with_goal_tries_solves_hand_reach():
     # (condition_on_state=False) seed 2 is not solved within 50k; the paper's pi_l or
     # random actions with the same options, or the paper's planner, solve none of 0-9.
     for seed in range(4):
-        p = _planner("r3l/HandReachSparse-v0", policy="residual", seed=seed, goal_subspace=True,
-                     goal_tries=10)
+        p = _planner("r3l/HandReachSparse-v0", policy="residual", seed=seed, goal_subspace=True, goal_tries=10)
         p.start(seed=seed)
         assert p.solve(8_000).solved, f"seed {seed}"
 
@@ -510,8 +526,7 @@ def test_non_positive_budget():
 def test_env_without_snapshots():
     task = get_task("r3l/PendulumSparse-v0")
     with pytest.raises(TypeError, match="missing snapshot_size, save_snapshot, restore_snapshot"):
-        R3LPlanner(gym.make("Pendulum-v1"), task, RandomLocalPolicy([-2.0], [2.0]),
-                   GoalBiasedSampler(task))
+        R3LPlanner(gym.make("Pendulum-v1"), task, RandomLocalPolicy([-2.0], [2.0]), GoalBiasedSampler(task))
 
 
 def test_goal_sampler_that_does_not_match_the_state():
@@ -532,8 +547,12 @@ def test_goal_sampler_that_does_not_match_the_state():
 
 def test_task_that_does_not_match_the_env():
     with pytest.raises(ValueError, match="task's state has 2 dimensions"):
-        R3LPlanner(gym.make("r3l/AcrobotSparse-v0").unwrapped, get_task("r3l/PendulumSparse-v0"),
-                   RandomLocalPolicy([-1.0], [1.0]), GoalBiasedSampler(get_task("r3l/PendulumSparse-v0")))
+        R3LPlanner(
+            gym.make("r3l/AcrobotSparse-v0").unwrapped,
+            get_task("r3l/PendulumSparse-v0"),
+            RandomLocalPolicy([-1.0], [1.0]),
+            GoalBiasedSampler(get_task("r3l/PendulumSparse-v0")),
+        )
 
 
 def test_bad_goal_connect():

@@ -48,23 +48,29 @@ def test_code_version_names_this_checkout(tmp_path, monkeypatch):
     version = _io.code_version()
     assert version["version"] == r3l_torchrl.__version__
     if shutil.which("git") and (ROOT / ".git").exists():
-        head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
-                              text=True, check=True).stdout.strip()
+        head = subprocess.run(
+            ["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
         assert version["git_commit"] == head and isinstance(version["git_dirty"], bool)
     monkeypatch.setattr(_io, "_ROOT", tmp_path)  # an installed package: no checkout
-    assert _io.code_version() == {"version": r3l_torchrl.__version__, "git_commit": None,
-                                  "git_dirty": None}
+    assert _io.code_version() == {"version": r3l_torchrl.__version__, "git_commit": None, "git_dirty": None}
 
 
 def test_no_module_of_the_package_is_over_500_lines():
-    big = {str(p.relative_to(ROOT)): n for p in (ROOT / "r3l_torchrl").rglob("*.py")
-           if (n := len(p.read_text().splitlines())) > 500}
+    big = {
+        str(p.relative_to(ROOT)): n
+        for p in (ROOT / "r3l_torchrl").rglob("*.py")
+        if (n := len(p.read_text().splitlines())) > 500
+    }
     assert not big, f"modules over 500 lines: {big}"
 
 
 def test_benchmarks_import_public_names_only():
-    private = re.compile(r"^\s*(?:from\s+r3l_torchrl(?:\.\w+)*\._\w*|import\s+r3l_torchrl(?:\.\w+)*\._\w*"
-                         r"|from\s+r3l_torchrl[\w.]*\s+import\s+.*\b_\w+)", re.M)
+    private = re.compile(
+        r"^\s*(?:from\s+r3l_torchrl(?:\.\w+)*\._\w*|import\s+r3l_torchrl(?:\.\w+)*\._\w*"
+        r"|from\s+r3l_torchrl[\w.]*\s+import\s+.*\b_\w+)",
+        re.M,
+    )
     found = {p.name: private.findall(p.read_text()) for p in (ROOT / "benchmarks").glob("*.py")}
     assert not {k: v for k, v in found.items() if v}, found
 
@@ -72,11 +78,13 @@ def test_benchmarks_import_public_names_only():
 def test_the_cli_answers_help_and_mistakes_without_importing_torch():
     import sys
 
-    probe = ("import sys\nfrom r3l_torchrl.cli import main\n"
-             "for argv in (['--help'], ['train', '--help'], ['explore', '--help'], ['train', '--seed', '-1']):\n"
-             "    try:\n        main(argv)\n    except SystemExit:\n        pass\n"
-             "heavy = sorted(m for m in ('torch', 'torchrl', 'tensordict', 'wandb', 'gymnasium_robotics') "
-             "if m in sys.modules)\nprint('HEAVY', heavy)\n")
+    probe = (
+        "import sys\nfrom r3l_torchrl.cli import main\n"
+        "for argv in (['--help'], ['train', '--help'], ['explore', '--help'], ['train', '--seed', '-1']):\n"
+        "    try:\n        main(argv)\n    except SystemExit:\n        pass\n"
+        "heavy = sorted(m for m in ('torch', 'torchrl', 'tensordict', 'wandb', 'gymnasium_robotics') "
+        "if m in sys.modules)\nprint('HEAVY', heavy)\n"
+    )
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
     assert "HEAVY []" in out, out
 
@@ -85,7 +93,8 @@ def test_docs_options_is_generated_from_the_config_objects():
     from r3l_torchrl.config import options_reference
 
     assert (ROOT / "docs" / "options.md").read_text() == options_reference(), (
-        "docs/options.md is stale: regenerate it (see options_reference's docstring)")
+        "docs/options.md is stale: regenerate it (see options_reference's docstring)"
+    )
 
 
 def _python_blocks(path: Path) -> list[str]:
@@ -111,8 +120,9 @@ def test_the_readme_stays_short():
 
 
 def test_the_generated_benchmark_tables_match_their_json():
-    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "report.py"), "--check"],
-                            capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "report.py"), "--check"], capture_output=True, text=True
+    )
     assert result.returncode == 0, result.stderr
 
 

@@ -24,8 +24,9 @@ def _policy(task_id: str = MC):
     return rollout_policy(make_actor(get_task(task_id), 1))
 
 
-@pytest.mark.parametrize("make", [lambda: BatchedClassicEnv(MC, 3, seed=1),
-                                  lambda: LoopedTaskEnv("r3l/ReacherSparse-v0", 3, seed=1)])
+@pytest.mark.parametrize(
+    "make", [lambda: BatchedClassicEnv(MC, 3, seed=1), lambda: LoopedTaskEnv("r3l/ReacherSparse-v0", 3, seed=1)]
+)
 def test_keep_episodes_makes_the_next_full_reset_return_the_episodes_in_flight(make):
     env = make()
     env.reset()
@@ -85,16 +86,40 @@ def test_worker_collector_concatenates_the_workers_rows_and_follows_the_policy()
 
 
 def _tiny(tmp_path, **kw):
-    settings = dict(out=str(tmp_path / "run"), total_timesteps=24_000, n_demos=2, bc_steps=50,
-                    num_envs=10, eval_every=1, eval_episodes=4, wandb="disabled", progress=False)
+    settings = dict(
+        out=str(tmp_path / "run"),
+        total_timesteps=24_000,
+        n_demos=2,
+        bc_steps=50,
+        num_envs=10,
+        eval_every=1,
+        eval_episodes=4,
+        wandb="disabled",
+        progress=False,
+    )
     return TrainConfig(**{**settings, **kw})
 
 
 def test_rl_workers_run_trpo_reproducibly_per_seed(tmp_path):
     from r3l_torchrl.cli import main
 
-    args = ["train", "--rl-workers", "2", "--num-envs", "4", "--no-explore", "--total-timesteps", "2400",
-            "--eval-every", "1", "--eval-episodes", "2", "--wandb", "disabled", "--no-progress"]
+    args = [
+        "train",
+        "--rl-workers",
+        "2",
+        "--num-envs",
+        "4",
+        "--no-explore",
+        "--total-timesteps",
+        "2400",
+        "--eval-every",
+        "1",
+        "--eval-episodes",
+        "2",
+        "--wandb",
+        "disabled",
+        "--no-progress",
+    ]
     assert main([*args, "--out", str(tmp_path / "a")]) == 0
     assert main([*args, "--out", str(tmp_path / "b")]) == 0
     a, b = (json.loads((tmp_path / d / "summary.json").read_text()) for d in "ab")
@@ -104,11 +129,14 @@ def test_rl_workers_run_trpo_reproducibly_per_seed(tmp_path):
     assert json.loads((tmp_path / "a" / "config.json").read_text())["rl_workers"] == 2
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"algo": "ddpg", "rl_workers": 2}, "--rl-workers goes with --algo trpo"),
-    ({"num_envs": 10, "rl_workers": 3}, "--num-envs 10 is not a multiple of --rl-workers 3"),
-    ({"rl_workers": 0}, "--rl-workers must be > 0"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"algo": "ddpg", "rl_workers": 2}, "--rl-workers goes with --algo trpo"),
+        ({"num_envs": 10, "rl_workers": 3}, "--num-envs 10 is not a multiple of --rl-workers 3"),
+        ({"rl_workers": 0}, "--rl-workers must be > 0"),
+    ],
+)
 def test_bad_rl_workers(tmp_path, kwargs, match):
     with pytest.raises(ValueError, match=match):
         _tiny(tmp_path, **kwargs)

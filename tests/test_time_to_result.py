@@ -30,8 +30,12 @@ def test_median_counts_a_missing_point_as_infinitely_late():
 
 
 def test_side_reads_each_summary():
-    summary = {"eval_curve": CURVE, "eval_wall_curve": [[t, w] for (t, _), w in zip(CURVE, WALLS)],
-               "wall_seconds": 170.0, "final_eval_return": -66.0}
+    summary = {
+        "eval_curve": CURVE,
+        "eval_wall_curve": [[t, w] for (t, _), w in zip(CURVE, WALLS)],
+        "wall_seconds": 170.0,
+        "final_eval_return": -66.0,
+    }
     never = {**summary, "eval_curve": [[t, -200.0] for t, _ in CURVE]}
     s = side([summary, summary, never], -68)
     assert s["reached"] == 2 and s["settled_count"] == 2

@@ -68,8 +68,7 @@ def test_rollout_actor_writes_what_the_probabilistic_actor_writes(task_id):
     with torch.no_grad():
         actor.module[0].module.mean[-1].weight.normal_()  # a mean that depends on the state
     fast = GaussianRolloutActor(actor)
-    assert fast.in_keys == ["observation"] and set(fast.out_keys) == {"loc", "scale", "action",
-                                                                       "action_log_prob"}
+    assert fast.in_keys == ["observation"] and set(fast.out_keys) == {"loc", "scale", "action", "action_log_prob"}
     rollouts = {}
     for kind in (ExplorationType.RANDOM, ExplorationType.DETERMINISTIC, None):
         for name, policy in (("actor", actor), ("fast", fast)):
@@ -80,8 +79,9 @@ def test_rollout_actor_writes_what_the_probabilistic_actor_writes(task_id):
         a, b = rollouts[kind, "actor"], rollouts[kind, "fast"]
         for key in ("loc", "scale", "action", "action_log_prob", ("next", "observation")):
             assert torch.equal(a[key], b[key]), (kind, key)  # bit-equal, random draws included
-    assert not torch.equal(rollouts[ExplorationType.RANDOM, "fast"]["action"],
-                           rollouts[ExplorationType.DETERMINISTIC, "fast"]["action"])
+    assert not torch.equal(
+        rollouts[ExplorationType.RANDOM, "fast"]["action"], rollouts[ExplorationType.DETERMINISTIC, "fast"]["action"]
+    )
     assert torch.equal(rollouts[None, "fast"]["action"], rollouts[ExplorationType.RANDOM, "fast"]["action"])
 
 
@@ -188,8 +188,15 @@ def test_looped_env_checkpoints_before_its_first_reset():
 def test_train_on_fetch_reach_writes_its_checkpoint_and_summary(tmp_path):
     # A goal-in-the-simulator task end to end (its checkpoint after pretraining once
     # failed: the RL env had not been reset).
-    cfg = _tiny(tmp_path, task="r3l/FetchReachSparse-v0", goal_subspace=True, n_demos=1,
-                total_timesteps=3000, num_envs=4, wandb="disabled")
+    cfg = _tiny(
+        tmp_path,
+        task="r3l/FetchReachSparse-v0",
+        goal_subspace=True,
+        n_demos=1,
+        total_timesteps=3000,
+        num_envs=4,
+        wandb="disabled",
+    )
     summary = train(cfg)
     out = tmp_path / "run"
     assert (out / "checkpoint.pt").exists() and (out / "summary.json").exists()
@@ -203,8 +210,17 @@ def _csv_values(path):
 
 
 def _tiny(tmp_path, **kw):
-    settings = dict(out=str(tmp_path / "run"), total_timesteps=20_000, n_demos=2, bc_steps=50,
-                    num_envs=10, eval_every=2, eval_episodes=5, wandb="offline", progress=False)
+    settings = dict(
+        out=str(tmp_path / "run"),
+        total_timesteps=20_000,
+        n_demos=2,
+        bc_steps=50,
+        num_envs=10,
+        eval_every=2,
+        eval_episodes=5,
+        wandb="offline",
+        progress=False,
+    )
     kw = {**settings, **kw}
     planner = {k: kw.pop(k) for k in list(kw) if k in PLANNER_FIELDS}
     return TrainConfig(**kw, planner=PlannerConfig(**planner))
@@ -215,8 +231,16 @@ def test_end_to_end_tiny_run_writes_summary_metrics_and_an_offline_wandb_run(tmp
     out = tmp_path / "run"
     saved = json.loads((out / "summary.json").read_text())
     assert saved == json.loads(json.dumps(summary))
-    for key in ("algo", "task", "seed", "total_timesteps", "explore_timesteps",
-                "final_eval_return", "final_eval_success_rate", "eval_curve"):
+    for key in (
+        "algo",
+        "task",
+        "seed",
+        "total_timesteps",
+        "explore_timesteps",
+        "final_eval_return",
+        "final_eval_success_rate",
+        "eval_curve",
+    ):
         assert key in saved
     assert saved["algo"] == "trpo" and saved["task"] == MC and saved["explore_timesteps"] > 0
     assert saved["explore_timesteps"] <= saved["eval_curve"][0][0] <= saved["total_timesteps"] <= 20_000
@@ -256,26 +280,29 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
     assert len(weights) == whole["iterations"] and all(w >= 0 for w in weights) and max(weights) > 0
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"task": "r3l/Nope-v0"}, "unknown task"),
-    ({"baseline": "critic"}, "baseline"),
-    ({"total_timesteps": 0}, "total-timesteps"),
-    ({"planner": {"p_g": 3.0}}, "p_g must be in"),
-    ({"algo": "ppo"}, "algo"),
-    ({"algo": "vime-trpo"}, "algo"),  # (the alias is gone: --algo trpo --intrinsic vime)
-    ({"planner": {"goal_connect": -1}}, "goal_connect must be an integer >= 0"),
-    ({"explore_seed_stride": 0}, "explore-seed-stride must be > 0"),
-    ({"planner": {"goal_at_rest": -0.5}}, "goal_at_rest must be >= 0, got -0.5"),
-    ({"planner": {"goal_connect": 3, "expand_batch": 8}}, "goal_connect needs expand_batch 1"),
-    ({"planner": {"goal_lookahead": 1.0}}, "goal_lookahead needs goal_subspace=True"),
-    ({"planner": {"goal_tries": 10}}, "goal_tries needs goal_subspace=True"),
-    ({"hidden_sizes": (64, 0)}, "hidden-sizes must be positive integers"),
-    ({"activation": "gelu"}, "activation must be tanh or relu"),
-    ({"ddpg_bc_weight": -1.0}, "ddpg-bc-weight must be >= 0, got -1.0"),
-    ({"trpo_bc_weight": -1.0}, "trpo-bc-weight must be >= 0 and --trpo-bc-decay in"),
-    ({"trpo_bc_decay": 0.0}, r"trpo-bc-decay in \(0, 1\], got 0.0 and 0.0"),
-    ({"value_normalize": True}, "value-normalize goes with --baseline value"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"task": "r3l/Nope-v0"}, "unknown task"),
+        ({"baseline": "critic"}, "baseline"),
+        ({"total_timesteps": 0}, "total-timesteps"),
+        ({"planner": {"p_g": 3.0}}, "p_g must be in"),
+        ({"algo": "ppo"}, "algo"),
+        ({"algo": "vime-trpo"}, "algo"),  # (the alias is gone: --algo trpo --intrinsic vime)
+        ({"planner": {"goal_connect": -1}}, "goal_connect must be an integer >= 0"),
+        ({"explore_seed_stride": 0}, "explore-seed-stride must be > 0"),
+        ({"planner": {"goal_at_rest": -0.5}}, "goal_at_rest must be >= 0, got -0.5"),
+        ({"planner": {"goal_connect": 3, "expand_batch": 8}}, "goal_connect needs expand_batch 1"),
+        ({"planner": {"goal_lookahead": 1.0}}, "goal_lookahead needs goal_subspace=True"),
+        ({"planner": {"goal_tries": 10}}, "goal_tries needs goal_subspace=True"),
+        ({"hidden_sizes": (64, 0)}, "hidden-sizes must be positive integers"),
+        ({"activation": "gelu"}, "activation must be tanh or relu"),
+        ({"ddpg_bc_weight": -1.0}, "ddpg-bc-weight must be >= 0, got -1.0"),
+        ({"trpo_bc_weight": -1.0}, "trpo-bc-weight must be >= 0 and --trpo-bc-decay in"),
+        ({"trpo_bc_decay": 0.0}, r"trpo-bc-decay in \(0, 1\], got 0.0 and 0.0"),
+        ({"value_normalize": True}, "value-normalize goes with --baseline value"),
+    ],
+)
 def test_bad_train_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
         TrainConfig.from_dict(kwargs)
@@ -305,10 +332,19 @@ def test_ddpg_update_changes_the_weights_and_soft_updates_the_targets():
     opt_c = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=1e-2)
     n = 256
     obs = torch.rand(n, 2) * torch.tensor([1.8, 0.14]) - torch.tensor([1.2, 0.07])
-    batch = TensorDict({"observation": obs, "action": torch.rand(n, 1) * 2 - 1,
-                        "next": {"observation": obs, "reward": -torch.ones(n, 1),
-                                 "done": torch.zeros(n, 1, dtype=torch.bool),
-                                 "terminated": torch.zeros(n, 1, dtype=torch.bool)}}, [n])
+    batch = TensorDict(
+        {
+            "observation": obs,
+            "action": torch.rand(n, 1) * 2 - 1,
+            "next": {
+                "observation": obs,
+                "reward": -torch.ones(n, 1),
+                "done": torch.zeros(n, 1, dtype=torch.bool),
+                "terminated": torch.zeros(n, 1, dtype=torch.bool),
+            },
+        },
+        [n],
+    )
     online_before = loss.value_network_params.clone()
     target_before = loss.target_value_network_params.clone()
     actor_before = [p.detach().clone() for p in actor.parameters()]
@@ -360,8 +396,7 @@ def _ddpg_loss(task):
     from r3l_torchrl.modules.actor import deterministic_actor, make_critic
 
     torch.manual_seed(0)
-    loss = DDPGLoss(deterministic_actor(make_actor(task, 1)), make_critic(task, 1),
-                    delay_actor=True, delay_value=True)
+    loss = DDPGLoss(deterministic_actor(make_actor(task, 1)), make_critic(task, 1), delay_actor=True, delay_value=True)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=0.99)
     return loss
 
@@ -390,8 +425,7 @@ def test_the_demonstration_term_pulls_the_actor_to_the_demonstrations_and_leaves
     loss = _ddpg_loss(task)
     demo_bc_loss(loss, demos, q_filter=False)["loss_bc"].backward()
     assert all(p.grad is None or not p.grad.any() for p in loss.value_network_params.values(True, True))
-    assert any(p.grad is not None and p.grad.abs().sum() > 0
-               for p in loss.actor_network_params.values(True, True))
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in loss.actor_network_params.values(True, True))
     # a critic that rates every action alike keeps no demonstration step
     with torch.no_grad():
         for p in loss.value_network_params.values(True, True):
@@ -400,10 +434,19 @@ def test_the_demonstration_term_pulls_the_actor_to_the_demonstrations_and_leaves
     out = demo_bc_loss(loss, demos)
     assert float(out["bc_kept"]) == 0.0 and float(out["loss_bc"].detach()) == 0.0
     # DDPG updates on one replay batch: with the term the actor ends nearer the demonstrations
-    batch = TensorDict({"observation": obs, "action": torch.rand(n, 1) * 2 - 1,
-                        "next": {"observation": obs, "reward": -torch.ones(n, 1),
-                                 "done": torch.zeros(n, 1, dtype=torch.bool),
-                                 "terminated": torch.zeros(n, 1, dtype=torch.bool)}}, [n])
+    batch = TensorDict(
+        {
+            "observation": obs,
+            "action": torch.rand(n, 1) * 2 - 1,
+            "next": {
+                "observation": obs,
+                "reward": -torch.ones(n, 1),
+                "done": torch.zeros(n, 1, dtype=torch.bool),
+                "terminated": torch.zeros(n, 1, dtype=torch.bool),
+            },
+        },
+        [n],
+    )
     errors = {}
     for weight in (0.0, 10.0):
         loss = _ddpg_loss(task)
@@ -411,8 +454,7 @@ def test_the_demonstration_term_pulls_the_actor_to_the_demonstrations_and_leaves
         opt_c = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=1e-2)
         update = SoftUpdate(loss, tau=0.1)
         for _ in range(50):
-            logs = ddpg_update(loss, batch, opt_a, opt_c, update, demos=demos, bc_weight=weight,
-                               q_filter=False)
+            logs = ddpg_update(loss, batch, opt_a, opt_c, update, demos=demos, bc_weight=weight, q_filter=False)
         assert ("loss_bc" in logs) == (weight > 0)
         errors[weight] = float(demo_bc_loss(loss, demos, q_filter=False)["loss_bc"])
     assert errors[10.0] < 0.5 * errors[0.0]
@@ -456,8 +498,16 @@ def test_trpo_with_a_value_network_and_gae_runs(tmp_path, monkeypatch, normalize
         return made[-1]
 
     monkeypatch.setattr(objectives, "ValueNetworkBaseline", spy)
-    summary = train(_tiny(tmp_path, wandb="disabled", baseline="value", gae_lambda=0.95,
-                          value_normalize=normalize, total_timesteps=12_000))
+    summary = train(
+        _tiny(
+            tmp_path,
+            wandb="disabled",
+            baseline="value",
+            gae_lambda=0.95,
+            value_normalize=normalize,
+            total_timesteps=12_000,
+        )
+    )
     assert summary["iterations"] >= 1 and all(math.isfinite(r) for _, r in summary["eval_curve"])
     [baseline] = made
     assert baseline.normalize_targets is normalize
@@ -472,8 +522,9 @@ def _csv(run, name):
 def test_a_flat_batch_has_equal_rewards_and_no_episode_that_ended_early():
     def batch(rewards, terminated):
         r = torch.tensor(rewards)[..., None]
-        return TensorDict({"next": {"reward": r, "terminated": torch.tensor(terminated)[..., None]}},
-                          batch_size=r.shape[:2])
+        return TensorDict(
+            {"next": {"reward": r, "terminated": torch.tensor(terminated)[..., None]}}, batch_size=r.shape[:2]
+        )
 
     miss, running = [[-1.0] * 4] * 2, [[False] * 4] * 2
     assert is_flat_batch(batch(miss, running))
@@ -490,8 +541,7 @@ def test_skip_flat_batches_takes_no_step_on_a_flat_batch(tmp_path, monkeypatch, 
     calls, step = [], objectives.TRPOStep.__call__
     monkeypatch.setattr(objectives.TRPOStep, "__call__", lambda *a, **k: calls.append(1) or step(*a, **k))
     # Vanilla TRPO on MountainCar: its first batches never reach the goal.
-    train(_tiny(tmp_path, wandb="disabled", explore=False, total_timesteps=8000,
-                skip_flat_batches=skip))
+    train(_tiny(tmp_path, wandb="disabled", explore=False, total_timesteps=8000, skip_flat_batches=skip))
     flat = _csv(tmp_path / "run", "flat_batch")
     assert len(flat) == 4 and sum(flat) >= 1
     assert len(calls) == (len(flat) - sum(flat) if skip else len(flat))
@@ -499,8 +549,7 @@ def test_skip_flat_batches_takes_no_step_on_a_flat_batch(tmp_path, monkeypatch, 
     assert all((k == 0) == (skip and f == 1) for k, f in zip(kl, flat, strict=True))
 
 
-def test_training_seeds_explore_with_disjoint_runs_unless_the_stride_says_otherwise(tmp_path,
-                                                                                     monkeypatch):
+def test_training_seeds_explore_with_disjoint_runs_unless_the_stride_says_otherwise(tmp_path, monkeypatch):
     class Stop(Exception):
         pass
 
@@ -514,8 +563,7 @@ def test_training_seeds_explore_with_disjoint_runs_unless_the_stride_says_otherw
     for seed, stride in ((2, None), (3, None), (2, 1)):
         extra = {} if stride is None else {"explore_seed_stride": stride}
         with pytest.raises(Stop):
-            train(_tiny(tmp_path, wandb="disabled", seed=seed, out=str(tmp_path / f"{seed}-{stride}"),
-                        **extra))
+            train(_tiny(tmp_path, wandb="disabled", seed=seed, out=str(tmp_path / f"{seed}-{stride}"), **extra))
     # By default run r of training seed s is exploration seed 1000 s + r.
     assert seen == [2000, 3000, 2]
 
@@ -528,25 +576,46 @@ def test_goal_options_and_the_seed_stride_reach_the_exploration(tmp_path, monkey
 
     def spy(*args, **kwargs):
         p = kwargs["planner"]
-        seen.append((p.goal_connect, p.goal_subspace, p.goal_lookahead, p.goal_tries, p.local_policy,
-                     kwargs.get("seed"), p.success(get_task(MC))))
+        seen.append(
+            (
+                p.goal_connect,
+                p.goal_subspace,
+                p.goal_lookahead,
+                p.goal_tries,
+                p.local_policy,
+                kwargs.get("seed"),
+                p.success(get_task(MC)),
+            )
+        )
         return collect(*args, **kwargs)
 
     monkeypatch.setattr(r3l_torchrl.train.pipeline, "collect_demonstrations", spy)
     # (MountainCar's velocity never exceeds 0.07: at rest within 0.07 is its goal set)
-    summary = train(_tiny(tmp_path, wandb="disabled", total_timesteps=3000, goal_connect=3, seed=2,
-                          explore_seed_stride=1000, goal_at_rest=0.07, goal_subspace=True,
-                          goal_lookahead=1.0, goal_tries=50, local_policy="random"))
+    summary = train(
+        _tiny(
+            tmp_path,
+            wandb="disabled",
+            total_timesteps=3000,
+            goal_connect=3,
+            seed=2,
+            explore_seed_stride=1000,
+            goal_at_rest=0.07,
+            goal_subspace=True,
+            goal_lookahead=1.0,
+            goal_tries=50,
+            local_policy="random",
+        )
+    )
     # run r of training seed 2 is exploration seed 2000 + r: no run shared with seed 1 or 3
     assert seen == [(3, True, 1.0, 50, "random", 2000, GoalAtRest((1,), 0.07))]
     assert summary["exploration"]["demos"] == 2
 
 
 def test_exploration_workers_give_the_serial_demonstrations(tmp_path):
-    serial = train(_tiny(tmp_path, wandb="disabled", total_timesteps=3000,
-                         out=str(tmp_path / "serial")))
-    parallel = train(_tiny(tmp_path, wandb="disabled", total_timesteps=3000, explore_workers=2,
-                           out=str(tmp_path / "parallel")))
+    serial = train(_tiny(tmp_path, wandb="disabled", total_timesteps=3000, out=str(tmp_path / "serial")))
+    parallel = train(
+        _tiny(tmp_path, wandb="disabled", total_timesteps=3000, explore_workers=2, out=str(tmp_path / "parallel"))
+    )
     assert parallel["exploration"]["demos"] == serial["exploration"]["demos"] == 2
     assert parallel["exploration"]["demo_return"] == serial["exploration"]["demo_return"]
     a = TensorDict.load_memmap(tmp_path / "serial" / "demos")
@@ -557,8 +626,11 @@ def test_exploration_workers_give_the_serial_demonstrations(tmp_path):
 
 
 def test_ddpg_pipeline_runs_end_to_end(tmp_path):
-    summary = train(_tiny(tmp_path, algo="ddpg", wandb="disabled", total_timesteps=12_000,
-                          ddpg_warmup=1000, ddpg_updates_per_step=1))
+    summary = train(
+        _tiny(
+            tmp_path, algo="ddpg", wandb="disabled", total_timesteps=12_000, ddpg_warmup=1000, ddpg_updates_per_step=1
+        )
+    )
     assert summary["algo"] == "ddpg" and summary["total_timesteps"] <= 12_000
     assert all(math.isfinite(r) for _, r in summary["eval_curve"])
     # DDPG's actor is the bounded mean (TRPO's is not: its env clips Gaussian samples).
@@ -568,8 +640,19 @@ def test_ddpg_pipeline_runs_end_to_end(tmp_path):
 
 def test_ddpg_evaluates_once_per_eval_every_iterations_from_the_exploration_offset(tmp_path):
     # an iteration: 2 envs x MountainCar's 200-step horizon = 400 timesteps
-    summary = train(_tiny(tmp_path, algo="ddpg", wandb="disabled", total_timesteps=4000, num_envs=2,
-                          eval_every=1, eval_episodes=2, ddpg_warmup=1000, ddpg_updates_per_step=1))
+    summary = train(
+        _tiny(
+            tmp_path,
+            algo="ddpg",
+            wandb="disabled",
+            total_timesteps=4000,
+            num_envs=2,
+            eval_every=1,
+            eval_episodes=2,
+            ddpg_warmup=1000,
+            ddpg_updates_per_step=1,
+        )
+    )
     offset, times = summary["explore_timesteps"], [t for t, _ in summary["eval_curve"]]
     assert offset > 400 and times[0] == offset  # the pretrained policy's evaluation
     # then one per iteration from the first boundary after the offset (the counter once
@@ -580,8 +663,16 @@ def test_ddpg_evaluates_once_per_eval_every_iterations_from_the_exploration_offs
 
 
 def test_ddpg_actor_start_keeps_the_pretrained_actor_until_then(tmp_path):
-    settings = dict(algo="ddpg", wandb="disabled", num_envs=2, eval_every=100, eval_episodes=1,
-                    ddpg_warmup=300, ddpg_updates_per_step=1, ddpg_actor_lr=1e-2)
+    settings = dict(
+        algo="ddpg",
+        wandb="disabled",
+        num_envs=2,
+        eval_every=100,
+        eval_episodes=1,
+        ddpg_warmup=300,
+        ddpg_updates_per_step=1,
+        ddpg_actor_lr=1e-2,
+    )
     weights = {}
     for name, total, start in (("held", 3000, 100_000), ("held_shorter", 2400, 100_000), ("moved", 3000, 0)):
         train(_tiny(tmp_path / name, total_timesteps=total, ddpg_actor_start=start, **settings))
@@ -597,8 +688,16 @@ def test_interrupted_ddpg_run_resumes_exactly(tmp_path, monkeypatch):
     """The replay buffer, the envs' episodes and the noise schedule come back with it."""
     import r3l_torchrl.train.pipeline as train_module
 
-    cfg = _tiny(tmp_path, algo="ddpg", wandb="disabled", total_timesteps=14_000, eval_every=1,
-                ddpg_warmup=1000, ddpg_updates_per_step=1, ddpg_bc_weight=1.0)  # demos drawn too
+    cfg = _tiny(
+        tmp_path,
+        algo="ddpg",
+        wandb="disabled",
+        total_timesteps=14_000,
+        eval_every=1,
+        ddpg_warmup=1000,
+        ddpg_updates_per_step=1,
+        ddpg_bc_weight=1.0,
+    )  # demos drawn too
     whole = train(dataclasses.replace(cfg, out=str(tmp_path / "whole")))
     real, calls = train_module.evaluate, []
 
@@ -633,8 +732,17 @@ def test_interrupted_ddpg_run_resumes_exactly(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("algo", ["trpo", "ddpg"])
 def test_mujoco_task_trains_through_the_looped_env(tmp_path, algo):
-    summary = train(_tiny(tmp_path, task="r3l/ReacherSparse-v0", algo=algo, explore=False,
-                          wandb="disabled", total_timesteps=2500, ddpg_warmup=500))
+    summary = train(
+        _tiny(
+            tmp_path,
+            task="r3l/ReacherSparse-v0",
+            algo=algo,
+            explore=False,
+            wandb="disabled",
+            total_timesteps=2500,
+            ddpg_warmup=500,
+        )
+    )
     assert summary["total_timesteps"] == 2500
     assert len(summary["eval_curve"]) >= 2 and all(math.isfinite(r) for _, r in summary["eval_curve"])
 
@@ -666,11 +774,30 @@ def test_cli_config_file_with_overrides(tmp_path, monkeypatch):
     from r3l_torchrl import cli
 
     seen = {}
-    monkeypatch.setattr("r3l_torchrl.train.train", lambda cfg, resume=False: seen.setdefault("cfg", cfg) and {
-        "algo": cfg.algo, "task": cfg.task, "final_eval_success_rate": 0.0, "final_eval_return": 0.0,
-        "total_timesteps": 0})
-    cli.main(["train", "--config", "configs/paper/acrobot-trpo.toml", "--total-timesteps", "1234",
-              "--out", str(tmp_path / "x")])
+    monkeypatch.setattr(
+        "r3l_torchrl.train.train",
+        lambda cfg, resume=False: (
+            seen.setdefault("cfg", cfg)
+            and {
+                "algo": cfg.algo,
+                "task": cfg.task,
+                "final_eval_success_rate": 0.0,
+                "final_eval_return": 0.0,
+                "total_timesteps": 0,
+            }
+        ),
+    )
+    cli.main(
+        [
+            "train",
+            "--config",
+            "configs/paper/acrobot-trpo.toml",
+            "--total-timesteps",
+            "1234",
+            "--out",
+            str(tmp_path / "x"),
+        ]
+    )
     cfg = seen["cfg"]
     assert cfg.task == "r3l/AcrobotSparse-v0" and cfg.gamma == 0.999 and cfg.total_timesteps == 1234
     bad = tmp_path / "bad.toml"
@@ -725,8 +852,17 @@ def test_evaluation_is_the_same_with_a_reused_env():
 def test_hindsight_demonstrations_join_the_pretraining_and_the_saved_demos(tmp_path):
     from r3l_torchrl.collectors import HINDSIGHT_KEY
 
-    summary = train(_tiny(tmp_path, task="r3l/ReacherSparse-v0", wandb="disabled", hindsight=5,
-                          budget=20_000, total_timesteps=20_000, num_envs=4))
+    summary = train(
+        _tiny(
+            tmp_path,
+            task="r3l/ReacherSparse-v0",
+            wandb="disabled",
+            hindsight=5,
+            budget=20_000,
+            total_timesteps=20_000,
+            num_envs=4,
+        )
+    )
     explored = summary["exploration"]
     assert explored["demos"] == 2 and 2 < explored["hindsight_demos"] <= 5 * explored["runs"]
     saved = TensorDict.load_memmap(tmp_path / "run" / "demos")

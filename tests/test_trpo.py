@@ -53,9 +53,10 @@ def test_fisher_vector_product_matches_the_closed_form_for_a_linear_gaussian():
 
 def test_line_search_accepts_only_improving_steps_within_the_trust_region():
     # Objective -(x - 1)^2 from x0 = 0, KL = x^2 / 2 (max 0.02 -> |x| <= 0.2).
-    evaluate = lambda x: (float(-(x - 1) ** 2 + 1), float(x**2 / 2))  # noqa: E731
-    res = backtracking_line_search(evaluate, torch.tensor(0.0), torch.tensor(1.0), max_kl=0.02,
-                                   backtrack_ratio=0.5, max_backtracks=10)
+    evaluate = lambda x: (float(-((x - 1) ** 2) + 1), float(x**2 / 2))  # noqa: E731
+    res = backtracking_line_search(
+        evaluate, torch.tensor(0.0), torch.tensor(1.0), max_kl=0.02, backtrack_ratio=0.5, max_backtracks=10
+    )
     assert res.accepted and res.step_fraction == 0.125 and res.kl <= 0.02 and res.improvement > 0
     # A step that never improves is refused: the parameters stay.
     worse = lambda x: (-float(x**2) - 1e-3, 0.0)  # noqa: E731
@@ -190,8 +191,7 @@ def test_value_network_baseline_normalised_targets_keep_predictions_and_reach_th
     err = {}
     for norm in (False, True):
         torch.manual_seed(1)
-        b = ValueNetworkBaseline(torch.tensor([-1.0, -1.0]), torch.tensor([1.0, 1.0]),
-                                 normalize_targets=norm)
+        b = ValueNetworkBaseline(torch.tensor([-1.0, -1.0]), torch.tensor([1.0, 1.0]), normalize_targets=norm)
         b.fit(obs, None, target)
         err[norm] = float(((b.predict(obs, None).double() - target) ** 2).mean().sqrt())
     assert err[True] < 10 and err[False] > 100, err

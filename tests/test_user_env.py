@@ -24,9 +24,18 @@ def _reward(states: np.ndarray, in_goal: np.ndarray) -> np.ndarray:
     return np.where(in_goal, 0.0, -1.0)
 
 
-POINT = TaskSpec(id="test/Point64-v0", horizon=100, state_names=("x", "y"),
-                 state_low=np.array([-1.0, -1.0]), state_high=np.array([1.0, 1.0]), goal_dims=(0, 1),
-                 goal_values=_corner, is_goal=_in_corner, terminate_at_goal=True, reward=_reward)
+POINT = TaskSpec(
+    id="test/Point64-v0",
+    horizon=100,
+    state_names=("x", "y"),
+    state_low=np.array([-1.0, -1.0]),
+    state_high=np.array([1.0, 1.0]),
+    goal_dims=(0, 1),
+    goal_values=_corner,
+    is_goal=_in_corner,
+    terminate_at_goal=True,
+    reward=_reward,
+)
 
 
 class Point64(gym.Env):
@@ -62,8 +71,9 @@ class Point64(gym.Env):
 
 def _tree_bytes(collector: R3LCollector) -> bytes:
     t = collector.last_tree
-    return b"".join(np.ascontiguousarray(getattr(t, k)[: len(t)]).tobytes()
-                    for k in ("observation", "snapshot", "action", "parent"))
+    return b"".join(
+        np.ascontiguousarray(getattr(t, k)[: len(t)]).tobytes() for k in ("observation", "snapshot", "action", "parent")
+    )
 
 
 def test_a_float64_env_keeps_its_states_exactly_and_resumes_to_the_same_tree(tmp_path):
@@ -105,8 +115,18 @@ def test_r3l_explore_runs_a_users_env_by_module_and_name(tmp_path):
     from r3l_torchrl.cli import main
 
     out = tmp_path / "run"
-    args = ["explore", "--env", "test_user_env:Point64", "--n-demos", "2", "--budget", "100000",
-            "--out", str(out), "--no-progress"]
+    args = [
+        "explore",
+        "--env",
+        "test_user_env:Point64",
+        "--n-demos",
+        "2",
+        "--budget",
+        "100000",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
     assert main(args) == 0
     demos = TensorDict.load_memmap(out / "demos")
     assert demos["observation"].dtype == torch.float64
@@ -140,9 +160,28 @@ def test_r3l_train_runs_a_users_env_and_resumes(tmp_path):
     from r3l_torchrl.cli import main
 
     out = tmp_path / "run"
-    args = ["train", "--env", "test_user_env:Point64", "--total-timesteps", "6000", "--n-demos", "2",
-            "--bc-steps", "100", "--num-envs", "10", "--eval-every", "1", "--eval-episodes", "4",
-            "--wandb", "disabled", "--no-progress", "--out", str(out)]
+    args = [
+        "train",
+        "--env",
+        "test_user_env:Point64",
+        "--total-timesteps",
+        "6000",
+        "--n-demos",
+        "2",
+        "--bc-steps",
+        "100",
+        "--num-envs",
+        "10",
+        "--eval-every",
+        "1",
+        "--eval-episodes",
+        "4",
+        "--wandb",
+        "disabled",
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
     assert main(args) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["task"] == "test/Point64-v0" and summary["exploration"]["demos"] == 2

@@ -19,8 +19,7 @@ def _toy(lo: float, hi: float, n: int, seed: int) -> TensorDict:
     s = torch.rand(n, 2, generator=g) * (hi - lo) + lo
     a = torch.rand(n, 1, generator=g) * 2 - 1
     nxt = s + 0.1 * torch.cat([s[:, 1:], a], 1)
-    return TensorDict({"observation": s, "action": a,
-                       "next": {"observation": nxt, "reward": torch.zeros(n, 1)}}, [n])
+    return TensorDict({"observation": s, "action": a, "next": {"observation": nxt, "reward": torch.zeros(n, 1)}}, [n])
 
 
 @pytest.fixture(scope="module")
@@ -95,9 +94,19 @@ def test_second_order_kl_matches_autograd_for_one_row():
 
 
 def test_vime_trpo_trains_and_resumes(tmp_path):
-    cfg = TrainConfig(algo="trpo", intrinsic="vime", explore=False, total_timesteps=8000, num_envs=10,
-                      vime_updates=20, eval_every=1, eval_episodes=3, wandb="disabled",
-                      progress=False, out=str(tmp_path / "run"))
+    cfg = TrainConfig(
+        algo="trpo",
+        intrinsic="vime",
+        explore=False,
+        total_timesteps=8000,
+        num_envs=10,
+        vime_updates=20,
+        eval_every=1,
+        eval_episodes=3,
+        wandb="disabled",
+        progress=False,
+        out=str(tmp_path / "run"),
+    )
     assert cfg.algo == "trpo" and cfg.intrinsic == "vime"
     summary = train(cfg)
     assert summary["algo"] == "vime-trpo"

@@ -16,6 +16,17 @@ from r3l_torchrl.collectors.parallel import (
 )
 from r3l_torchrl.collectors.r3l import R3LCollector, RunSummary
 
-__all__ = ["BACKENDS", "DemoSet", "HINDSIGHT_KEY", "R3LCollector", "RunSummary",
-           "collect_demonstrations", "hindsight_demonstrations", "hindsight_paths",
-           "hindsight_rng", "make_demo_buffer", "make_parallel_collector", "prepare_demo_buffer"]
+__all__ = [
+    "BACKENDS",
+    "DemoSet",
+    "HINDSIGHT_KEY",
+    "R3LCollector",
+    "RunSummary",
+    "collect_demonstrations",
+    "hindsight_demonstrations",
+    "hindsight_paths",
+    "hindsight_rng",
+    "make_demo_buffer",
+    "make_parallel_collector",
+    "prepare_demo_buffer",
+]

@@ -66,8 +66,9 @@ def _run_ids(run_ids: Any, first_run: int, max_runs: int, worker_idx: int | None
     run_ids = list(run_ids)
     if run_ids and not isinstance(run_ids[0], (int, np.integer)):  # one list per worker
         if worker_idx is None or worker_idx >= len(run_ids):
-            raise ValueError(f"run_ids holds {len(run_ids)} per-worker lists, but this collector "
-                             f"is worker {worker_idx}")
+            raise ValueError(
+                f"run_ids holds {len(run_ids)} per-worker lists, but this collector is worker {worker_idx}"
+            )
         run_ids = list(run_ids[worker_idx])
     if any(int(r) < 0 for r in run_ids) or len(set(run_ids)) != len(run_ids):
         raise ValueError(f"run_ids must be distinct non-negative ints, got {run_ids}")

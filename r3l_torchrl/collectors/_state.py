@@ -43,8 +43,7 @@ def pack_state(obj: Any) -> OrderedDict[str, Any]:
         raise TypeError(f"cannot pack a {type(x).__name__} into a collector state")
 
     structure = json.dumps(enc(obj)).encode()
-    return OrderedDict(structure=torch.frombuffer(bytearray(structure), dtype=torch.uint8).clone(),
-                       arrays=arrays)
+    return OrderedDict(structure=torch.frombuffer(bytearray(structure), dtype=torch.uint8).clone(), arrays=arrays)
 
 
 def unpack_state(state: Mapping[str, Any]) -> Any:

@@ -38,8 +38,11 @@ def tree_transitions(tree: SearchTree, src: np.ndarray, dst: np.ndarray, run: in
                 "is_goal": t(tree.is_goal[dst].copy()).unsqueeze(-1),
             },
             "collector": {"traj_ids": torch.full((n,), run, dtype=torch.int64)},
-            "tree": {"node": t(dst.astype(np.int64)), "parent": t(src.astype(np.int64)),
-                     "depth": t(tree.depth[dst].copy())},
+            "tree": {
+                "node": t(dst.astype(np.int64)),
+                "parent": t(src.astype(np.int64)),
+                "depth": t(tree.depth[dst].copy()),
+            },
         },
         batch_size=[n],
     )

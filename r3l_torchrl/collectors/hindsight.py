@@ -37,8 +37,9 @@ def hindsight_rng(run_seed: int) -> np.random.Generator:
     return np.random.default_rng([int(run_seed), 1])
 
 
-def hindsight_paths(tree: SearchTree, task: TaskSpec, n: int, rng: np.random.Generator
-                    ) -> list[tuple[np.ndarray, np.ndarray]]:
+def hindsight_paths(
+    tree: SearchTree, task: TaskSpec, n: int, rng: np.random.Generator
+) -> list[tuple[np.ndarray, np.ndarray]]:
     """Up to ``n`` ``(path, goal)`` pairs: node ids from the root, and the goal they reach.
 
     Draws ``4 n`` goals from ``task.hindsight.sample`` and keeps, in draw order, the
@@ -51,8 +52,9 @@ def hindsight_paths(tree: SearchTree, task: TaskSpec, n: int, rng: np.random.Gen
     """
     spec = task.hindsight
     if spec is None:
-        raise ValueError(f"{task.id} keeps no goal in its state (TaskSpec.hindsight is None): "
-                         "its paths cannot be relabelled")
+        raise ValueError(
+            f"{task.id} keeps no goal in its state (TaskSpec.hindsight is None): its paths cannot be relabelled"
+        )
     if n < 0:
         raise ValueError(f"n must be >= 0, got {n}")
     if n == 0 or len(tree) < 2:
@@ -74,9 +76,15 @@ def hindsight_paths(tree: SearchTree, task: TaskSpec, n: int, rng: np.random.Gen
     return out
 
 
-def hindsight_demonstrations(tree: SearchTree, task: TaskSpec, n: int, rng: np.random.Generator, *,
-                             relabel_snapshot: Callable[[np.ndarray, np.ndarray], np.ndarray],
-                             run: int = 0) -> list[TensorDict]:
+def hindsight_demonstrations(
+    tree: SearchTree,
+    task: TaskSpec,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    relabel_snapshot: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    run: int = 0,
+) -> list[TensorDict]:
     """Up to ``n`` relabelled demonstrations from ``tree`` (see :func:`hindsight_paths`).
 
     Each is a TensorDict ``[T]`` with the keys of the planner's own demonstrations:
@@ -108,8 +116,7 @@ def hindsight_demonstrations(tree: SearchTree, task: TaskSpec, n: int, rng: np.r
         snapshots = torch.from_numpy(np.stack([relabel_snapshot(tree.snapshot[i], goal) for i in path]))
         td["snapshot"], td["next", "snapshot"] = snapshots[:-1], snapshots[1:]
         steps = tree.depth[path[1:]]
-        in_goal, reward, terminated, truncated = task.outcome(
-            td["next", "observation"].double().numpy(), steps)
+        in_goal, reward, terminated, truncated = task.outcome(td["next", "observation"].double().numpy(), steps)
         td["next", "is_goal"] = torch.from_numpy(in_goal).unsqueeze(-1)
         td["next", "reward"] = torch.from_numpy(reward.astype(np.float32)).unsqueeze(-1)
         td["next", "terminated"] = torch.from_numpy(terminated).unsqueeze(-1)

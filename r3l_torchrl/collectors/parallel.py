@@ -36,8 +36,15 @@ from torchrl.collectors import BaseCollector
 from r3l_torchrl.collectors.hindsight import HINDSIGHT_KEY
 from r3l_torchrl.collectors.r3l import R3LCollector, RunSummary, check_collector_kwargs
 
-__all__ = ["BACKENDS", "DemoSet", "collect_demonstrations", "make_demo_buffer",
-           "check_picklable", "make_parallel_collector", "prepare_demo_buffer"]
+__all__ = [
+    "BACKENDS",
+    "DemoSet",
+    "collect_demonstrations",
+    "make_demo_buffer",
+    "check_picklable",
+    "make_parallel_collector",
+    "prepare_demo_buffer",
+]
 
 BACKENDS = ("process", "ray")
 # RayCollector warns that there is no nn.Module policy to synchronise: R3L has none.
@@ -78,11 +85,13 @@ def make_demo_buffer(capacity: int, backend: str = "process", batch_size: int | 
 
     _check_backend(backend, 1)
     if backend == "ray":
-        return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=batch_size,
-                                      service_backend="ray",
-                                      service_backend_options={"remote_config": {"num_cpus": 0}})
-    return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity, shared_init=True),
-                                  batch_size=batch_size)
+        return TensorDictReplayBuffer(
+            storage=LazyTensorStorage(capacity),
+            batch_size=batch_size,
+            service_backend="ray",
+            service_backend_options={"remote_config": {"num_cpus": 0}},
+        )
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity, shared_init=True), batch_size=batch_size)
 
 
 def prepare_demo_buffer(replay_buffer: Any, create_env_fn: Any, *, hindsight: int = 0, **r3l_kwargs: Any) -> Any:
@@ -150,28 +159,39 @@ def make_parallel_collector(
     check_collector_kwargs(r3l_kwargs)
     check_picklable(create_env_fn, r3l_kwargs, num_workers)
     if replay_buffer is not None and backend == "process":
-        prepare_demo_buffer(replay_buffer, create_env_fn, **{k: v for k, v in r3l_kwargs.items()
-                                                            if k in ("planner", "task", "hindsight")})
+        prepare_demo_buffer(
+            replay_buffer,
+            create_env_fn,
+            **{k: v for k, v in r3l_kwargs.items() if k in ("planner", "task", "hindsight")},
+        )
     envs = [create_env_fn] * num_workers
     if backend == "process":
         from torchrl.collectors import MultiAsyncCollector, MultiSyncCollector
 
         cls = MultiSyncCollector if sync else MultiAsyncCollector
         extra = {"cat_results": "stack"} if sync else {}
-        return cls(envs, collector_class=functools.partial(R3LCollector, **r3l_kwargs),
-                   frames_per_batch=frames_per_batch, total_frames=total_frames, use_buffers=False,
-                   replay_buffer=replay_buffer, **extra)
+        return cls(
+            envs,
+            collector_class=functools.partial(R3LCollector, **r3l_kwargs),
+            frames_per_batch=frames_per_batch,
+            total_frames=total_frames,
+            use_buffers=False,
+            replay_buffer=replay_buffer,
+            **extra,
+        )
     from torchrl.collectors.distributed import RayCollector
 
     warnings.filterwarnings("ignore", message=_NO_POLICY_WARNINGS)
     if sync and frames_per_batch % num_workers:
-        raise ValueError(f"sync=True: frames_per_batch ({frames_per_batch}) must divide "
-                         f"among {num_workers} workers")
+        raise ValueError(f"sync=True: frames_per_batch ({frames_per_batch}) must divide among {num_workers} workers")
     return RayCollector(
-        envs, collector_class=R3LCollector, collector_kwargs=dict(r3l_kwargs),
+        envs,
+        collector_class=R3LCollector,
+        collector_kwargs=dict(r3l_kwargs),
         frames_per_batch=frames_per_batch,
         # RayCollector reads -1 literally (it would stop at once): "no bound" is a huge one.
-        total_frames=total_frames if total_frames > 0 else 2**62, sync=sync,
+        total_frames=total_frames if total_frames > 0 else 2**62,
+        sync=sync,
         replay_buffer=replay_buffer,
         ray_init_config=ray_init_config or _default_ray_init(num_workers),
         remote_configs={"num_cpus": 1},
@@ -242,16 +262,27 @@ def collect_demonstrations(
         return DemoSet([], [], 0)
     bar = _Progress(progress, f"explore ({backend} x{num_workers})" if num_workers > 1 else "explore")
     if num_workers == 1:
-        collector = R3LCollector(create_env_fn, n_demos=n_demos, run_ids=ids, seed=seed,
-                                 frames_per_batch=frames_per_batch, hindsight=hindsight, **r3l_kwargs)
+        collector = R3LCollector(
+            create_env_fn,
+            n_demos=n_demos,
+            run_ids=ids,
+            seed=seed,
+            frames_per_batch=frames_per_batch,
+            hindsight=hindsight,
+            **r3l_kwargs,
+        )
         try:
             for _ in collector:
                 bar.show(len(collector.runs), len(collector.demonstrations), collector.timesteps)
         finally:
             collector.shutdown()
             bar.close()
-        return DemoSet(list(collector.demonstrations), list(collector.runs), collector.timesteps,
-                       list(collector.hindsight_demonstrations))
+        return DemoSet(
+            list(collector.demonstrations),
+            list(collector.runs),
+            collector.timesteps,
+            list(collector.hindsight_demonstrations),
+        )
 
     num_workers = min(num_workers, len(ids))
     horizon = _horizon(r3l_kwargs.get("task", create_env_fn))
@@ -263,18 +294,31 @@ def collect_demonstrations(
     board = torch.zeros(num_workers, 4, dtype=torch.float64).share_memory_() if backend == "process" else None
     extra = {} if board is None else {"progress_board": board}
     collector = make_parallel_collector(
-        create_env_fn, num_workers=num_workers, backend=backend, frames_per_batch=frames_per_batch,
-        replay_buffer=buffer, ray_init_config=ray_init_config, n_demos=n_demos, seed=seed,
+        create_env_fn,
+        num_workers=num_workers,
+        backend=backend,
+        frames_per_batch=frames_per_batch,
+        replay_buffer=buffer,
+        ray_init_config=ray_init_config,
+        n_demos=n_demos,
+        seed=seed,
         hindsight=hindsight,
-        run_ids=[ids[w::num_workers] for w in range(num_workers)], **extra, **r3l_kwargs)
+        run_ids=[ids[w::num_workers] for w in range(num_workers)],
+        **extra,
+        **r3l_kwargs,
+    )
 
     def tally() -> tuple[int, int, int, bool]:
         if board is not None:
             runs_, demos_, steps_, done_ = board.sum(0).tolist()
             return int(runs_), int(demos_), int(steps_), done_ == num_workers
         per = _worker_stats(collector, num_workers)
-        return (sum(s["runs"] for s in per), sum(s["demos"] for s in per),
-                sum(s["timesteps"] for s in per), all(s["exhausted"] for s in per))
+        return (
+            sum(s["runs"] for s in per),
+            sum(s["demos"] for s in per),
+            sum(s["timesteps"] for s in per),
+            all(s["exhausted"] for s in per),
+        )
 
     runs: list[RunSummary] = []
     try:
@@ -328,8 +372,10 @@ def check_picklable(create_env_fn: Any, r3l_kwargs: dict[str, Any], num_workers:
         if dataclasses.is_dataclass(value) and not isinstance(value, type):
             bad = [f.name for f in dataclasses.fields(value) if fails(getattr(value, f.name))]
             if bad:
-                raise ValueError(f"num_workers={num_workers}: {name} {type(value).__name__}'s {', '.join(bad)} "
-                                 f"cannot be pickled for the workers ({why}); define them at module level")
+                raise ValueError(
+                    f"num_workers={num_workers}: {name} {type(value).__name__}'s {', '.join(bad)} "
+                    f"cannot be pickled for the workers ({why}); define them at module level"
+                )
         raise ValueError(f"num_workers={num_workers}: {name} cannot be pickled for the workers ({why})")
 
 
@@ -350,8 +396,7 @@ def _worker_stats(collector: BaseCollector, num_workers: int) -> list[dict[str, 
     # answers after the batch it is making, so wait for it.
     extra = {"timeout": None} if type(collector).__name__ == "RayCollector" else {}
     flat = collector.stats(workers="per_worker", **extra)
-    per = [{k.split("/", 1)[1]: v for k, v in flat.items() if k.startswith(f"worker_{w}/")}
-           for w in range(num_workers)]
+    per = [{k.split("/", 1)[1]: v for k, v in flat.items() if k.startswith(f"worker_{w}/")} for w in range(num_workers)]
     missing = [w for w, s in enumerate(per) if "exhausted" not in s]
     if missing:
         raise RuntimeError(f"R3L workers {missing} did not answer (died?); stats: {flat}")

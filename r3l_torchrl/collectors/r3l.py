@@ -24,9 +24,10 @@ from typing import Any
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.collectors import BaseCollector, Collector
+from torchrl.collectors import Collector
 from torchrl.data.utils import CloudpickleWrapper
 
+from r3l_torchrl.collectors._contract import PolicyFreeCollector
 from r3l_torchrl.collectors._runs import RunSummary, _edges_tensordict, _protocol_env, _run_ids
 from r3l_torchrl.collectors._state import pack_state, unpack_state
 from r3l_torchrl.collectors._transitions import tree_transitions
@@ -46,8 +47,7 @@ STATE_FORMAT = 1
 _PLANNER_FIELDS = frozenset(f.name for f in dataclasses.fields(PlannerConfig))
 # What TorchRL's Collector takes, and so what its multi-process and Ray collectors pass
 # to each worker (plus the worker's trajectory pool).
-_TORCHRL_KWARGS = (frozenset(inspect.signature(Collector.__init__).parameters) - {"self", "kwargs"}
-                   | {"traj_pool"})
+_TORCHRL_KWARGS = frozenset(inspect.signature(Collector.__init__).parameters) - {"self", "kwargs"} | {"traj_pool"}
 
 RunHook = Callable[[RunSummary, SearchTree, "TensorDict | None"], None]
 _IDLE_SLEEP = 0.05  # seconds an exhausted worker waits before each empty batch
@@ -64,12 +64,13 @@ def check_collector_kwargs(kwargs: dict[str, Any]) -> PlannerConfig:
     own = set(inspect.signature(R3LCollector.__init__).parameters) - {"self", "kwargs"}
     unknown = sorted(set(kwargs) - own - _PLANNER_FIELDS - _TORCHRL_KWARGS)
     if unknown:
-        raise TypeError(f"R3LCollector got unexpected keyword argument{'s' * (len(unknown) > 1)} "
-                        f"{', '.join(map(repr, unknown))}")
+        raise TypeError(
+            f"R3LCollector got unexpected keyword argument{'s' * (len(unknown) > 1)} {', '.join(map(repr, unknown))}"
+        )
     return planner_config(kwargs.get("planner"), **{k: v for k, v in kwargs.items() if k in _PLANNER_FIELDS})
 
 
-class R3LCollector(BaseCollector):
+class R3LCollector(PolicyFreeCollector):
     """R3L exploration (Algorithm 1) as a TorchRL collector.
 
     Args:
@@ -194,8 +195,10 @@ class R3LCollector(BaseCollector):
         env_like = create_env_fn
         if isinstance(env_like, (list, tuple)):  # RayCollector passes [create_env_fn]
             if len(env_like) != 1:
-                raise ValueError(f"R3LCollector grows its trees from one env, got {len(env_like)} "
-                                 "env constructors (RayCollector: num_workers_per_collector=1)")
+                raise ValueError(
+                    f"R3LCollector grows its trees from one env, got {len(env_like)} "
+                    "env constructors (RayCollector: num_workers_per_collector=1)"
+                )
             env_like = env_like[0]
         if isinstance(env_like, CloudpickleWrapper):  # how TorchRL's workers pass it on
             env_like = env_like.fn
@@ -209,11 +212,15 @@ class R3LCollector(BaseCollector):
             raise ValueError("the env carries no `task`; pass task=TaskSpec(...)")
         self.task: TaskSpec = found
         if hindsight and self.task.hindsight is None:
-            raise ValueError(f"hindsight={hindsight}: {self.task.id} keeps no goal in its state "
-                             "(TaskSpec.hindsight is None), so its paths cannot be relabelled")
+            raise ValueError(
+                f"hindsight={hindsight}: {self.task.id} keeps no goal in its state "
+                "(TaskSpec.hindsight is None), so its paths cannot be relabelled"
+            )
         if hindsight and not callable(getattr(self.env, "relabel_snapshot", None)):
-            raise TypeError(f"hindsight={hindsight} needs an env with relabel_snapshot(snapshot, goal); "
-                            f"{type(self.env).__name__} has none")
+            raise TypeError(
+                f"hindsight={hindsight} needs an env with relabel_snapshot(snapshot, goal); "
+                f"{type(self.env).__name__} has none"
+            )
         # Checks that fail before any step: the options against the task, the goal
         # sampler against the state size.
         self._success = self.planner.success(self.task) if success is None else success
@@ -247,14 +254,14 @@ class R3LCollector(BaseCollector):
         self._planner = None
 
     def _new_planner(self) -> R3LPlanner:
-        return make_planner(self.env, self.task, self.planner, seed=self.seed + self._run,
-                            success=self._success)
+        return make_planner(self.env, self.task, self.planner, seed=self.seed + self._run, success=self._success)
 
     @property
     def exhausted(self) -> bool:
         """Whether every run is done (enough demonstrations, or no run left to make)."""
         return self._planner is None and (
-            self._run_pos + 1 >= len(self.run_ids) or len(self.demonstrations) >= self.n_demos)
+            self._run_pos + 1 >= len(self.run_ids) or len(self.demonstrations) >= self.n_demos
+        )
 
     def _start_next_run(self) -> bool:
         if self.exhausted:
@@ -282,16 +289,27 @@ class R3LCollector(BaseCollector):
             if self.replay_buffer is not None:
                 self.replay_buffer.extend(demo)
         if self.hindsight:
-            extra = hindsight_demonstrations(result.tree, self.task, self.hindsight,
-                                             hindsight_rng(self.seed + self._run),
-                                             relabel_snapshot=self.env.relabel_snapshot,
-                                             run=self._run)
+            extra = hindsight_demonstrations(
+                result.tree,
+                self.task,
+                self.hindsight,
+                hindsight_rng(self.seed + self._run),
+                relabel_snapshot=self.env.relabel_snapshot,
+                run=self._run,
+            )
             self.hindsight_demonstrations.extend(extra)
             if self.replay_buffer is not None and extra:
                 self.replay_buffer.extend(torch.cat(extra))
-        summary = RunSummary(self._run, self.seed + self._run, result.solved, result.timesteps,
-                             result.trajectory_length, demo_return, len(result.tree),
-                             round(time.perf_counter() - self._run_t0, 3))
+        summary = RunSummary(
+            self._run,
+            self.seed + self._run,
+            result.solved,
+            result.timesteps,
+            result.trajectory_length,
+            demo_return,
+            len(result.tree),
+            round(time.perf_counter() - self._run_t0, 3),
+        )
         self.runs.append(summary)
         self.last_tree = result.tree
         self._planner = None
@@ -299,8 +317,11 @@ class R3LCollector(BaseCollector):
             self.run_hook(summary, result.tree, self.demonstrations[-1] if result.solved else None)
 
     def _frames_left(self) -> int:
-        return self.frames_per_batch if self.total_frames < 0 else min(
-            self.frames_per_batch, self.total_frames - self._frames)
+        return (
+            self.frames_per_batch
+            if self.total_frames < 0
+            else min(self.frames_per_batch, self.total_frames - self._frames)
+        )
 
     def _next_batch(self) -> TensorDict | None:
         """Runs the planner until a batch is full (or all runs are done)."""
@@ -349,7 +370,8 @@ class R3LCollector(BaseCollector):
             if self.progress_board is not None:
                 self.progress_board[self.worker_idx or 0] = torch.tensor(
                     [len(self.runs), len(self.demonstrations), self.timesteps, float(self.exhausted)],
-                    dtype=self.progress_board.dtype)
+                    dtype=self.progress_board.dtype,
+                )
             yield None if self.replay_buffer is not None else batch
 
     def collect(self) -> list[TensorDict]:
@@ -362,17 +384,27 @@ class R3LCollector(BaseCollector):
         tree = getattr(self, "last_tree", None)
         if tree is None:  # no run was made: an empty tree of the right sizes
             obs_dim = self.env.observation_space.shape[0]
-            tree = SearchTree(obs_dim, self.env.snapshot_size, self.env.action_space.shape[0], 1,
-                              observation_dtype=self.env.observation_space.dtype)
+            tree = SearchTree(
+                obs_dim,
+                self.env.snapshot_size,
+                self.env.action_space.shape[0],
+                1,
+                observation_dtype=self.env.observation_space.dtype,
+            )
         none = np.zeros(0, dtype=np.int64)
         return tree_transitions(tree, none, none, max(self._run, 0))
 
     def stats(self) -> dict[str, int | float | bool]:
         """TorchRL's counters plus ``runs``, ``demos``, ``hindsight_demos``, ``timesteps``
         and ``exhausted``."""
-        return {**super().stats(), "runs": len(self.runs), "demos": len(self.demonstrations),
-                "hindsight_demos": len(self.hindsight_demonstrations),
-                "timesteps": self.timesteps, "exhausted": self.exhausted}
+        return {
+            **super().stats(),
+            "runs": len(self.runs),
+            "demos": len(self.demonstrations),
+            "hindsight_demos": len(self.hindsight_demonstrations),
+            "timesteps": self.timesteps,
+            "exhausted": self.exhausted,
+        }
 
     def set_seed(self, seed: int, static_seed: bool = False) -> int:
         """Sets the first run's seed (later runs use ``seed + r``); restarts the runs."""
@@ -396,9 +428,11 @@ class R3LCollector(BaseCollector):
                 ``MultiAsyncCollector(..., collector_class=R3LCollector)``, whose
                 ``start()`` works).
         """
-        raise RuntimeError("R3LCollector.start(): an R3LCollector explores in the caller's thread; "
-                           "for background collection run it as a worker of TorchRL's "
-                           "MultiAsyncCollector (make_parallel_collector) and start that")
+        raise RuntimeError(
+            "R3LCollector.start(): an R3LCollector explores in the caller's thread; "
+            "for background collection run it as a worker of TorchRL's "
+            "MultiAsyncCollector (make_parallel_collector) and start that"
+        )
 
     def state_dict(self) -> OrderedDict:
         """The runs so far, the current tree, the local policy and every random state.
@@ -435,8 +469,10 @@ class R3LCollector(BaseCollector):
             raise ValueError("not an R3LCollector state (no structure and arrays): saved by another version?")
         state_dict = unpack_state(state_dict)
         if state_dict.get("format") != STATE_FORMAT:
-            raise ValueError(f"this R3LCollector state has format {state_dict.get('format', 'none')}; "
-                             f"this version of r3l_torchrl reads {STATE_FORMAT}")
+            raise ValueError(
+                f"this R3LCollector state has format {state_dict.get('format', 'none')}; "
+                f"this version of r3l_torchrl reads {STATE_FORMAT}"
+            )
         self._reset_progress()
         self._run = int(state_dict["run"])
         self._run_pos = int(state_dict["run_pos"])
@@ -444,9 +480,7 @@ class R3LCollector(BaseCollector):
         self._frames, self._iter = int(state_dict["frames"]), int(state_dict["iter"])
         self.timesteps, self.seed = int(state_dict["timesteps"]), int(state_dict["seed"])
         self.runs = [RunSummary(**r) for r in state_dict["runs"]]
-        self.demonstrations = [
-            TensorDict.from_dict(d, batch_dims=1) for d in state_dict["demonstrations"]
-        ]
+        self.demonstrations = [TensorDict.from_dict(d, batch_dims=1) for d in state_dict["demonstrations"]]
         self.hindsight_demonstrations = [
             TensorDict.from_dict(d, batch_dims=1) for d in state_dict["hindsight_demonstrations"]
         ]
@@ -455,37 +489,12 @@ class R3LCollector(BaseCollector):
             self._planner = self._new_planner()
             self._planner.load_state_dict(state_dict["planner"])
 
-    def shutdown(self, timeout: float | None = None, close_env: bool = True,
-                 raise_on_error: bool = True) -> None:
+    def shutdown(self, timeout: float | None = None, close_env: bool = True, raise_on_error: bool = True) -> None:
         if close_env:
             self.env.close()
 
-    def update_policy_weights_(self, *args: Any, **kwargs: Any) -> None:
-        """A no-op: R3L explores with its own local policy, learned inside each run."""
-
-    def _maybe_fallback_update(self, *args: Any, **kwargs: Any) -> None:
-        return None
-
-    def register_scheme_receiver(self, weight_recv_schemes: Any, *, synchronize_weights: bool = True) -> None:
-        """Accepts TorchRL's weight-sync schemes (its Ray and multi-process collectors
-        register one for their policy) and keeps none: R3L has no policy weights to
-        receive. ``RayCollector(..., collector_class=R3LCollector)`` works with its
-        defaults; its ``update_policy_weights_()`` has nothing to send."""
-        self._receiver_schemes: dict[str, Any] = {}
-
-    def __bool__(self) -> bool:  # not __len__'s: an unbounded collector has no length
-        return True
-
-    def __len__(self) -> int:
-        """Batches in ``total_frames``; unbounded collectors (``-1``) have no length.
-
-        Raises ``TypeError`` rather than TorchRL's ``RuntimeError`` in that case, so
-        that ``list(collector)`` (which asks for a length hint) works.
-        """
-        if getattr(self, "total_frames", -1) > 0:
-            return -(self.total_frames // -self.requested_frames_per_batch)
-        raise TypeError("an R3LCollector with total_frames=-1 has no length")
-
     def __repr__(self) -> str:
-        return (f"R3LCollector(task={self.task.id}, runs={len(self.runs)}, "
-                f"demos={len(self.demonstrations)}/{self.n_demos}, frames={self._frames})")
+        return (
+            f"R3LCollector(task={self.task.id}, runs={len(self.runs)}, "
+            f"demos={len(self.demonstrations)}/{self.n_demos}, frames={self._frames})"
+        )

@@ -70,9 +70,7 @@ class SparseTaskEnv(gym.Env):
             obs = self._observe()
         return obs, {"is_goal": bool(self.task.is_goal(obs.astype(np.float64)))}
 
-    def step(
-        self, action: np.ndarray
-    ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         space = self.action_space
         action = np.asarray(action, dtype=np.float64).reshape(space.shape)
         # np.clip's result, without its Python layers (this runs at every step).
@@ -148,14 +146,12 @@ class SparseTaskEnv(gym.Env):
         n, space = len(snapshots), self.action_space
         actions = np.asarray(actions, dtype=np.float64)
         if actions.shape[:1] != (n,) or actions.size != n * int(np.prod(space.shape)):
-            raise ValueError(f"{self.task_id}: expected actions [{n}, *{space.shape}], "
-                             f"got shape {actions.shape}")
+            raise ValueError(f"{self.task_id}: expected actions [{n}, *{space.shape}], got shape {actions.shape}")
         actions = np.minimum(np.maximum(actions.reshape(n, *space.shape), space.low), space.high)
         obs = np.empty((n, *self.observation_space.shape), dtype=np.float32)
         out = np.empty((n, self.snapshot_size))
         steps = np.empty(n, dtype=np.int64)
-        load, advance, observe, save = (self._load_snapshot, self._physics_step,
-                                        self._observe, self.save_snapshot)
+        load, advance, observe, save = (self._load_snapshot, self._physics_step, self._observe, self.save_snapshot)
         for i in range(n):
             load(snapshots[i], False)
             advance(actions[i])

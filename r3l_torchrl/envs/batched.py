@@ -31,8 +31,7 @@ from r3l_torchrl.envs.tasks import get_task
 
 __all__ = ["BatchedClassicEnv", "BATCHED_TASKS", "LoopedTaskEnv"]
 
-_CLASSES = {c.task_id: c for c in (MountainCarSparseEnv, PendulumSparseEnv, AcrobotSparseEnv,
-                                    CartpoleSwingupSparseEnv)}
+_CLASSES = {c.task_id: c for c in (MountainCarSparseEnv, PendulumSparseEnv, AcrobotSparseEnv, CartpoleSwingupSparseEnv)}
 #: Task ids with a batched implementation.
 BATCHED_TASKS: tuple[str, ...] = tuple(_CLASSES)
 
@@ -70,18 +69,25 @@ def _declare_specs(env: EnvBase, single: Any, num_envs: int) -> None:
         observation=Bounded(
             torch.as_tensor(single.observation_space.low, device=dev).expand(num_envs, d),
             torch.as_tensor(single.observation_space.high, device=dev).expand(num_envs, d),
-            shape=(num_envs, d), dtype=torch.float32, device=dev),
+            shape=(num_envs, d),
+            dtype=torch.float32,
+            device=dev,
+        ),
         is_goal=Unbounded(shape=(num_envs, 1), dtype=torch.bool, device=dev),
         step_count=Unbounded(shape=(num_envs, 1), dtype=torch.int64, device=dev),
-        shape=(num_envs,), device=dev,
+        shape=(num_envs,),
+        device=dev,
     )
     env.action_spec = Bounded(
-        env._a_low.float().expand(num_envs, k), env._a_high.float().expand(num_envs, k),
-        shape=(num_envs, k), dtype=torch.float32, device=dev)
+        env._a_low.float().expand(num_envs, k),
+        env._a_high.float().expand(num_envs, k),
+        shape=(num_envs, k),
+        dtype=torch.float32,
+        device=dev,
+    )
     env.reward_spec = Unbounded(shape=(num_envs, 1), dtype=torch.float32, device=dev)
     flag = Categorical(2, shape=(num_envs, 1), dtype=torch.bool, device=dev)
-    env.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(),
-                              shape=(num_envs,), device=dev)
+    env.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=(num_envs,), device=dev)
 
 
 class BatchedClassicEnv(_RLEnv):
@@ -101,12 +107,9 @@ class BatchedClassicEnv(_RLEnv):
         torch.Size([8, 200, 2])
     """
 
-    def __init__(self, task_id: str, num_envs: int, *, device: torch.device | str | None = None,
-                 seed: int = 0) -> None:
+    def __init__(self, task_id: str, num_envs: int, *, device: torch.device | str | None = None, seed: int = 0) -> None:
         if task_id not in _CLASSES:
-            raise ValueError(
-                f"no batched implementation of {task_id!r}; batched tasks: {', '.join(BATCHED_TASKS)}"
-            )
+            raise ValueError(f"no batched implementation of {task_id!r}; batched tasks: {', '.join(BATCHED_TASKS)}")
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         super().__init__(batch_size=torch.Size([num_envs]), device=device or "cpu")
@@ -125,8 +128,7 @@ class BatchedClassicEnv(_RLEnv):
 
         (Not ``state_dict``: that is ``torch.nn.Module``'s, for parameters and buffers.)
         """
-        return {"state": self._state.clone(), "steps": self._steps.clone(),
-                "rng": self._rng.bit_generator.state}
+        return {"state": self._state.clone(), "steps": self._steps.clone(), "rng": self._rng.bit_generator.state}
 
     def load_sim_state_dict(self, saved: dict[str, Any]) -> None:
         self._state = saved["state"].to(self.device, torch.float64).clone()
@@ -141,9 +143,11 @@ class BatchedClassicEnv(_RLEnv):
         obs = self._state.float()
         if in_goal is None:
             in_goal = self._goal(obs)
-        return TensorDict({"observation": obs, "is_goal": in_goal.unsqueeze(-1),
-                           "step_count": self._steps.clone()}, batch_size=self.batch_size,
-                          device=self.device)
+        return TensorDict(
+            {"observation": obs, "is_goal": in_goal.unsqueeze(-1), "step_count": self._steps.clone()},
+            batch_size=self.batch_size,
+            device=self.device,
+        )
 
     def _goal(self, obs: torch.Tensor) -> torch.Tensor:
         states = obs.double().cpu().numpy()
@@ -179,8 +183,7 @@ class BatchedClassicEnv(_RLEnv):
         reward = reward.float().unsqueeze(-1)
         terminated, truncated = terminated.unsqueeze(-1), truncated.unsqueeze(-1)
         out = self._observe(in_goal)
-        out.update({"reward": reward, "terminated": terminated, "truncated": truncated,
-                    "done": terminated | truncated})
+        out.update({"reward": reward, "terminated": terminated, "truncated": truncated, "done": terminated | truncated})
         return out
 
 
@@ -221,11 +224,17 @@ class LoopedTaskEnv(_RLEnv):
         self._rng = np.random.default_rng(seed)
 
     def _observe(self) -> TensorDict:
-        steps = torch.tensor([[getattr(e, "elapsed_steps", own)] for e, own in zip(self.envs, self._own_steps)],
-                             dtype=torch.int64)
-        return TensorDict({"observation": torch.from_numpy(self._obs.copy()),
-                           "is_goal": torch.from_numpy(self._goal.copy()).unsqueeze(-1),
-                           "step_count": steps}, batch_size=self.batch_size)
+        steps = torch.tensor(
+            [[getattr(e, "elapsed_steps", own)] for e, own in zip(self.envs, self._own_steps)], dtype=torch.int64
+        )
+        return TensorDict(
+            {
+                "observation": torch.from_numpy(self._obs.copy()),
+                "is_goal": torch.from_numpy(self._goal.copy()).unsqueeze(-1),
+                "step_count": steps,
+            },
+            batch_size=self.batch_size,
+        )
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
         if self._kept(tensordict):
@@ -249,9 +258,14 @@ class LoopedTaskEnv(_RLEnv):
         self._own_steps += 1
         out = self._observe()
         ended, cut = torch.from_numpy(terminated), torch.from_numpy(truncated)
-        out.update({"reward": torch.from_numpy(reward).unsqueeze(-1),
-                    "terminated": ended.unsqueeze(-1), "truncated": cut.unsqueeze(-1),
-                    "done": (ended | cut).unsqueeze(-1)})
+        out.update(
+            {
+                "reward": torch.from_numpy(reward).unsqueeze(-1),
+                "terminated": ended.unsqueeze(-1),
+                "truncated": cut.unsqueeze(-1),
+                "done": (ended | cut).unsqueeze(-1),
+            }
+        )
         return out
 
     def _is_goal(self, info: dict[str, Any], row: int) -> bool:
@@ -266,8 +280,11 @@ class LoopedTaskEnv(_RLEnv):
         simulators have no goal to save): ``"snapshots"`` is then ``None``.
         """
         started = bool(self._started.all())
-        return {"snapshots": np.stack([e.save_snapshot() for e in self.envs]) if started else None,
-                "rng": self._rng.bit_generator.state, "steps": self._own_steps.copy()}
+        return {
+            "snapshots": np.stack([e.save_snapshot() for e in self.envs]) if started else None,
+            "rng": self._rng.bit_generator.state,
+            "steps": self._own_steps.copy(),
+        }
 
     def load_sim_state_dict(self, saved: dict[str, Any]) -> None:
         if saved["snapshots"] is not None:

@@ -179,12 +179,7 @@ def _acrobot_dsdt(s: tuple, torque: Any, xp: Any) -> tuple:
     """Acrobot equations of motion ("book" variant), ``s = (th1, th2, dth1, dth2)``."""
     th1, th2, dth1, dth2 = s
     m2, l1, lc1, lc2 = _ACRO_M2, _ACRO_L1, _ACRO_LC1, _ACRO_LC2
-    d1 = (
-        _ACRO_M1 * lc1**2
-        + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * xp.cos(th2))
-        + _ACRO_I1
-        + _ACRO_I2
-    )
+    d1 = _ACRO_M1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * xp.cos(th2)) + _ACRO_I1 + _ACRO_I2
     d2 = m2 * (lc2**2 + l1 * lc2 * xp.cos(th2)) + _ACRO_I2
     phi2 = m2 * lc2 * _ACRO_G * xp.cos(th1 + th2 - PI / 2.0)
     phi1 = (
@@ -193,9 +188,9 @@ def _acrobot_dsdt(s: tuple, torque: Any, xp: Any) -> tuple:
         + (_ACRO_M1 * lc1 + m2 * l1) * _ACRO_G * xp.cos(th1 - PI / 2)
         + phi2
     )
-    ddth2 = (
-        torque + d2 / d1 * phi1 - m2 * l1 * lc2 * dth1**2 * xp.sin(th2) - phi2
-    ) / (m2 * lc2**2 + _ACRO_I2 - d2**2 / d1)
+    ddth2 = (torque + d2 / d1 * phi1 - m2 * l1 * lc2 * dth1**2 * xp.sin(th2) - phi2) / (
+        m2 * lc2**2 + _ACRO_I2 - d2**2 / d1
+    )
     ddth1 = -(d2 * ddth2 + phi1) / d1
     return dth1, dth2, ddth1, ddth2
 
@@ -278,9 +273,7 @@ def cartpole_swingup_step(state: Any, action: Any) -> Any:
     force = _CP_FORCE * xp.clip(_cols(action, 1)[0], -1.0, 1.0)
     cos, sin = xp.cos(th), xp.sin(th)
     temp = (force + _CP_PML * thdot**2 * sin) / _CP_TOTAL
-    thacc = (_CP_G * sin - cos * temp) / (
-        _CP_HALF_LEN * (4.0 / 3.0 - _CP_MP * cos**2 / _CP_TOTAL)
-    )
+    thacc = (_CP_G * sin - cos * temp) / (_CP_HALF_LEN * (4.0 / 3.0 - _CP_MP * cos**2 / _CP_TOTAL))
     xacc = temp - _CP_PML * thacc * cos / _CP_TOTAL
     x = x + _CP_DT * xdot
     xdot = xdot + _CP_DT * xacc
@@ -337,12 +330,12 @@ class _ClassicControlEnv(SparseTaskEnv):
     def __init__(self) -> None:
         super().__init__()
         d = self.task.state_dim
-        self.action_space = gym.spaces.Box(
-            -self.action_bound, self.action_bound, shape=(1,), dtype=np.float32
-        )
+        self.action_space = gym.spaces.Box(-self.action_bound, self.action_bound, shape=(1,), dtype=np.float32)
         self.observation_space = gym.spaces.Box(
-            -self.obs_bound.astype(np.float32), self.obs_bound.astype(np.float32),
-            shape=(d,), dtype=np.float32,
+            -self.obs_bound.astype(np.float32),
+            self.obs_bound.astype(np.float32),
+            shape=(d,),
+            dtype=np.float32,
         )
         self._state = np.zeros(d, dtype=np.float64)
 
@@ -391,7 +384,8 @@ class MountainCarSparseEnv(_ClassicControlEnv):
         super().__init__()
         self.observation_space = gym.spaces.Box(
             np.array([-1.2, -0.07], dtype=np.float32),
-            np.array([0.6, 0.07], dtype=np.float32), dtype=np.float32,
+            np.array([0.6, 0.07], dtype=np.float32),
+            dtype=np.float32,
         )
 
     @staticmethod

@@ -14,8 +14,8 @@ ENTRY_POINTS: dict[str, str] = {
     "r3l/AcrobotSparse-v0": "r3l_torchrl.envs.classic:AcrobotSparseEnv",
     "r3l/CartpoleSwingupSparse-v0": "r3l_torchrl.envs.classic:CartpoleSwingupSparseEnv",
     "r3l/ReacherSparse-v0": "r3l_torchrl.envs.mujoco_tasks:ReacherSparseEnv",
-    "r3l/FetchReachSparse-v0": "r3l_torchrl.envs.mujoco_tasks:FetchReachSparseEnv",
-    "r3l/HandReachSparse-v0": "r3l_torchrl.envs.mujoco_tasks:HandReachSparseEnv",
+    "r3l/FetchReachSparse-v0": "r3l_torchrl.envs.robotics:FetchReachSparseEnv",
+    "r3l/HandReachSparse-v0": "r3l_torchrl.envs.robotics:HandReachSparseEnv",
 }
 
 

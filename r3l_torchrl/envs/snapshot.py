@@ -126,14 +126,14 @@ def check_snapshot(env: SnapshotEnv, snapshot: object, *, handed: bool = False) 
     verb = "has" if handed else "returned"
     arr = np.asarray(snapshot)
     if arr.shape != (env.snapshot_size,):
-        raise ValueError(f"{source} {verb} shape {tuple(arr.shape)}, but its snapshot_size "
-                         f"is {env.snapshot_size}: a snapshot is a 1-d array of snapshot_size values")
+        raise ValueError(
+            f"{source} {verb} shape {tuple(arr.shape)}, but its snapshot_size "
+            f"is {env.snapshot_size}: a snapshot is a 1-d array of snapshot_size values"
+        )
     if arr.dtype != np.float64:
-        raise ValueError(f"{source} {verb} dtype {arr.dtype}; snapshots are float64 "
-                         "(anything narrower loses state)")
+        raise ValueError(f"{source} {verb} dtype {arr.dtype}; snapshots are float64 (anything narrower loses state)")
     if not np.isfinite(arr).all():
-        raise ValueError(f"{source} {verb} non-finite values at "
-                         f"{np.flatnonzero(~np.isfinite(arr)).tolist()}")
+        raise ValueError(f"{source} {verb} non-finite values at {np.flatnonzero(~np.isfinite(arr)).tolist()}")
     return arr
 
 
@@ -205,19 +205,16 @@ class SnapshotLayout:
             )
         if arr.dtype != np.float64:
             raise ValueError(
-                f"{self.task_id}: expected a float64 snapshot (float32 loses state), "
-                f"got dtype {arr.dtype}"
+                f"{self.task_id}: expected a float64 snapshot (float32 loses state), got dtype {arr.dtype}"
             )
         if not np.isfinite(arr).all():
-            raise ValueError(f"{self.task_id}: snapshot holds non-finite values at "
-                             f"{np.flatnonzero(~np.isfinite(arr)).tolist()}")
+            raise ValueError(
+                f"{self.task_id}: snapshot holds non-finite values at {np.flatnonzero(~np.isfinite(arr)).tolist()}"
+            )
         tag = float(arr[0])
         if tag != self._tag:
             source = _KNOWN_TAGS.get(tag, f"an unknown source (tag {tag!r})")
-            raise ValueError(
-                f"snapshot from another task: expected one of {self.task_id}, "
-                f"got one of {source}"
-            )
+            raise ValueError(f"snapshot from another task: expected one of {self.task_id}, got one of {source}")
         steps = arr[1]
         if steps != int(steps) or steps < 0:
             raise ValueError(f"{self.task_id}: elapsed-step counter {steps!r} is not a count")
@@ -231,11 +228,9 @@ class SnapshotLayout:
         """
         arr = np.asarray(snapshots)
         if arr.ndim != 2 or arr.shape[1] != self.size:
-            raise ValueError(f"{self.task_id}: expected snapshots [B, {self.size}], "
-                             f"got shape {tuple(arr.shape)}")
+            raise ValueError(f"{self.task_id}: expected snapshots [B, {self.size}], got shape {tuple(arr.shape)}")
         if arr.dtype != np.float64:
-            raise ValueError(f"{self.task_id}: expected float64 snapshots (float32 loses "
-                             f"state), got dtype {arr.dtype}")
+            raise ValueError(f"{self.task_id}: expected float64 snapshots (float32 loses state), got dtype {arr.dtype}")
         if not np.isfinite(arr).all():
             bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
             raise ValueError(f"{self.task_id}: snapshot row {bad} holds non-finite values")

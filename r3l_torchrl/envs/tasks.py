@@ -106,9 +106,7 @@ class TaskSpec:
         low = np.asarray(self.state_low, dtype=np.float64)
         high = np.asarray(self.state_high, dtype=np.float64)
         if low.shape != (d,) or high.shape != (d,):
-            raise ValueError(
-                f"{self.id}: bounds must have shape ({d},), got {low.shape} and {high.shape}"
-            )
+            raise ValueError(f"{self.id}: bounds must have shape ({d},), got {low.shape} and {high.shape}")
         if not np.all(high > low):
             bad = [self.state_names[i] for i in np.flatnonzero(~(high > low))]
             raise ValueError(f"{self.id}: state_high must exceed state_low; not so for {bad}")
@@ -127,16 +125,25 @@ class TaskSpec:
         if set(self.static_dims) & set(self.goal_dims):
             raise ValueError(f"{self.id}: a dimension cannot be both a goal and a static dimension")
         if self.hindsight is not None and not set(self.hindsight.dims) <= set(self.static_dims):
-            raise ValueError(f"{self.id}: hindsight.dims {self.hindsight.dims} must be static dimensions "
-                             f"(static_dims {self.static_dims})")
+            raise ValueError(
+                f"{self.id}: hindsight.dims {self.hindsight.dims} must be static dimensions "
+                f"(static_dims {self.static_dims})"
+            )
         object.__setattr__(self, "state_low", low)
         object.__setattr__(self, "state_high", high)
         object.__setattr__(self, "_scale", 2.0 / (high - low))
         object.__setattr__(self, "_offset", -1.0 - 2.0 * low / (high - low))
 
     @classmethod
-    def from_env(cls, env: Any, *, is_goal: GoalPredicate | None = None, goal_dims: tuple[int, ...] | None = None,
-                 goal_values: GoalValues | None = None, **fields: Any) -> TaskSpec:
+    def from_env(
+        cls,
+        env: Any,
+        *,
+        is_goal: GoalPredicate | None = None,
+        goal_dims: tuple[int, ...] | None = None,
+        goal_values: GoalValues | None = None,
+        **fields: Any,
+    ) -> TaskSpec:
         """A task for a gymnasium env, with what the env already says filled in.
 
         From the env: ``state_low``/``state_high`` (its observation space, where finite),
@@ -178,12 +185,19 @@ class TaskSpec:
         required = [f.name for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING]
         missing = [name for name in required if name not in values]
         if missing:
-            why = {"state_low": "the observation space is not finite", "state_high": "the observation space is "
-                   "not finite", "horizon": "the env has no max_episode_steps", "state_names": "the observation "
-                   "is not 1-d", "is_goal": "only you know the goal set", "goal_dims": "the dimensions a goal "
-                   "sample sets", "goal_values": "(state, rng) -> values for goal_dims"}
-            raise ValueError(f"TaskSpec.from_env({values['id']}): pass " + "; ".join(
-                f"{name} ({why.get(name, 'required')})" for name in missing))
+            why = {
+                "state_low": "the observation space is not finite",
+                "state_high": "the observation space is not finite",
+                "horizon": "the env has no max_episode_steps",
+                "state_names": "the observation is not 1-d",
+                "is_goal": "only you know the goal set",
+                "goal_dims": "the dimensions a goal sample sets",
+                "goal_values": "(state, rng) -> values for goal_dims",
+            }
+            raise ValueError(
+                f"TaskSpec.from_env({values['id']}): pass "
+                + "; ".join(f"{name} ({why.get(name, 'required')})" for name in missing)
+            )
         values["goal_dims"] = tuple(values["goal_dims"])
         return cls(**values)
 
@@ -196,14 +210,12 @@ class TaskSpec:
         scale, offset = self.__dict__["_scale"], self.__dict__["_offset"]  # (set in __post_init__)
         return states * scale + offset
 
-    def outcome(self, states: np.ndarray, steps: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def outcome(self, states: np.ndarray, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """What a step into ``states [B, d]`` (``float64`` of the ``float32`` observation)
         after ``steps [B]`` steps of the episode means: ``(in_goal, reward, terminated,
         truncated)``, each ``[B]`` (the batched form of the single env's ``step``)."""
         in_goal = np.asarray(self.is_goal(states), dtype=bool)
-        reward = np.broadcast_to(np.asarray(self.reward(states, in_goal), dtype=np.float64),
-                                 in_goal.shape).copy()
+        reward = np.broadcast_to(np.asarray(self.reward(states, in_goal), dtype=np.float64), in_goal.shape).copy()
         terminated = in_goal & self.terminate_at_goal
         truncated = ~terminated & (np.asarray(steps) >= self.horizon)
         return in_goal, reward, terminated, truncated
@@ -238,9 +250,7 @@ def get_task(task_id: str) -> TaskSpec:
     try:
         return TASKS[task_id]
     except KeyError:
-        raise ValueError(
-            f"unknown task {task_id!r}; known tasks: {', '.join(sorted(TASKS))}"
-        ) from None
+        raise ValueError(f"unknown task {task_id!r}; known tasks: {', '.join(sorted(TASKS))}") from None
 
 
 def _load_builtin_tasks(task_id: str) -> None:

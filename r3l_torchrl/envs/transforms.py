@@ -53,21 +53,18 @@ class SnapshotGymWrapper(GymWrapper):
 
     _supports_set_state = True
 
-    def __init__(self, env: Any = None, *, snapshot_key: str = DEFAULT_SNAPSHOT_KEY,
-                 **kwargs: Any) -> None:
+    def __init__(self, env: Any = None, *, snapshot_key: str = DEFAULT_SNAPSHOT_KEY, **kwargs: Any) -> None:
         self.snapshot_env: SnapshotEnv = check_snapshot_env(env)
         self.snapshot_key = snapshot_key
         super().__init__(env, **kwargs)
 
-    def _reset(self, tensordict: TensorDictBase | None = None, *, set_state: bool = False,
-               **kwargs: Any) -> TensorDictBase:
+    def _reset(
+        self, tensordict: TensorDictBase | None = None, *, set_state: bool = False, **kwargs: Any
+    ) -> TensorDictBase:
         if not set_state:
             return super()._reset(tensordict, **kwargs)
         if tensordict is None or self.snapshot_key not in tensordict.keys():
-            raise ValueError(
-                f"reset(td, set_state=True) needs td[{self.snapshot_key!r}], "
-                "a snapshot this env produced"
-            )
+            raise ValueError(f"reset(td, set_state=True) needs td[{self.snapshot_key!r}], a snapshot this env produced")
         snapshot = tensordict.get(self.snapshot_key)
         if not getattr(self._env, "has_reset", True):
             # gymnasium's OrderEnforcing refuses a step before any reset.

@@ -28,8 +28,7 @@ def check_hindsight(task: Any, hindsight: int, *, relabels: bool = True) -> None
     if isinstance(hindsight, bool) or not isinstance(hindsight, int) or hindsight < 0:
         raise ValueError(f"--hindsight must be >= 0, got {hindsight}")
     if hindsight and relabels and task.hindsight is None:
-        raise ValueError(f"--hindsight: {task.id} keeps no goal in its state, so its paths "
-                         "cannot be relabelled")
+        raise ValueError(f"--hindsight: {task.id} keeps no goal in its state, so its paths cannot be relabelled")
 
 
 def check_planner(planner: PlannerConfig, task: Any) -> None:
@@ -45,24 +44,37 @@ class ExploreConfig(TaskChoice):
     """Settings of ``r3l explore``."""
 
     task: str = field(default="r3l/MountainCarSparse-v0", metadata={"help": "task id"})
-    env: str | None = field(default=None, metadata={
-        "help": "your own env instead of --task: MODULE:NAME (an env class, or a function returning an "
-                "env) or a gymnasium id you registered; the env carries its TaskSpec as env.task"})
+    env: str | None = field(
+        default=None,
+        metadata={
+            "help": "your own env instead of --task: MODULE:NAME (an env class, or a function returning an "
+            "env) or a gymnasium id you registered; the env carries its TaskSpec as env.task"
+        },
+    )
     seed: int = field(default=0, metadata={"help": "base seed; run r uses seed + r"})
-    out: str | None = field(default=None, metadata={
-        "help": "output folder (default: runs/explore/<task>-seed<seed>)"})
+    out: str | None = field(default=None, metadata={"help": "output folder (default: runs/explore/<task>-seed<seed>)"})
     planner: PlannerConfig = field(default_factory=PlannerConfig)
-    hindsight: int = field(default=0, metadata={
-        "help": "also relabel up to this many demonstrations from each run's tree for goals it "
-                "reached, into DIR/hindsight_demos (tasks that keep the goal in the state: Reacher)"})
+    hindsight: int = field(
+        default=0,
+        metadata={
+            "help": "also relabel up to this many demonstrations from each run's tree for goals it "
+            "reached, into DIR/hindsight_demos (tasks that keep the goal in the state: Reacher)"
+        },
+    )
     n_demos: int = field(default=1, metadata={"help": "demonstrations wanted"})
     max_runs: int | None = field(default=None, metadata={"help": "most runs (default 2 * n-demos)"})
-    workers: int = field(default=1, metadata={
-        "help": "parallel R3L workers, one tree each at a time (TorchRL's multi-process or "
-                "Ray collectors)"})
-    backend: str = field(default="process", metadata={
-        "help": "where the workers run: processes on this machine, or Ray actors (local or "
-                "a cluster: set RAY_ADDRESS)", "choices": ["process", "ray"]})
+    workers: int = field(
+        default=1,
+        metadata={"help": "parallel R3L workers, one tree each at a time (TorchRL's multi-process or Ray collectors)"},
+    )
+    backend: str = field(
+        default="process",
+        metadata={
+            "help": "where the workers run: processes on this machine, or Ray actors (local or "
+            "a cluster: set RAY_ADDRESS)",
+            "choices": ["process", "ray"],
+        },
+    )
     progress: bool = field(default=True, metadata={"help": "show progress bars"})
 
     def __post_init__(self) -> None:
@@ -95,18 +107,26 @@ class ExploreConfig(TaskChoice):
 
         Hindsight relabels the saved trees afterwards, so it does not change the runs.
         """
-        return {"format": FORMAT, "task": self.task, "env": self.env, "seed": self.seed,
-                "planner": self.planner.to_dict()}
+        return {
+            "format": FORMAT,
+            "task": self.task,
+            "env": self.env,
+            "seed": self.seed,
+            "planner": self.planner.to_dict(),
+        }
 
 
 def check_identity(out: Path, saved: dict[str, Any], cfg: ExploreConfig) -> None:
     """Refuses a folder whose runs were made with other settings, naming the fields that differ."""
     if saved.get("format") != FORMAT:
-        raise SystemExit(f"{out} was written by another version of r3l_torchrl (format "
-                         f"{saved.get('format', 'none')}, this one writes {FORMAT}); use another "
-                         "--out or remove it")
+        raise SystemExit(
+            f"{out} was written by another version of r3l_torchrl (format "
+            f"{saved.get('format', 'none')}, this one writes {FORMAT}); use another "
+            "--out or remove it"
+        )
     differ = [k for k in ("task", "env", "seed") if saved.get(k) != getattr(cfg, k)]
     differ += [f"planner.{k}" for k in cfg.planner.differences(saved.get("planner") or {})]
     if differ:
-        raise SystemExit(f"{out} holds runs made with other settings ({', '.join(differ)} differ); "
-                         "use another --out or remove it")
+        raise SystemExit(
+            f"{out} holds runs made with other settings ({', '.join(differ)} differ); use another --out or remove it"
+        )

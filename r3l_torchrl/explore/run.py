@@ -44,8 +44,9 @@ def plot_tree(tree_td: TensorDict, task: Any, path: np.ndarray, out: Path) -> No
     fig, ax = plt.subplots(figsize=(5, 5), dpi=120)
     ax.add_collection(LineCollection(_edges(norm, parent[child], child), colors="tab:green", linewidths=0.5))
     if len(path):
-        ax.add_collection(LineCollection(_edges(norm, path[:-1], path[1:]), colors="tab:red", linewidths=1.5,
-                                         label="solution"))
+        ax.add_collection(
+            LineCollection(_edges(norm, path[:-1], path[1:]), colors="tab:red", linewidths=1.5, label="solution")
+        )
     goal = _goal_in_plot(task, obs[0])
     if goal is not None:  # the goal's coordinates in the plotted dimensions it sets
         shown = {0, 1} & set(task.goal_dims)
@@ -146,8 +147,11 @@ class RunWriter:
         atomic_dir(self.out / "trees" / f"run_{summary.run:03d}", write)
         if self.progress:
             state = "solved" if summary.success else "not solved"
-            print(f"run {summary.run}: {state} in {summary.timesteps} timesteps, "
-                  f"trajectory length {summary.trajectory_length}", file=sys.stderr)
+            print(
+                f"run {summary.run}: {state} in {summary.timesteps} timesteps, "
+                f"trajectory length {summary.trajectory_length}",
+                file=sys.stderr,
+            )
 
 
 def _relabel_saved_trees(cfg: ExploreConfig, out: Path, runs: list[int]) -> list[TensorDict]:
@@ -163,8 +167,9 @@ def _relabel_saved_trees(cfg: ExploreConfig, out: Path, runs: list[int]) -> list
     relabelled = []
     for r in runs:
         tree = SearchTree.from_tensordict(TensorDict.load_memmap(out / "trees" / f"run_{r:03d}" / "tree"))
-        relabelled += hindsight_demonstrations(tree, task, cfg.hindsight, hindsight_rng(cfg.seed + r),
-                                               relabel_snapshot=env.relabel_snapshot, run=r)
+        relabelled += hindsight_demonstrations(
+            tree, task, cfg.hindsight, hindsight_rng(cfg.seed + r), relabel_snapshot=env.relabel_snapshot, run=r
+        )
     env.close()
     if relabelled:
         flat = torch.cat(relabelled)
@@ -202,15 +207,21 @@ def _explore(cfg: ExploreConfig, out: Path) -> dict[str, Any]:
     pending, need = serial_plan(finished, cfg.n_demos, cfg.max_runs)
     while pending:
         collect_demonstrations(
-            cfg.make_env(), n_demos=need, run_ids=pending, num_workers=cfg.workers,
-            backend=cfg.backend, seed=cfg.seed, planner=cfg.planner,
-            run_hook=RunWriter(out, cfg.progress), progress=cfg.progress)
+            cfg.make_env(),
+            n_demos=need,
+            run_ids=pending,
+            num_workers=cfg.workers,
+            backend=cfg.backend,
+            seed=cfg.seed,
+            planner=cfg.planner,
+            run_hook=RunWriter(out, cfg.progress),
+            progress=cfg.progress,
+        )
         finished = _load_finished(out)
         pending, need = serial_plan(finished, cfg.n_demos, cfg.max_runs)
     # The first n_demos solved runs (workers may finish a few more runs than needed).
-    solved_runs = sorted(r for r, info in finished.items() if info["success"])[:cfg.n_demos]
-    demos = {r: TensorDict.load_memmap(out / "trees" / f"run_{r:03d}" / "demo").clone()
-             for r in solved_runs}
+    solved_runs = sorted(r for r, info in finished.items() if info["success"])[: cfg.n_demos]
+    demos = {r: TensorDict.load_memmap(out / "trees" / f"run_{r:03d}" / "demo").clone() for r in solved_runs}
 
     if demos:
         flat = torch.cat([demos[k] for k in sorted(demos)])
@@ -220,8 +231,11 @@ def _explore(cfg: ExploreConfig, out: Path) -> dict[str, Any]:
     if first is not None:
         tree_td = TensorDict.load_memmap(out / "trees" / f"run_{first:03d}" / "tree")
         path = demos.get(first)
-        node_path = (np.concatenate([path["tree", "parent"][:1].numpy(), path["tree", "node"].numpy()])
-                     if path is not None else np.empty(0, dtype=np.int64))
+        node_path = (
+            np.concatenate([path["tree", "parent"][:1].numpy(), path["tree", "node"].numpy()])
+            if path is not None
+            else np.empty(0, dtype=np.int64)
+        )
         atomic_file(out / "tree.png", lambda tmp: plot_tree(tree_td, task, node_path, Path(tmp)))
     runs = [finished[k] for k in sorted(finished)]
     summary = {

@@ -77,10 +77,17 @@ class GaussianPolicyNet(nn.Module):
     stays inside the bounds (DDPG's actor; an unbounded mean drifts out of them there).
     """
 
-    def __init__(self, obs_low: torch.Tensor, obs_high: torch.Tensor, action_dim: int, *,
-                 hidden: Sequence[int] = (32, 32), activation: type[nn.Module] = nn.Tanh,
-                 init_std: float = 0.3,
-                 action_bounds: tuple[torch.Tensor, torch.Tensor] | None = None) -> None:
+    def __init__(
+        self,
+        obs_low: torch.Tensor,
+        obs_high: torch.Tensor,
+        action_dim: int,
+        *,
+        hidden: Sequence[int] = (32, 32),
+        activation: type[nn.Module] = nn.Tanh,
+        init_std: float = 0.3,
+        action_bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> None:
         super().__init__()
         if init_std <= 0:
             raise ValueError(f"init_std must be > 0, got {init_std}")
@@ -122,10 +129,16 @@ def _activation(name: str | type[nn.Module]) -> type[nn.Module]:
     return name
 
 
-def make_actor(task: TaskSpec, action_dim: int, *, hidden: Sequence[int] | None = None,
-               activation: str | type[nn.Module] | None = None, init_std: float = 0.3,
-               observation_key: str = "observation",
-               action_bounds: tuple[torch.Tensor, torch.Tensor] | None = None) -> ProbabilisticActor:
+def make_actor(
+    task: TaskSpec,
+    action_dim: int,
+    *,
+    hidden: Sequence[int] | None = None,
+    activation: str | type[nn.Module] | None = None,
+    init_std: float = 0.3,
+    observation_key: str = "observation",
+    action_bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
+) -> ProbabilisticActor:
     """A ``ProbabilisticActor`` (independent Normal) for a task, normalising inside.
 
     Writes ``"loc"``, ``"scale"``, ``"action"`` and ``"action_log_prob"``. It samples
@@ -145,16 +158,24 @@ def make_actor(task: TaskSpec, action_dim: int, *, hidden: Sequence[int] | None 
         torch.Size([4, 1])
     """
     net = GaussianPolicyNet(
-        torch.as_tensor(task.state_low), torch.as_tensor(task.state_high), action_dim,
+        torch.as_tensor(task.state_low),
+        torch.as_tensor(task.state_high),
+        action_dim,
         hidden=task.hidden_sizes if hidden is None else hidden,
-        activation=_activation(task.activation if activation is None else activation), init_std=init_std,
+        activation=_activation(task.activation if activation is None else activation),
+        init_std=init_std,
         action_bounds=action_bounds,
     )
     module = TensorDictModule(net, in_keys=[observation_key], out_keys=["loc", "scale"])
-    return ProbabilisticActor(module, in_keys=["loc", "scale"], out_keys=["action"],
-                              distribution_class=IndependentNormal, return_log_prob=True,
-                              log_prob_key="action_log_prob",
-                              default_interaction_type=InteractionType.RANDOM)
+    return ProbabilisticActor(
+        module,
+        in_keys=["loc", "scale"],
+        out_keys=["action"],
+        distribution_class=IndependentNormal,
+        return_log_prob=True,
+        log_prob_key="action_log_prob",
+        default_interaction_type=InteractionType.RANDOM,
+    )
 
 
 class GaussianRolloutActor(TensorDictModuleBase):
@@ -184,8 +205,7 @@ class GaussianRolloutActor(TensorDictModuleBase):
         kind = exploration_type() or self._default
         action = loc if kind in self._MEAN else loc + torch.empty_like(loc).normal_() * scale
         # torch.distributions.Normal.log_prob, summed over the action (IndependentNormal)
-        log_prob = (-((action - loc) ** 2) / (2 * scale**2) - scale.log()
-                    - math.log(math.sqrt(2 * math.pi))).sum(-1)
+        log_prob = (-((action - loc) ** 2) / (2 * scale**2) - scale.log() - math.log(math.sqrt(2 * math.pi))).sum(-1)
         tensordict.update({"loc": loc, "scale": scale, "action": action, "action_log_prob": log_prob})
         return tensordict
 
@@ -203,8 +223,15 @@ def deterministic_actor(actor: ProbabilisticActor, observation_key: str = "obser
 class QNetwork(nn.Module):
     """``(obs, action) -> Q``: an MLP on the normalised observation and the action."""
 
-    def __init__(self, obs_low: torch.Tensor, obs_high: torch.Tensor, action_dim: int, *,
-                 hidden: Sequence[int] = (32, 32), activation: type[nn.Module] = nn.ReLU) -> None:
+    def __init__(
+        self,
+        obs_low: torch.Tensor,
+        obs_high: torch.Tensor,
+        action_dim: int,
+        *,
+        hidden: Sequence[int] = (32, 32),
+        activation: type[nn.Module] = nn.ReLU,
+    ) -> None:
         super().__init__()
         self.normalize = ObservationNormalizer(obs_low, obs_high)
         layers: list[nn.Module] = []
@@ -225,6 +252,5 @@ def make_critic(task: TaskSpec, action_dim: int, *, hidden: Sequence[int] | None
     from torchrl.modules import ValueOperator
 
     hidden = task.hidden_sizes if hidden is None else hidden
-    net = QNetwork(torch.as_tensor(task.state_low), torch.as_tensor(task.state_high), action_dim,
-                   hidden=hidden)
+    net = QNetwork(torch.as_tensor(task.state_low), torch.as_tensor(task.state_high), action_dim, hidden=hidden)
     return ValueOperator(net, in_keys=["observation", "action"], out_keys=["state_action_value"])

@@ -43,12 +43,17 @@ class BLRModel:
 
     _cov: np.ndarray | None  # the covariance, formed on demand after a batched update (``cov``)
 
-    def __init__(self, n_features: int, n_outputs: int, *, prior_precision: float, noise_precision: float,
-                 refresh_every: int = 5000) -> None:
+    def __init__(
+        self,
+        n_features: int,
+        n_outputs: int,
+        *,
+        prior_precision: float,
+        noise_precision: float,
+        refresh_every: int = 5000,
+    ) -> None:
         if prior_precision <= 0 or noise_precision <= 0:
-            raise ValueError(
-                f"precisions must be > 0, got prior {prior_precision}, noise {noise_precision}"
-            )
+            raise ValueError(f"precisions must be > 0, got prior {prior_precision}, noise {noise_precision}")
         if refresh_every < 0:
             raise ValueError(f"refresh_every must be >= 0, got {refresh_every}")
         self.n_features, self.n_outputs = int(n_features), int(n_outputs)
@@ -77,8 +82,7 @@ class BLRModel:
     def _apply_lowrank(self) -> None:
         """Applies the deferred updates to ``cov`` (before anything here reads it)."""
         for k in range(self._n_lowrank):
-            self.cov = blas.dsyr(-self._lowrank_c[k], self._lowrank_g[:, k], a=self.cov, lower=0,
-                                 overwrite_a=1)
+            self.cov = blas.dsyr(-self._lowrank_c[k], self._lowrank_g[:, k], a=self.cov, lower=0, overwrite_a=1)
         self._n_lowrank = 0
 
     def predictive_var(self, phi: np.ndarray) -> np.ndarray | float:
@@ -123,8 +127,7 @@ class BLRModel:
             factor, info = torch.linalg.cholesky_ex(torch.from_numpy(self._precision), upper=True)
             if info:
                 raise np.linalg.LinAlgError(f"posterior precision not positive definite (minor {int(info)})")
-            self.mu = np.asfortranarray(torch.cholesky_solve(torch.from_numpy(self._b), factor,
-                                                             upper=True).numpy())
+            self.mu = np.asfortranarray(torch.cholesky_solve(torch.from_numpy(self._b), factor, upper=True).numpy())
             self._factor = (factor.numpy(), False)  # scipy's cho_factor format, for cov
             self._cov = None  # formed on demand from the factor
             self.n_updates += n
@@ -148,7 +151,7 @@ class BLRModel:
         while i < n:
             take = min(_BLOCK - self._n_pending, n - i)
             rows = slice(self._n_pending, self._n_pending + take)
-            self._pending_phi[rows], self._pending_y[rows] = phi[i:i + take], y[i:i + take]
+            self._pending_phi[rows], self._pending_y[rows] = phi[i : i + take], y[i : i + take]
             self._n_pending += take
             i += take
             if self._n_pending == _BLOCK:
@@ -170,8 +173,7 @@ class BLRModel:
         if n:
             phi, y = self._pending_phi[:n], self._pending_y[:n]
             # Upper triangle only (all that refresh()'s Cholesky reads): half the work.
-            self._precision = blas.dsyrk(self.beta, phi, beta=1.0, c=self._precision, trans=1,
-                                         lower=0, overwrite_c=1)
+            self._precision = blas.dsyrk(self.beta, phi, beta=1.0, c=self._precision, trans=1, lower=0, overwrite_c=1)
             self._b += self.beta * phi.T @ y
             self._n_pending = 0
 
@@ -206,7 +208,8 @@ class BLRModel:
         if np.shape(state["mu"]) != self.mu.shape:
             raise ValueError(
                 f"the saved posterior mean has shape {np.shape(state['mu'])}, this policy's "
-                f"{self.mu.shape}: saved with other features or by another version")
+                f"{self.mu.shape}: saved with other features or by another version"
+            )
         self.cov = np.asfortranarray(state["cov"])
         self.mu = np.asfortranarray(state["mu"])
         self._precision = np.asfortranarray(state["precision"])

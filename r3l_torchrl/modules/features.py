@@ -28,8 +28,9 @@ class RandomFourierFeatures:
         seed: seeds ``W`` (an int, or a ``numpy.random.Generator``).
     """
 
-    def __init__(self, in_dim: int, n_features: int = 300, lengthscale: float = 0.3,
-                 seed: int | np.random.Generator = 0) -> None:
+    def __init__(
+        self, in_dim: int, n_features: int = 300, lengthscale: float = 0.3, seed: int | np.random.Generator = 0
+    ) -> None:
         if in_dim < 1:
             raise ValueError(f"in_dim must be >= 1, got {in_dim}")
         if n_features < 2 or n_features % 2:
@@ -94,10 +95,10 @@ class DeltaFeatures:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """``x [..., 2 state_dim] -> [delta[dims], (s), 1] [..., n_features]``."""
-        delta = x[..., self.state_dim:]
+        delta = x[..., self.state_dim :]
         parts = [delta if self.dims is None else delta[..., self.dims]]
         if self.with_state:
-            parts.append(x[..., :self.state_dim])
+            parts.append(x[..., : self.state_dim])
         return np.concatenate([*parts, np.ones((*delta.shape[:-1], 1))], axis=-1)
 
     def state_dict(self) -> dict[str, Any]:
@@ -107,8 +108,9 @@ class DeltaFeatures:
         return None
 
 
-def blr_posterior(features: np.ndarray, targets: np.ndarray, prior_precision: float,
-                  noise_precision: float) -> tuple[np.ndarray, np.ndarray]:
+def blr_posterior(
+    features: np.ndarray, targets: np.ndarray, prior_precision: float, noise_precision: float
+) -> tuple[np.ndarray, np.ndarray]:
     """The closed-form Bayesian linear regression posterior ``(mean [D, k], cov [D, D])``.
 
     ``cov = (alpha I + beta Phi^T Phi)^-1``, ``mean = beta cov Phi^T Y``.

@@ -62,23 +62,36 @@ class LocalPolicy:
 
     uses_node_action: bool = False
 
-    def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator, *,
-            node_action: np.ndarray | None = None) -> np.ndarray:
+    def act(
+        self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator, *, node_action: np.ndarray | None = None
+    ) -> np.ndarray:
         raise NotImplementedError
 
-    def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray, *,
-               node_action: np.ndarray | None = None) -> None:
+    def update(
+        self, state: np.ndarray, delta: np.ndarray, action: np.ndarray, *, node_action: np.ndarray | None = None
+    ) -> None:
         raise NotImplementedError
 
-    def act_batch(self, states: np.ndarray, deltas: np.ndarray, rng: np.random.Generator, *,
-                  node_actions: np.ndarray | None = None) -> np.ndarray:
+    def act_batch(
+        self,
+        states: np.ndarray,
+        deltas: np.ndarray,
+        rng: np.random.Generator,
+        *,
+        node_actions: np.ndarray | None = None,
+    ) -> np.ndarray:
         """``act`` for ``[B, d]`` states and deltas: ``[B, k]`` actions (a loop by default)."""
         nodes = [None] * len(states) if node_actions is None else node_actions
-        return np.stack([np.asarray(self.act(s, d, rng, node_action=a), dtype=np.float64).reshape(-1)
-                         for s, d, a in zip(states, deltas, nodes, strict=True)])
+        return np.stack(
+            [
+                np.asarray(self.act(s, d, rng, node_action=a), dtype=np.float64).reshape(-1)
+                for s, d, a in zip(states, deltas, nodes, strict=True)
+            ]
+        )
 
-    def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray, *,
-                     node_actions: np.ndarray | None = None) -> None:
+    def update_batch(
+        self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray, *, node_actions: np.ndarray | None = None
+    ) -> None:
         """``update`` with ``B`` transitions at once (a loop by default)."""
         nodes = [None] * len(states) if node_actions is None else node_actions
         for s, d, a, n in zip(states, deltas, actions, nodes, strict=True):
@@ -98,20 +111,29 @@ class RandomLocalPolicy(LocalPolicy):
         self.low = np.asarray(action_low, dtype=np.float64)
         self.high = np.asarray(action_high, dtype=np.float64)
 
-    def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator, *,
-            node_action: np.ndarray | None = None) -> np.ndarray:
+    def act(
+        self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator, *, node_action: np.ndarray | None = None
+    ) -> np.ndarray:
         return rng.uniform(self.low, self.high)
 
-    def act_batch(self, states: np.ndarray, deltas: np.ndarray, rng: np.random.Generator, *,
-                  node_actions: np.ndarray | None = None) -> np.ndarray:
+    def act_batch(
+        self,
+        states: np.ndarray,
+        deltas: np.ndarray,
+        rng: np.random.Generator,
+        *,
+        node_actions: np.ndarray | None = None,
+    ) -> np.ndarray:
         return rng.uniform(self.low, self.high, size=(len(states), *self.low.shape))
 
-    def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray, *,
-               node_action: np.ndarray | None = None) -> None:
+    def update(
+        self, state: np.ndarray, delta: np.ndarray, action: np.ndarray, *, node_action: np.ndarray | None = None
+    ) -> None:
         return None
 
-    def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray, *,
-                     node_actions: np.ndarray | None = None) -> None:
+    def update_batch(
+        self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray, *, node_actions: np.ndarray | None = None
+    ) -> None:
         return None
 
 
@@ -122,18 +144,33 @@ class _RegressionPolicy(LocalPolicy):
     """A local policy whose actions come from a :class:`BLRModel` on features of
     ``[s, delta]``: what :class:`BLRLocalPolicy` and :class:`ResidualBLRLocalPolicy` share."""
 
-    def __init__(self, state_dim: int, action_low: np.ndarray, action_high: np.ndarray, features: Any, *,
-                 prior_precision: float, noise_precision: float, refresh_every: int) -> None:
+    def __init__(
+        self,
+        state_dim: int,
+        action_low: np.ndarray,
+        action_high: np.ndarray,
+        features: Any,
+        *,
+        prior_precision: float,
+        noise_precision: float,
+        refresh_every: int,
+    ) -> None:
         self.low = np.asarray(action_low, dtype=np.float64).reshape(-1)
         self.high = np.asarray(action_high, dtype=np.float64).reshape(-1)
         if self.low.shape != self.high.shape or not np.all(self.high > self.low):
             raise ValueError("action bounds must have equal shapes and high > low")
         if features.in_dim != 2 * state_dim:
-            raise ValueError(f"features take {features.in_dim}-d inputs, the local policy's "
-                             f"[s, delta] has {2 * state_dim}")
+            raise ValueError(
+                f"features take {features.in_dim}-d inputs, the local policy's [s, delta] has {2 * state_dim}"
+            )
         self.state_dim, self.features = state_dim, features
-        self.model = BLRModel(features.n_features, self.low.shape[0], prior_precision=prior_precision,
-                              noise_precision=noise_precision, refresh_every=refresh_every)
+        self.model = BLRModel(
+            features.n_features,
+            self.low.shape[0],
+            prior_precision=prior_precision,
+            noise_precision=noise_precision,
+            refresh_every=refresh_every,
+        )
 
     @property
     def n_features(self) -> int:
@@ -210,27 +247,46 @@ class BLRLocalPolicy(_RegressionPolicy):
         True
     """
 
-    def __init__(self, state_dim: int, action_low: np.ndarray, action_high: np.ndarray, *,
-                 n_features: int = 300, lengthscale: float = 0.3,
-                 prior_precision: float = 0.1, noise_precision: float = 1.0,
-                 action_mode: ActionMode = "mixed", random_prob: float = 0.2,
-                 refresh_every: int = 5000, seed: int = 0, features: Any = None) -> None:
+    def __init__(
+        self,
+        state_dim: int,
+        action_low: np.ndarray,
+        action_high: np.ndarray,
+        *,
+        n_features: int = 300,
+        lengthscale: float = 0.3,
+        prior_precision: float = 0.1,
+        noise_precision: float = 1.0,
+        action_mode: ActionMode = "mixed",
+        random_prob: float = 0.2,
+        refresh_every: int = 5000,
+        seed: int = 0,
+        features: Any = None,
+    ) -> None:
         if action_mode not in ("mixed", "mean", "sample"):
             raise ValueError(f"action_mode must be 'mixed', 'mean' or 'sample', got {action_mode!r}")
         if not 0.0 <= random_prob <= 1.0:
             raise ValueError(f"random_prob must be in [0, 1], got {random_prob}")
         if features is None:
             features = RandomFourierFeatures(2 * state_dim, n_features, lengthscale, seed)
-        super().__init__(state_dim, action_low, action_high, features, prior_precision=prior_precision,
-                         noise_precision=noise_precision, refresh_every=refresh_every)
+        super().__init__(
+            state_dim,
+            action_low,
+            action_high,
+            features,
+            prior_precision=prior_precision,
+            noise_precision=noise_precision,
+            refresh_every=refresh_every,
+        )
         self.action_mode, self.random_prob = action_mode, float(random_prob)
 
     def mean(self, state: np.ndarray, delta: np.ndarray) -> np.ndarray:
         """The posterior mean action (unclipped)."""
         return self._phi(state, delta) @ self.model.mu
 
-    def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator, *,
-            node_action: np.ndarray | None = None) -> np.ndarray:
+    def act(
+        self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator, *, node_action: np.ndarray | None = None
+    ) -> np.ndarray:
         if self.action_mode == "mixed" and rng.random() < self.random_prob:
             return rng.uniform(self.low, self.high)
         phi = self._phi(state, delta)
@@ -240,13 +296,20 @@ class BLRLocalPolicy(_RegressionPolicy):
             a = a + np.sqrt(max(var, 0.0)) * rng.standard_normal(a.shape)
         return np.minimum(np.maximum(a, self.low), self.high)  # np.clip's values, faster
 
-    def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray, *,
-               node_action: np.ndarray | None = None) -> None:
+    def update(
+        self, state: np.ndarray, delta: np.ndarray, action: np.ndarray, *, node_action: np.ndarray | None = None
+    ) -> None:
         """Rank-1 posterior update with one transition (O(D^2))."""
         self.model.update(self._phi(state, delta), np.asarray(action, dtype=np.float64).reshape(-1))
 
-    def act_batch(self, states: np.ndarray, deltas: np.ndarray, rng: np.random.Generator, *,
-                  node_actions: np.ndarray | None = None) -> np.ndarray:
+    def act_batch(
+        self,
+        states: np.ndarray,
+        deltas: np.ndarray,
+        rng: np.random.Generator,
+        *,
+        node_actions: np.ndarray | None = None,
+    ) -> np.ndarray:
         """One feature map and one matrix product for ``B`` actions.
 
         Row ``i`` is distributed as ``act(states[i], deltas[i], rng)`` (the random
@@ -263,8 +326,9 @@ class BLRLocalPolicy(_RegressionPolicy):
             a[rand] = rng.uniform(self.low, self.high, size=(int(rand.sum()), *self.low.shape))
         return a
 
-    def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray, *,
-                     node_actions: np.ndarray | None = None) -> None:
+    def update_batch(
+        self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray, *, node_actions: np.ndarray | None = None
+    ) -> None:
         """``B`` transitions at once: equal to ``B`` rank-1 updates (see :meth:`BLRModel.update_batch`)."""
         n = len(states)
         if n == 0:
@@ -311,15 +375,32 @@ class ResidualBLRLocalPolicy(_RegressionPolicy):
 
     uses_node_action = True
 
-    def __init__(self, state_dim: int, action_low: np.ndarray, action_high: np.ndarray, *,
-                 noise_std: float = 0.1, prior_precision: float = 1.0,
-                 noise_precision: float = 1.0, refresh_every: int = 5000,
-                 delta_dims: Any = None, condition_on_state: bool = True, seed: int = 0) -> None:
+    def __init__(
+        self,
+        state_dim: int,
+        action_low: np.ndarray,
+        action_high: np.ndarray,
+        *,
+        noise_std: float = 0.1,
+        prior_precision: float = 1.0,
+        noise_precision: float = 1.0,
+        refresh_every: int = 5000,
+        delta_dims: Any = None,
+        condition_on_state: bool = True,
+        seed: int = 0,
+    ) -> None:
         if not (np.isfinite(noise_std) and noise_std >= 0):
             raise ValueError(f"noise_std must be a finite number >= 0, got {noise_std}")
         features = DeltaFeatures(state_dim, dims=delta_dims, with_state=condition_on_state)
-        super().__init__(state_dim, action_low, action_high, features, prior_precision=prior_precision,
-                         noise_precision=noise_precision, refresh_every=refresh_every)
+        super().__init__(
+            state_dim,
+            action_low,
+            action_high,
+            features,
+            prior_precision=prior_precision,
+            noise_precision=noise_precision,
+            refresh_every=refresh_every,
+        )
         self.noise_std = float(noise_std)
         self._noise_scale = self.noise_std * (self.high - self.low) / 2
 
@@ -331,32 +412,45 @@ class ResidualBLRLocalPolicy(_RegressionPolicy):
             raise ValueError(f"node_action has shape {base.shape}, expected {shape}")
         return base
 
-    def act(self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator, *,
-            node_action: np.ndarray | None = None) -> np.ndarray:
-        a = (self._base(node_action, self.low.shape) + self._phi(state, delta) @ self.model.mu
-             + self._noise_scale * rng.standard_normal(self.low.shape))
+    def act(
+        self, state: np.ndarray, delta: np.ndarray, rng: np.random.Generator, *, node_action: np.ndarray | None = None
+    ) -> np.ndarray:
+        a = (
+            self._base(node_action, self.low.shape)
+            + self._phi(state, delta) @ self.model.mu
+            + self._noise_scale * rng.standard_normal(self.low.shape)
+        )
         return np.minimum(np.maximum(a, self.low), self.high)
 
-    def update(self, state: np.ndarray, delta: np.ndarray, action: np.ndarray, *,
-               node_action: np.ndarray | None = None) -> None:
+    def update(
+        self, state: np.ndarray, delta: np.ndarray, action: np.ndarray, *, node_action: np.ndarray | None = None
+    ) -> None:
         y = np.asarray(action, dtype=np.float64).reshape(-1)
         self.model.update(self._phi(state, delta), y - self._base(node_action, y.shape))
 
-    def act_batch(self, states: np.ndarray, deltas: np.ndarray, rng: np.random.Generator, *,
-                  node_actions: np.ndarray | None = None) -> np.ndarray:
+    def act_batch(
+        self,
+        states: np.ndarray,
+        deltas: np.ndarray,
+        rng: np.random.Generator,
+        *,
+        node_actions: np.ndarray | None = None,
+    ) -> np.ndarray:
         shape = (len(states), *self.low.shape)
-        a = (self._base(node_actions, shape)
-             + self._phi(states, deltas) @ self.model.mu
-             + self._noise_scale * rng.standard_normal(shape))
+        a = (
+            self._base(node_actions, shape)
+            + self._phi(states, deltas) @ self.model.mu
+            + self._noise_scale * rng.standard_normal(shape)
+        )
         return np.clip(a, self.low, self.high)
 
-    def update_batch(self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray, *,
-                     node_actions: np.ndarray | None = None) -> None:
+    def update_batch(
+        self, states: np.ndarray, deltas: np.ndarray, actions: np.ndarray, *, node_actions: np.ndarray | None = None
+    ) -> None:
         n = len(states)
         if n == 0:
             return
-        y = np.asarray(actions, dtype=np.float64).reshape(n, -1) - self._base(
-            node_actions, (n, self.low.shape[0]))
+        y = np.asarray(actions, dtype=np.float64).reshape(n, -1) - self._base(node_actions, (n, self.low.shape[0]))
         if n == 1:
             self.model.update(self._phi(states[0], deltas[0]), y[0])
             return

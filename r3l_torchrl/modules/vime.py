@@ -93,13 +93,20 @@ class BayesianDynamics(nn.Module):
         kl_weight: weight of ``KL[q || prior]`` in the loss (``1 / n_batches``).
     """
 
-    def __init__(self, in_dim: int, out_dim: int, hidden: tuple[int, ...] = (32,), *,
-                 prior_sd: float = 0.5, likelihood_sd: float = 5.0, n_samples: int = 10,
-                 kl_weight: float = 0.2) -> None:
+    def __init__(
+        self,
+        in_dim: int,
+        out_dim: int,
+        hidden: tuple[int, ...] = (32,),
+        *,
+        prior_sd: float = 0.5,
+        likelihood_sd: float = 5.0,
+        n_samples: int = 10,
+        kl_weight: float = 0.2,
+    ) -> None:
         super().__init__()
         sizes = [in_dim, *hidden, out_dim]
-        self.layers = nn.ModuleList(BayesianLinear(a, b, prior_sd)
-                                    for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+        self.layers = nn.ModuleList(BayesianLinear(a, b, prior_sd) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
         self.prior_sd, self.likelihood_sd = prior_sd, likelihood_sd
         self.n_samples, self.kl_weight = n_samples, kl_weight
 
@@ -112,8 +119,9 @@ class BayesianDynamics(nn.Module):
         n = len(self.layers)
         for i in range(n):
             mean = x @ p[f"layers.{i}.mu"] + p[f"layers.{i}.b_mu"]
-            var = ((x * x) @ nn.functional.softplus(p[f"layers.{i}.rho"]) ** 2
-                   + nn.functional.softplus(p[f"layers.{i}.b_rho"]) ** 2)
+            var = (x * x) @ nn.functional.softplus(p[f"layers.{i}.rho"]) ** 2 + nn.functional.softplus(
+                p[f"layers.{i}.b_rho"]
+            ) ** 2
             x = mean + var.sqrt() * torch.randn_like(mean)
             if i < n - 1:
                 x = torch.relu(x)
@@ -121,18 +129,20 @@ class BayesianDynamics(nn.Module):
 
     forward = predict
 
-    def nll(self, x: torch.Tensor, y: torch.Tensor,
-            params: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
+    def nll(self, x: torch.Tensor, y: torch.Tensor, params: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
         """``-E_q[log p(y | x, w)]`` summed over rows, averaged over ``n_samples`` draws."""
         pred = self.predict(x.expand(self.n_samples, *x.shape), params)
-        log_p = (-0.5 * ((y - pred) / self.likelihood_sd) ** 2 - math.log(self.likelihood_sd)
-                 - 0.5 * math.log(2 * math.pi))
+        log_p = (
+            -0.5 * ((y - pred) / self.likelihood_sd) ** 2 - math.log(self.likelihood_sd) - 0.5 * math.log(2 * math.pi)
+        )
         return -log_p.sum() / self.n_samples
 
     def kl_to_prior(self) -> torch.Tensor:
         layers = cast(list[BayesianLinear], list(self.layers))  # (a ModuleList's items are Modules)
-        total = sum(_kl_to_prior(layer.mu, layer.rho, self.prior_sd)
-                    + _kl_to_prior(layer.b_mu, layer.b_rho, self.prior_sd) for layer in layers)
+        total = sum(
+            _kl_to_prior(layer.mu, layer.rho, self.prior_sd) + _kl_to_prior(layer.b_mu, layer.b_rho, self.prior_sd)
+            for layer in layers
+        )
         return cast(torch.Tensor, total)  # (sum starts at 0: a tensor once a layer is added)
 
     def loss(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -179,18 +189,33 @@ class VIME:
         eta: bonus scale. Defaults and sources: see the module docstring.
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, *, eta: float = 1e-4, hidden: tuple[int, ...] = (32,),
-                 learning_rate: float = 1e-4, pool_size: int = 1_000_000,
-                 updates_per_batch: int = 5000, pool_batch_size: int = 10, min_pool_size: int = 500,
-                 n_samples: int = 10, prior_sd: float = 0.5, likelihood_sd: float = 5.0,
-                 step_size: float = 0.01, median_window: int = 10, seed: int = 0) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        *,
+        eta: float = 1e-4,
+        hidden: tuple[int, ...] = (32,),
+        learning_rate: float = 1e-4,
+        pool_size: int = 1_000_000,
+        updates_per_batch: int = 5000,
+        pool_batch_size: int = 10,
+        min_pool_size: int = 500,
+        n_samples: int = 10,
+        prior_sd: float = 0.5,
+        likelihood_sd: float = 5.0,
+        step_size: float = 0.01,
+        median_window: int = 10,
+        seed: int = 0,
+    ) -> None:
         if eta < 0 or updates_per_batch < 0 or pool_size < 1:
             raise ValueError("eta and updates_per_batch must be >= 0, pool_size >= 1")
         gen = torch.random.fork_rng()
         with gen:
             torch.manual_seed(seed)
-            self.model = BayesianDynamics(obs_dim + act_dim, obs_dim, hidden, prior_sd=prior_sd,
-                                          likelihood_sd=likelihood_sd, n_samples=n_samples)
+            self.model = BayesianDynamics(
+                obs_dim + act_dim, obs_dim, hidden, prior_sd=prior_sd, likelihood_sd=likelihood_sd, n_samples=n_samples
+            )
         self.opt = torch.optim.Adam(self.model.parameters(), lr=learning_rate)
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.eta, self.step_size = float(eta), float(step_size)
@@ -218,7 +243,7 @@ class VIME:
         z = (rows - mean) / std
         d, a = self.obs_dim, self.act_dim
         # Next observations standardised by the observations' statistics (as the authors).
-        nxt = (rows[:, d + a:] - mean[:d]) / std[:d]
+        nxt = (rows[:, d + a :] - mean[:d]) / std[:d]
         return z[:, : d + a], nxt
 
     def __len__(self) -> int:
@@ -280,10 +305,15 @@ class VIME:
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, Any]:
-        return {"model": self.model.state_dict(), "opt": self.opt.state_dict(),
-                "pool": self._pool[: self._pool_n].clone(), "pool_at": self._pool_at,
-                "medians": list(self._medians), "gen": self._gen.get_state(),
-                "batches_seen": self.batches_seen}
+        return {
+            "model": self.model.state_dict(),
+            "opt": self.opt.state_dict(),
+            "pool": self._pool[: self._pool_n].clone(),
+            "pool_at": self._pool_at,
+            "medians": list(self._medians),
+            "gen": self._gen.get_state(),
+            "batches_seen": self.batches_seen,
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.model.load_state_dict(state["model"])

@@ -85,8 +85,17 @@ class ValueNetworkBaseline:
             behaviour the committed value-baseline curves were made with).
     """
 
-    def __init__(self, obs_low, obs_high, *, hidden: tuple[int, ...] = (32, 32), lr: float = 1e-3,
-                 epochs: int = 5, batch_size: int = 256, normalize_targets: bool = False) -> None:
+    def __init__(
+        self,
+        obs_low,
+        obs_high,
+        *,
+        hidden: tuple[int, ...] = (32, 32),
+        lr: float = 1e-3,
+        epochs: int = 5,
+        batch_size: int = 256,
+        normalize_targets: bool = False,
+    ) -> None:
         from torch import nn
 
         from r3l_torchrl.modules.actor import ObservationNormalizer
@@ -144,8 +153,10 @@ class ValueNetworkBaseline:
 
     def load_state_dict(self, state: dict) -> None:
         if self.normalize_targets != ("loc" in state):
-            raise ValueError(f"this baseline has normalize_targets={self.normalize_targets}; the saved "
-                             f"state was made with normalize_targets={'loc' in state}")
+            raise ValueError(
+                f"this baseline has normalize_targets={self.normalize_targets}; the saved "
+                f"state was made with normalize_targets={'loc' in state}"
+            )
         self.net.load_state_dict(state["net"])
         self.optim.load_state_dict(state["optim"])
         self.loc, self.scale = state.get("loc", 0.0), state.get("scale", 1.0)

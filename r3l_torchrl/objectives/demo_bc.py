@@ -30,13 +30,16 @@ def dapg_demo_advantage(advantage: torch.Tensor, weight: float, decay: float, it
     ``weight x decay^iteration x max(advantage)``, and 0 where no advantage is positive.
     """
     if weight < 0 or not 0 < decay <= 1 or iteration < 0:
-        raise ValueError(f"need weight >= 0, decay in (0, 1] and iteration >= 0, got "
-                         f"{weight}, {decay}, {iteration}")
+        raise ValueError(f"need weight >= 0, decay in (0, 1] and iteration >= 0, got {weight}, {decay}, {iteration}")
     return weight * decay**iteration * max(float(advantage.max()), 0.0)
 
 
-def q_filtered_bc(action: torch.Tensor, demo_action: torch.Tensor, q_action: torch.Tensor | None = None,
-                  q_demo: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def q_filtered_bc(
+    action: torch.Tensor,
+    demo_action: torch.Tensor,
+    q_action: torch.Tensor | None = None,
+    q_demo: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """``(loss, kept)``: the mean over rows of ``||action - demo_action||^2``, a row counting
     only where ``q_demo > q_action`` (every row without the ``q``s); ``kept`` is the share of
     rows that count. ``action``, ``demo_action``: ``[N, A]``; ``q_*``: ``[N]`` or ``[N, 1]``.

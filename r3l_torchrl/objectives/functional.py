@@ -18,13 +18,18 @@ __all__ = [
 ]
 
 
-def flat_grad(output: torch.Tensor, params: Sequence[torch.Tensor], *, create_graph: bool = False,
-              retain_graph: bool | None = None) -> torch.Tensor:
+def flat_grad(
+    output: torch.Tensor,
+    params: Sequence[torch.Tensor],
+    *,
+    create_graph: bool = False,
+    retain_graph: bool | None = None,
+) -> torch.Tensor:
     """The gradient of a scalar ``output`` with respect to ``params``, as one flat vector."""
-    grads = torch.autograd.grad(output, list(params), create_graph=create_graph,
-                                retain_graph=retain_graph, allow_unused=True)
-    return torch.cat([(torch.zeros_like(p) if g is None else g).reshape(-1)
-                      for g, p in zip(grads, params)])
+    grads = torch.autograd.grad(
+        output, list(params), create_graph=create_graph, retain_graph=retain_graph, allow_unused=True
+    )
+    return torch.cat([(torch.zeros_like(p) if g is None else g).reshape(-1) for g, p in zip(grads, params)])
 
 
 def get_flat_params(params: Sequence[torch.Tensor]) -> torch.Tensor:
@@ -43,8 +48,9 @@ def set_flat_params(params: Sequence[torch.Tensor], flat: torch.Tensor) -> None:
         raise ValueError(f"flat vector has {flat.numel()} entries, the parameters {i}")
 
 
-def conjugate_gradient(avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, *,
-                       iters: int = 10, residual_tol: float = 1e-10) -> torch.Tensor:
+def conjugate_gradient(
+    avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, *, iters: int = 10, residual_tol: float = 1e-10
+) -> torch.Tensor:
     """Solves ``A x = b`` for a symmetric positive-definite ``A`` given only ``v -> A v``.
 
     Exact after ``n`` iterations for an ``n x n`` system (in exact arithmetic); stops
@@ -67,8 +73,14 @@ def conjugate_gradient(avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Ten
     return x
 
 
-def fisher_vector_product(kl: torch.Tensor, params: Sequence[torch.Tensor], vector: torch.Tensor,
-                          *, damping: float = 0.0, grad_kl: torch.Tensor | None = None) -> torch.Tensor:
+def fisher_vector_product(
+    kl: torch.Tensor,
+    params: Sequence[torch.Tensor],
+    vector: torch.Tensor,
+    *,
+    damping: float = 0.0,
+    grad_kl: torch.Tensor | None = None,
+) -> torch.Tensor:
     """``(F + damping I) v`` with ``F`` the Hessian of ``kl`` at the current parameters.
 
     ``kl`` is the mean KL divergence between the (fixed) old policy and the current one,

@@ -77,8 +77,7 @@ class TRPOLoss(LossModule):
     @property
     def in_keys(self) -> list:
         keys = self.tensor_keys
-        return [*self.actor_network.in_keys, keys.action, keys.sample_log_prob, keys.advantage,
-                keys.loc, keys.scale]
+        return [*self.actor_network.in_keys, keys.action, keys.sample_log_prob, keys.advantage, keys.loc, keys.scale]
 
     @property
     def out_keys(self) -> list[str]:
@@ -130,8 +129,7 @@ class TRPOLoss(LossModule):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         surrogate, kl, entropy = self.surrogate_and_kl(tensordict)
-        return TensorDict({"loss_objective": -surrogate, "kl": kl.detach(),
-                           "entropy": entropy.detach()}, batch_size=[])
+        return TensorDict({"loss_objective": -surrogate, "kl": kl.detach(), "entropy": entropy.detach()}, batch_size=[])
 
 
 class TRPOStep:
@@ -152,8 +150,16 @@ class TRPOStep:
     Calling it on a batch takes one step (see :func:`trpo_step`).
     """
 
-    def __init__(self, loss: TRPOLoss, *, max_kl: float = 0.01, damping: float = 0.1, cg_iters: int = 10,
-                 backtrack_ratio: float = 0.8, max_backtracks: int = 15) -> None:
+    def __init__(
+        self,
+        loss: TRPOLoss,
+        *,
+        max_kl: float = 0.01,
+        damping: float = 0.1,
+        cg_iters: int = 10,
+        backtrack_ratio: float = 0.8,
+        max_backtracks: int = 15,
+    ) -> None:
         if max_kl <= 0:
             raise ValueError(f"max_kl must be > 0, got {max_kl}")
         if damping < 0 or cg_iters < 1 or max_backtracks < 0:
@@ -164,16 +170,34 @@ class TRPOStep:
         self.max_kl, self.damping, self.cg_iters = float(max_kl), float(damping), int(cg_iters)
         self.backtrack_ratio, self.max_backtracks = float(backtrack_ratio), int(max_backtracks)
 
-    def __call__(self, tensordict: TensorDictBase, *, demos: TensorDictBase | None = None,
-                 demo_advantage: float = 0.0) -> TensorDict:
-        return trpo_step(self.loss, tensordict, demos=demos, demo_advantage=demo_advantage,
-                         max_kl=self.max_kl, damping=self.damping, cg_iters=self.cg_iters,
-                         backtrack_ratio=self.backtrack_ratio, max_backtracks=self.max_backtracks)
+    def __call__(
+        self, tensordict: TensorDictBase, *, demos: TensorDictBase | None = None, demo_advantage: float = 0.0
+    ) -> TensorDict:
+        return trpo_step(
+            self.loss,
+            tensordict,
+            demos=demos,
+            demo_advantage=demo_advantage,
+            max_kl=self.max_kl,
+            damping=self.damping,
+            cg_iters=self.cg_iters,
+            backtrack_ratio=self.backtrack_ratio,
+            max_backtracks=self.max_backtracks,
+        )
 
 
-def trpo_step(loss: TRPOLoss, tensordict: TensorDictBase, *, demos: TensorDictBase | None = None,
-              demo_advantage: float = 0.0, max_kl: float = 0.01, damping: float = 0.1, cg_iters: int = 10,
-              backtrack_ratio: float = 0.8, max_backtracks: int = 15) -> TensorDict:
+def trpo_step(
+    loss: TRPOLoss,
+    tensordict: TensorDictBase,
+    *,
+    demos: TensorDictBase | None = None,
+    demo_advantage: float = 0.0,
+    max_kl: float = 0.01,
+    damping: float = 0.1,
+    cg_iters: int = 10,
+    backtrack_ratio: float = 0.8,
+    max_backtracks: int = 15,
+) -> TensorDict:
     """One TRPO update of ``loss``'s actor on a batch; returns diagnostics.
 
     The step is the conjugate-gradient direction ``d`` (of ``F d = g``) scaled to the
@@ -207,6 +231,7 @@ def trpo_step(loss: TRPOLoss, tensordict: TensorDictBase, *, demos: TensorDictBa
             demo_ratio = torch.exp(loss.demo_log_prob(demos) - demo_before)
             return (n * batch_surrogate + demo_advantage * demo_ratio.sum()) / (n + n_demo)
     else:
+
         def objective(batch_surrogate: torch.Tensor) -> torch.Tensor:
             return batch_surrogate
 
@@ -233,17 +258,24 @@ def trpo_step(loss: TRPOLoss, tensordict: TensorDictBase, *, demos: TensorDictBa
                 s = objective(s)
             return float(s) - base, float(k)
 
-        result = backtracking_line_search(evaluate, x0, full_step, max_kl=max_kl,
-                                          backtrack_ratio=backtrack_ratio, max_backtracks=max_backtracks)
+        result = backtracking_line_search(
+            evaluate, x0, full_step, max_kl=max_kl, backtrack_ratio=backtrack_ratio, max_backtracks=max_backtracks
+        )
         set_flat_params(params, result.params)
         accepted, improvement, step_kl = result.accepted, result.improvement, result.kl
         backtracks, fraction = result.backtracks, result.step_fraction
-    info = TensorDict({
-        "surrogate_before": torch.tensor(base), "improvement": torch.tensor(improvement),
-        "kl": torch.tensor(step_kl), "accepted": torch.tensor(accepted),
-        "backtracks": torch.tensor(backtracks), "step_fraction": torch.tensor(fraction),
-        "grad_norm": g.norm().detach(),
-    }, batch_size=[])
+    info = TensorDict(
+        {
+            "surrogate_before": torch.tensor(base),
+            "improvement": torch.tensor(improvement),
+            "kl": torch.tensor(step_kl),
+            "accepted": torch.tensor(accepted),
+            "backtracks": torch.tensor(backtracks),
+            "step_fraction": torch.tensor(fraction),
+            "grad_norm": g.norm().detach(),
+        },
+        batch_size=[],
+    )
     if with_demos:
         with torch.no_grad():
             info["demo_log_prob"] = loss.demo_log_prob(demos).mean()

@@ -14,7 +14,7 @@ _NAMES = {
     "EnvPropagator": "batched",
     "GoalAtRest": "samplers",
     "GoalBiasedSampler": "samplers",
-    "GoalConnectPlanner": "rrt",
+    "GoalConnectPlanner": "connect",
     "GoalReached": "samplers",
     "GoalSubspaceIndex": "goal_index",
     "KDForestIndex": "nearest",

@@ -30,8 +30,14 @@ from r3l_torchrl.planning.config import PlannerConfig
 from r3l_torchrl.planning.nearest import KDForestIndex
 from r3l_torchrl.planning.rrt import PlannerStatus, R3LPlanner
 
-__all__ = ["BatchPropagator", "BatchedR3LPlanner", "ClassicBatchPropagator", "EnvPropagator",
-           "Propagation", "make_propagator"]
+__all__ = [
+    "BatchPropagator",
+    "BatchedR3LPlanner",
+    "ClassicBatchPropagator",
+    "EnvPropagator",
+    "Propagation",
+    "make_propagator",
+]
 
 
 @dataclass
@@ -83,7 +89,8 @@ class EnvPropagator(BatchPropagator):
         out = np.empty((n, self.snapshot_size))
         for i in range(n):
             obs[i], reward[i], flags[0, i], flags[1, i], info = self._step_from(
-                snapshots[i], actions[i].reshape(self._action_shape))
+                snapshots[i], actions[i].reshape(self._action_shape)
+            )
             flags[2, i] = info["is_goal"]
             out[i] = env.save_snapshot()
         return Propagation(obs, reward, flags[0], flags[1], flags[2], out)
@@ -116,8 +123,9 @@ class ClassicBatchPropagator(BatchPropagator):
     def propagate(self, snapshots: np.ndarray, actions: np.ndarray) -> Propagation:
         snapshots = np.asarray(snapshots, dtype=np.float64)
         if snapshots.ndim != 2 or snapshots.shape[1] != self.snapshot_size:
-            raise ValueError(f"{self.task.id}: expected snapshots [B, {self.snapshot_size}], "
-                             f"got shape {snapshots.shape}")
+            raise ValueError(
+                f"{self.task.id}: expected snapshots [B, {self.snapshot_size}], got shape {snapshots.shape}"
+            )
         if not np.all(snapshots[:, 0] == self._tag):
             raise ValueError(f"{self.task.id}: snapshots of another task")
         action = np.asarray(actions, dtype=np.float64).reshape(len(snapshots), -1)
@@ -164,32 +172,46 @@ class BatchedR3LPlanner(R3LPlanner):
     the same tree (the random stream is drawn in another order).
     """
 
-    def __init__(self, env: Any, task: TaskSpec, local_policy: Any, sampler: Any, *,
-                 batch_size: int, propagator: BatchPropagator | None = None,
-                 **kwargs: Any) -> None:
+    def __init__(
+        self,
+        env: Any,
+        task: TaskSpec,
+        local_policy: Any,
+        sampler: Any,
+        *,
+        batch_size: int,
+        propagator: BatchPropagator | None = None,
+        **kwargs: Any,
+    ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         kwargs.setdefault("nn_factory", KDForestIndex)
         config = kwargs.get("config") or PlannerConfig()
         if config.goal_connect:
-            raise ValueError("goal_connect needs the serial planner: one extension at a time "
-                             "(expand_batch = 1)")
+            raise ValueError("goal_connect needs the serial planner: one extension at a time (expand_batch = 1)")
         if config.goal_tries:
-            raise ValueError("goal_tries needs the serial planner (expand_batch = 1): the "
-                             "batched planner's KDForestIndex cannot remove nodes")
+            raise ValueError(
+                "goal_tries needs the serial planner (expand_batch = 1): the "
+                "batched planner's KDForestIndex cannot remove nodes"
+            )
         super().__init__(env, task, local_policy, sampler, **kwargs)
         self.batch_size = int(batch_size)
         self.propagator = propagator if propagator is not None else make_propagator(self.env, task)
         if self.propagator.snapshot_size != self.env.snapshot_size:
-            raise ValueError(f"the propagator's snapshots hold {self.propagator.snapshot_size} "
-                             f"values, the env's {self.env.snapshot_size}")
+            raise ValueError(
+                f"the propagator's snapshots hold {self.propagator.snapshot_size} "
+                f"values, the env's {self.env.snapshot_size}"
+            )
 
     def _targets(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`R3LPlanner._target` for ``n`` rows, vectorised."""
         if self.goal_index is not None:  # per-row goal dimensions: one row at a time
             rows = [self._target(rng) for _ in range(n)]
-            return (np.array([r[0] for r in rows], dtype=np.int64),
-                    np.stack([r[1] for r in rows]), np.stack([r[2] for r in rows]))
+            return (
+                np.array([r[0] for r in rows], dtype=np.int64),
+                np.stack([r[1] for r in rows]),
+                np.stack([r[2] for r in rows]),
+            )
         s_rand = self.sampler.sample_batch(rng, n)
         near = self.index.nearest_batch(s_rand)
         s_near = self._norm[near]
@@ -206,7 +228,8 @@ class BatchedR3LPlanner(R3LPlanner):
         near, s_near, diff = self._targets(rng, n)
         kw = {"node_actions": self._node_actions(near)} if self._uses_node_action else {}
         actions = self._check_actions(
-            np.asarray(self.local_policy.act_batch(s_near, diff, rng, **kw), dtype=np.float32).reshape(n, -1))
+            np.asarray(self.local_policy.act_batch(s_near, diff, rng, **kw), dtype=np.float32).reshape(n, -1)
+        )
         step = self.propagator.propagate(tree.snapshot[near], actions)
         self.timesteps += n
         self._env_at = -1  # the propagator, not the env, took these steps
@@ -218,18 +241,23 @@ class BatchedR3LPlanner(R3LPlanner):
         if kw:
             kw = {"node_actions": kw["node_actions"][keep]}
         self.local_policy.update_batch(s_near[keep], moved[keep], actions[keep].astype(np.float64), **kw)
-        nodes = tree.add_batch(near[keep], step.observation[keep], step.snapshot[keep],
-                               actions[keep], step.reward[keep], step.is_goal[keep],
-                               step.terminated[keep], step.truncated[keep])
+        nodes = tree.add_batch(
+            near[keep],
+            step.observation[keep],
+            step.snapshot[keep],
+            actions[keep],
+            step.reward[keep],
+            step.is_goal[keep],
+            step.terminated[keep],
+            step.truncated[keep],
+        )
         self._grow_node_arrays(len(tree))
         self._norm[nodes] = s_new[keep]
         ends = step.terminated[keep] | step.truncated[keep]
         self.index.add_batch(s_new[keep][~ends], nodes[~ends])
         if self.goal_index is not None:
             self.goal_index.add_batch(s_new[keep][~ends], s_near[keep][~ends], nodes[~ends])
-        for node, is_goal, end, state in zip(nodes, step.is_goal[keep], ends, step.observation[keep],
-                                             strict=True):
-            if self.success(is_goal=bool(is_goal), ret=float(tree.ret[node]), episode_end=bool(end),
-                            state=state):
+        for node, is_goal, end, state in zip(nodes, step.is_goal[keep], ends, step.observation[keep], strict=True):
+            if self.success(is_goal=bool(is_goal), ret=float(tree.ret[node]), episode_end=bool(end), state=state):
                 self.success_nodes.append(int(node))
                 self.status = PlannerStatus.EXACT_SOLUTION

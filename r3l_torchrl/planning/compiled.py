@@ -56,12 +56,17 @@ _grow: Any = K.grow
 
 _MAX_CALL = 4096  # iterations per kernel call at most (Ctrl-C is seen between calls)
 
-_KINDS = {MountainCarSparseEnv: K.MOUNTAIN_CAR, PendulumSparseEnv: K.PENDULUM,
-          AcrobotSparseEnv: K.ACROBOT, CartpoleSwingupSparseEnv: K.CARTPOLE}
+_KINDS = {
+    MountainCarSparseEnv: K.MOUNTAIN_CAR,
+    PendulumSparseEnv: K.PENDULUM,
+    AcrobotSparseEnv: K.ACROBOT,
+    CartpoleSwingupSparseEnv: K.CARTPOLE,
+}
 
 
-def compiled_kind(env: Any, task: TaskSpec, local_policy: LocalPolicy, sampler: Any,
-                  success: SuccessCriterion, config: PlannerConfig) -> int | None:
+def compiled_kind(
+    env: Any, task: TaskSpec, local_policy: LocalPolicy, sampler: Any, success: SuccessCriterion, config: PlannerConfig
+) -> int | None:
     """The kernel's task kind if it implements every part of this planner, else ``None``.
 
     It implements: the built-in classic-control envs with their registered tasks
@@ -78,8 +83,10 @@ def compiled_kind(env: Any, task: TaskSpec, local_policy: LocalPolicy, sampler: 
     if inner.task is not registered or task.goal_values is not registered.goal_values or task.static_dims:
         return None
     if type(local_policy) is BLRLocalPolicy:
-        if (local_policy.action_mode not in ("mixed", "mean")
-                or type(local_policy.features) is not RandomFourierFeatures):
+        if (
+            local_policy.action_mode not in ("mixed", "mean")
+            or type(local_policy.features) is not RandomFourierFeatures
+        ):
             return None
     elif type(local_policy) is not RandomLocalPolicy:
         return None
@@ -98,15 +105,32 @@ class CompiledR3LPlanner(R3LPlanner):
     :class:`IncrementalKDIndex`.
     """
 
-    def __init__(self, env: Any, task: TaskSpec, local_policy: LocalPolicy, sampler: Any, *,
-                 config: PlannerConfig | None = None, success: SuccessCriterion | None = None,
-                 min_move: float = 1e-10) -> None:
-        super().__init__(env, task, local_policy, sampler, config=config, success=success,
-                         nn_factory=IncrementalKDIndex, min_move=min_move)
+    def __init__(
+        self,
+        env: Any,
+        task: TaskSpec,
+        local_policy: LocalPolicy,
+        sampler: Any,
+        *,
+        config: PlannerConfig | None = None,
+        success: SuccessCriterion | None = None,
+        min_move: float = 1e-10,
+    ) -> None:
+        super().__init__(
+            env,
+            task,
+            local_policy,
+            sampler,
+            config=config,
+            success=success,
+            nn_factory=IncrementalKDIndex,
+            min_move=min_move,
+        )
         kind = compiled_kind(self.env, task, local_policy, sampler, self.success, self.config)
         if kind is None:
-            raise ValueError("CompiledR3LPlanner: these parts are not ones its kernel implements "
-                             "(see compiled_kind); use R3LPlanner")
+            raise ValueError(
+                "CompiledR3LPlanner: these parts are not ones its kernel implements (see compiled_kind); use R3LPlanner"
+            )
         self._kind = kind
         self._counters = np.zeros(K.N_COUNTERS, dtype=np.int64)
         self._env_snap = np.empty(self.env.snapshot_size)
@@ -136,15 +160,41 @@ class CompiledR3LPlanner(R3LPlanner):
             random_prob, refresh_every = pi.random_prob, pi.model.refresh_every
         else:
             policy, w, feat_scale, beta, random_prob, refresh_every = (
-                K.POLICY_RANDOM, np.zeros((1, 2 * task.state_dim)), 0.0, 1.0, 0.0, 0)
+                K.POLICY_RANDOM,
+                np.zeros((1, 2 * task.state_dim)),
+                0.0,
+                1.0,
+                0.0,
+                0,
+            )
         own = env.task
-        return (np.ascontiguousarray(scale), np.ascontiguousarray(offset), int(own.horizon),
-                bool(own.terminate_at_goal), float(env._layout._tag), float(sampler.p_g), goal_dims,
-                goal_norm, -1.0 if self.steer_step is None else float(self.steer_step),
-                float(self.min_move), self._action_low, self._action_high,
-                not isinstance(success, MinReturn), rest_dims, rest_speed, min_return, at_end,
-                policy, float(random_prob), np.asarray(pi.low, dtype=np.float64),
-                np.asarray(pi.high, dtype=np.float64), w, feat_scale, float(beta), int(refresh_every))
+        return (
+            np.ascontiguousarray(scale),
+            np.ascontiguousarray(offset),
+            int(own.horizon),
+            bool(own.terminate_at_goal),
+            float(env._layout._tag),
+            float(sampler.p_g),
+            goal_dims,
+            goal_norm,
+            -1.0 if self.steer_step is None else float(self.steer_step),
+            float(self.min_move),
+            self._action_low,
+            self._action_high,
+            not isinstance(success, MinReturn),
+            rest_dims,
+            rest_speed,
+            min_return,
+            at_end,
+            policy,
+            float(random_prob),
+            np.asarray(pi.low, dtype=np.float64),
+            np.asarray(pi.high, dtype=np.float64),
+            w,
+            feat_scale,
+            float(beta),
+            int(refresh_every),
+        )
 
     def _posterior(self) -> tuple[np.ndarray, ...]:
         pi = self.local_policy
@@ -173,17 +223,54 @@ class CompiledR3LPlanner(R3LPlanner):
         c = self._counters
         try:
             while self.status is PlannerStatus.RUNNING and self.timesteps < stop:
-                c[:] = (self.timesteps, len(tree), self._env_at, 0 if model is None else model._n_pending,
-                        0 if model is None else model.n_updates, -1, 0, 0 if model is None else model._n_lowrank)
+                c[:] = (
+                    self.timesteps,
+                    len(tree),
+                    self._env_at,
+                    0 if model is None else model._n_pending,
+                    0 if model is None else model.n_updates,
+                    -1,
+                    0,
+                    0 if model is None else model._n_lowrank,
+                )
                 cov, mu, pend_phi, pend_y, lr_g, lr_c = self._posterior()
                 try:
-                    code = _grow(self._kind, min(stop - self.timesteps, _MAX_CALL), self.rng, c,
-                                  tree.observation, tree.snapshot, tree.action, tree.reward, tree.parent,
-                                  tree.ret, tree.depth, tree.is_goal, tree.terminated, tree.truncated,
-                                  self._norm, index._points, index._items, index._left, index._right,
-                                  index._split, index._lo, index._hi, index._state, index.depth_factor,
-                                  index._stack, index._bounds, *self._fixed,
-                                  cov, mu, pend_phi, pend_y, lr_g, lr_c, self._env_snap)
+                    code = _grow(
+                        self._kind,
+                        min(stop - self.timesteps, _MAX_CALL),
+                        self.rng,
+                        c,
+                        tree.observation,
+                        tree.snapshot,
+                        tree.action,
+                        tree.reward,
+                        tree.parent,
+                        tree.ret,
+                        tree.depth,
+                        tree.is_goal,
+                        tree.terminated,
+                        tree.truncated,
+                        self._norm,
+                        index._points,
+                        index._items,
+                        index._left,
+                        index._right,
+                        index._split,
+                        index._lo,
+                        index._hi,
+                        index._state,
+                        index.depth_factor,
+                        index._stack,
+                        index._bounds,
+                        *self._fixed,
+                        cov,
+                        mu,
+                        pend_phi,
+                        pend_y,
+                        lr_g,
+                        lr_c,
+                        self._env_snap,
+                    )
                 finally:  # (a KeyboardInterrupt on the kernel's return still leaves a consistent planner)
                     self._sync(model)
                 if code == K.NON_FINITE:

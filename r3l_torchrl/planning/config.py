@@ -40,8 +40,7 @@ class OptionError(ValueError):
 
     def _render(self, name: Any) -> str:
         fields = {f.name: name(f.name, False) for f in dataclasses.fields(PlannerConfig)}
-        switches = {f"{f.name}_on": name(f.name, True) for f in dataclasses.fields(PlannerConfig)
-                    if f.default is False}
+        switches = {f"{f.name}_on": name(f.name, True) for f in dataclasses.fields(PlannerConfig) if f.default is False}
         return self.template.format(**fields, **switches, **self.values)
 
     def as_flags(self) -> str:
@@ -79,38 +78,70 @@ class PlannerConfig:
         r3l_torchrl.planning.config.OptionError: p_g must be in [0, 1], got 1.5
     """
 
-    budget: int = field(default=50_000, metadata={
-        "help": "timesteps per exploration run (the paper's k), discarded steps included"})
+    budget: int = field(
+        default=50_000, metadata={"help": "timesteps per exploration run (the paper's k), discarded steps included"}
+    )
     p_g: float = field(default=0.05, metadata={"help": "goal sampling probability"})
-    local_policy: Any = field(default="blr", metadata={
-        "help": "local policy pi_l (residual: the node's own action plus a learned linear "
-                "correction, for position-controlled Hand Reach)", "choices": list(LOCAL_POLICIES)})
-    local_policy_kwargs: Mapping[str, Any] = field(default_factory=dict, metadata={
-        "cli": False, "help": "keyword arguments of the blr or residual local policy"})
-    steer_step: float | None = field(default=DEFAULT_STEER_STEP, metadata={
-        "help": "steering step toward s_rand in normalised space ('none': to s_rand)"})
-    goal_subspace: bool = field(default=False, metadata={
-        "help": "goal-biased samples: nearest node and steering in the goal dimensions only"})
-    goal_connect: int = field(default=0, metadata={
-        "help": "after a goal-biased extension, up to this many more toward the same sample "
-                "while they get closer (0: the paper's one)"})
-    goal_lookahead: float = field(default=0.0, metadata={
-        "help": "with --goal-subspace: goal-biased samples pick the node whose extrapolation "
-                "s + L (s - s_parent) is nearest in the goal dimensions (0: s itself)"})
-    goal_tries: int = field(default=0, metadata={
-        "help": "with --goal-subspace: a node answers at most this many goal-biased samples, "
-                "then leaves the goal-dimension index (0: no limit)"})
-    goal_at_rest: float = field(default=0.0, metadata={
-        "help": "success only at a goal state whose velocities are all within this of zero, in "
-                "the env's units (goals that must be held; 0: the task's goal set, the paper's)"})
-    expand_batch: int = field(default=1, metadata={
-        "help": "nodes expanded per planner iteration through batched dynamics (1: the paper's)"})
-    expand_device: str | None = field(default=None, metadata={
-        "help": "device of the batched classic-control dynamics (default NumPy; e.g. cuda)"})
-    compiled: bool = field(default=True, metadata={
-        "help": "run the serial planner in one compiled loop where its parts allow (the classic-control "
-                "tasks with the blr or random local policy): several times faster than the Python loop "
-                "(--no-compiled), whose trees it grows up to ties between equal nodes"})
+    local_policy: Any = field(
+        default="blr",
+        metadata={
+            "help": "local policy pi_l (residual: the node's own action plus a learned linear "
+            "correction, for position-controlled Hand Reach)",
+            "choices": list(LOCAL_POLICIES),
+        },
+    )
+    local_policy_kwargs: Mapping[str, Any] = field(
+        default_factory=dict, metadata={"cli": False, "help": "keyword arguments of the blr or residual local policy"}
+    )
+    steer_step: float | None = field(
+        default=DEFAULT_STEER_STEP,
+        metadata={"help": "steering step toward s_rand in normalised space ('none': to s_rand)"},
+    )
+    goal_subspace: bool = field(
+        default=False, metadata={"help": "goal-biased samples: nearest node and steering in the goal dimensions only"}
+    )
+    goal_connect: int = field(
+        default=0,
+        metadata={
+            "help": "after a goal-biased extension, up to this many more toward the same sample "
+            "while they get closer (0: the paper's one)"
+        },
+    )
+    goal_lookahead: float = field(
+        default=0.0,
+        metadata={
+            "help": "with --goal-subspace: goal-biased samples pick the node whose extrapolation "
+            "s + L (s - s_parent) is nearest in the goal dimensions (0: s itself)"
+        },
+    )
+    goal_tries: int = field(
+        default=0,
+        metadata={
+            "help": "with --goal-subspace: a node answers at most this many goal-biased samples, "
+            "then leaves the goal-dimension index (0: no limit)"
+        },
+    )
+    goal_at_rest: float = field(
+        default=0.0,
+        metadata={
+            "help": "success only at a goal state whose velocities are all within this of zero, in "
+            "the env's units (goals that must be held; 0: the task's goal set, the paper's)"
+        },
+    )
+    expand_batch: int = field(
+        default=1, metadata={"help": "nodes expanded per planner iteration through batched dynamics (1: the paper's)"}
+    )
+    expand_device: str | None = field(
+        default=None, metadata={"help": "device of the batched classic-control dynamics (default NumPy; e.g. cuda)"}
+    )
+    compiled: bool = field(
+        default=True,
+        metadata={
+            "help": "run the serial planner in one compiled loop where its parts allow (the classic-control "
+            "tasks with the blr or random local policy): several times faster than the Python loop "
+            "(--no-compiled), whose trees it grows up to ties between equal nodes"
+        },
+    )
 
     def __post_init__(self) -> None:
         if not _is_int(self.budget) or self.budget <= 0:
@@ -118,15 +149,18 @@ class PlannerConfig:
         if isinstance(self.p_g, bool) or not (isinstance(self.p_g, int | float) and 0.0 <= self.p_g <= 1.0):
             raise OptionError("{p_g} must be in [0, 1], got {v}", v=self.p_g)
         if isinstance(self.local_policy, str) and self.local_policy not in LOCAL_POLICIES:
-            raise OptionError("{local_policy} must be one of {c}, a LocalPolicy or a factory, got {v!r}",
-                              c=LOCAL_POLICIES, v=self.local_policy)
+            raise OptionError(
+                "{local_policy} must be one of {c}, a LocalPolicy or a factory, got {v!r}",
+                c=LOCAL_POLICIES,
+                v=self.local_policy,
+            )
         if self.local_policy_kwargs is None:
             object.__setattr__(self, "local_policy_kwargs", {})
         if not isinstance(self.local_policy_kwargs, Mapping):
             raise OptionError("{local_policy_kwargs} must be a mapping, got {v!r}", v=self.local_policy_kwargs)
-        if self.steer_step is not None and not (isinstance(self.steer_step, int | float)
-                                                and not isinstance(self.steer_step, bool)
-                                                and self.steer_step > 0):
+        if self.steer_step is not None and not (
+            isinstance(self.steer_step, int | float) and not isinstance(self.steer_step, bool) and self.steer_step > 0
+        ):
             raise OptionError("{steer_step} must be > 0 or None, got {v}", v=self.steer_step)
         if not isinstance(self.compiled, bool):
             raise OptionError("{compiled} must be true or false, got {v!r}", v=self.compiled)
@@ -139,17 +173,22 @@ class PlannerConfig:
         if self.goal_connect and self.expand_batch > 1:
             raise OptionError("{goal_connect} needs {expand_batch} 1 (one extension at a time)")
         lookahead = self.goal_lookahead
-        if isinstance(lookahead, bool) or not (isinstance(lookahead, int | float)
-                                               and math.isfinite(lookahead) and lookahead >= 0):
+        if isinstance(lookahead, bool) or not (
+            isinstance(lookahead, int | float) and math.isfinite(lookahead) and lookahead >= 0
+        ):
             raise OptionError("{goal_lookahead} must be a finite number >= 0, got {v}", v=lookahead)
         if lookahead and not self.goal_subspace:
-            raise OptionError("{goal_lookahead} needs {goal_subspace_on}: it moves the nodes of the "
-                              "goal-dimension index, which only that option builds")
+            raise OptionError(
+                "{goal_lookahead} needs {goal_subspace_on}: it moves the nodes of the "
+                "goal-dimension index, which only that option builds"
+            )
         if not _is_int(self.goal_tries) or self.goal_tries < 0:
             raise OptionError("{goal_tries} must be an integer >= 0, got {v}", v=self.goal_tries)
         if self.goal_tries and not self.goal_subspace:
-            raise OptionError("{goal_tries} needs {goal_subspace_on}: it takes nodes out of the "
-                              "goal-dimension index, which only that option builds")
+            raise OptionError(
+                "{goal_tries} needs {goal_subspace_on}: it takes nodes out of the "
+                "goal-dimension index, which only that option builds"
+            )
         if self.goal_tries and self.expand_batch > 1:
             raise OptionError("{goal_tries} needs {expand_batch} 1 (the serial planner)")
         rest = self.goal_at_rest
@@ -158,9 +197,15 @@ class PlannerConfig:
         if self.expand_device is not None and not isinstance(self.expand_device, str):
             raise OptionError("{expand_device} must be a device name or None, got {v!r}", v=self.expand_device)
         # Plain numbers from here on (a TOML or JSON integer for a float option, say).
-        for name, kind in (("budget", int), ("goal_connect", int), ("goal_tries", int),
-                           ("expand_batch", int), ("p_g", float), ("goal_lookahead", float),
-                           ("goal_at_rest", float)):
+        for name, kind in (
+            ("budget", int),
+            ("goal_connect", int),
+            ("goal_tries", int),
+            ("expand_batch", int),
+            ("p_g", float),
+            ("goal_lookahead", float),
+            ("goal_at_rest", float),
+        ):
             object.__setattr__(self, name, kind(getattr(self, name)))
         if self.steer_step is not None:
             object.__setattr__(self, "steer_step", float(self.steer_step))
@@ -174,8 +219,7 @@ class PlannerConfig:
             OptionError: naming the option.
         """
         if self.goal_at_rest and not task.velocity_dims:
-            raise OptionError("{goal_at_rest}: {t} names no velocity dimensions "
-                              "(TaskSpec.velocity_dims)", t=task.id)
+            raise OptionError("{goal_at_rest}: {t} names no velocity dimensions (TaskSpec.velocity_dims)", t=task.id)
 
     def success(self, task: Any) -> Any:
         """The success criterion for ``task``: its goal set, or held at rest (``goal_at_rest``)."""

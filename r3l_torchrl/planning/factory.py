@@ -15,7 +15,8 @@ from r3l_torchrl.modules.local_policy import (
     ResidualBLRLocalPolicy,
 )
 from r3l_torchrl.planning.config import LOCAL_POLICIES, PlannerConfig
-from r3l_torchrl.planning.rrt import GoalConnectPlanner, R3LPlanner
+from r3l_torchrl.planning.connect import GoalConnectPlanner
+from r3l_torchrl.planning.rrt import R3LPlanner
 from r3l_torchrl.planning.samplers import GoalBiasedSampler, SuccessCriterion
 
 __all__ = ["LOCAL_POLICIES", "LocalPolicyArg", "make_local_policy", "make_planner", "planner_config"]
@@ -36,13 +37,14 @@ def planner_config(config: PlannerConfig | None = None, **options: Any) -> Plann
     fields = {f.name for f in dataclasses.fields(PlannerConfig)}
     unknown = sorted(set(options) - fields)
     if unknown:
-        raise TypeError(f"unknown planner option{'s' * (len(unknown) > 1)} {', '.join(map(repr, unknown))}; "
-                        f"PlannerConfig has {', '.join(sorted(fields))}")
+        raise TypeError(
+            f"unknown planner option{'s' * (len(unknown) > 1)} {', '.join(map(repr, unknown))}; "
+            f"PlannerConfig has {', '.join(sorted(fields))}"
+        )
     return dataclasses.replace(base, **options) if options else base
 
 
-def make_local_policy(arg: LocalPolicyArg, task: TaskSpec, action_space: Any, seed: int,
-                      **kwargs: Any) -> LocalPolicy:
+def make_local_policy(arg: LocalPolicyArg, task: TaskSpec, action_space: Any, seed: int, **kwargs: Any) -> LocalPolicy:
     """``"blr"`` (the paper's, seeded features), ``"random"``, ``"residual"``
     (:class:`~r3l_torchrl.modules.ResidualBLRLocalPolicy`), an instance, or a factory
     ``(state_dim, action_low, action_high, seed) -> LocalPolicy``. ``kwargs`` go to
@@ -53,21 +55,25 @@ def make_local_policy(arg: LocalPolicyArg, task: TaskSpec, action_space: Any, se
         return BLRLocalPolicy(task.state_dim, action_space.low, action_space.high, seed=seed, **kwargs)
     if arg == "residual":
         kwargs.setdefault("delta_dims", list(task.goal_dims) or None)
-        return ResidualBLRLocalPolicy(task.state_dim, action_space.low, action_space.high,
-                                      seed=seed, **kwargs)
+        return ResidualBLRLocalPolicy(task.state_dim, action_space.low, action_space.high, seed=seed, **kwargs)
     if arg == "random":
         return RandomLocalPolicy(action_space.low, action_space.high)
     if isinstance(arg, LocalPolicy):
         return arg
     if callable(arg):
         return arg(task.state_dim, action_space.low, action_space.high, seed)
-    raise ValueError(
-        f"local_policy must be 'blr', 'random', a LocalPolicy or a factory, got {arg!r}"
-    )
+    raise ValueError(f"local_policy must be 'blr', 'random', a LocalPolicy or a factory, got {arg!r}")
 
 
-def make_planner(env: Any, task: TaskSpec, config: PlannerConfig | None = None, *, seed: int = 0,
-                 success: SuccessCriterion | None = None, **options: Any) -> R3LPlanner:
+def make_planner(
+    env: Any,
+    task: TaskSpec,
+    config: PlannerConfig | None = None,
+    *,
+    seed: int = 0,
+    success: SuccessCriterion | None = None,
+    **options: Any,
+) -> R3LPlanner:
     """An :class:`R3LPlanner` with a goal-biased sampler and a local policy for ``seed``.
 
     ``config`` holds the options (:class:`~r3l_torchrl.planning.PlannerConfig`);
@@ -95,9 +101,16 @@ def make_planner(env: Any, task: TaskSpec, config: PlannerConfig | None = None, 
     if config.expand_batch > 1 or config.expand_device is not None:
         from r3l_torchrl.planning.batched import BatchedR3LPlanner, make_propagator
 
-        return BatchedR3LPlanner(inner, task, pi, sampler, batch_size=config.expand_batch,
-                                 propagator=make_propagator(inner, task, config.expand_device),
-                                 config=config, success=success)
+        return BatchedR3LPlanner(
+            inner,
+            task,
+            pi,
+            sampler,
+            batch_size=config.expand_batch,
+            propagator=make_propagator(inner, task, config.expand_device),
+            config=config,
+            success=success,
+        )
     if config.compiled and not config.goal_connect and isinstance(inner, _ClassicControlEnv):
         from r3l_torchrl.planning.compiled import CompiledR3LPlanner, compiled_kind  # (imports numba)
 

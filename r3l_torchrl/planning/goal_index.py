@@ -38,8 +38,14 @@ class GoalSubspaceIndex:
         nn_factory: ``dim -> NearestNeighbors`` (default :class:`KDTreeIndex`).
     """
 
-    def __init__(self, goal_dims: Any, *, lookahead: float = 0.0, tries: int = 0,
-                 nn_factory: Callable[[int], NearestNeighbors] = KDTreeIndex) -> None:
+    def __init__(
+        self,
+        goal_dims: Any,
+        *,
+        lookahead: float = 0.0,
+        tries: int = 0,
+        nn_factory: Callable[[int], NearestNeighbors] = KDTreeIndex,
+    ) -> None:
         self.dims = np.asarray(goal_dims, dtype=np.int64)
         if not self.dims.size:
             raise ValueError("GoalSubspaceIndex needs a task with goal dimensions")
@@ -55,8 +61,9 @@ class GoalSubspaceIndex:
             return s[..., g]
         return s[..., g] + self.lookahead * (s[..., g] - s_parent[..., g])
 
-    def rebuild(self, norm: np.ndarray, parent: np.ndarray, expandable: np.ndarray,
-                picks: np.ndarray | None = None) -> None:
+    def rebuild(
+        self, norm: np.ndarray, parent: np.ndarray, expandable: np.ndarray, picks: np.ndarray | None = None
+    ) -> None:
         """A new index over a tree's nodes: normalised states ``norm [n, d]``, parents
         (``-1`` for the root), which nodes can be extended, and each node's answered
         goal samples so far (``picks``; zeros for a new tree)."""

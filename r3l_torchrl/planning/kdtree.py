@@ -204,7 +204,6 @@ def kd_rebuild(points, left, right, split, box_lo, box_hi, kstate):
     kstate[KD_DEPTH] = max_depth
 
 
-
 class IncrementalKDIndex(NearestNeighbors):
     """An exact nearest-neighbour index: a k-d tree that grows one point at a time.
 
@@ -246,8 +245,19 @@ class IncrementalKDIndex(NearestNeighbors):
     def add(self, point: np.ndarray, item: int) -> None:
         self._reserve(1)
         point = np.asarray(point, dtype=np.float64)
-        kd_insert(self._points, self._items, self._left, self._right, self._split, self._lo, self._hi,
-                    self._state, point, item, self.depth_factor)
+        kd_insert(
+            self._points,
+            self._items,
+            self._left,
+            self._right,
+            self._split,
+            self._lo,
+            self._hi,
+            self._state,
+            point,
+            item,
+            self.depth_factor,
+        )
         self._n = int(self._state[KD_N])
 
     def add_batch(self, points: np.ndarray, items: np.ndarray) -> None:
@@ -259,9 +269,19 @@ class IncrementalKDIndex(NearestNeighbors):
 
     def nearest(self, query: np.ndarray) -> int:
         self._check_not_empty()
-        row = kd_nearest(self._points, self._items, self._left, self._right, self._split, self._lo,
-                           self._hi, int(self._state[KD_ROOT]), np.asarray(query, dtype=np.float64),
-                           self._stack, self._bounds)
+        row = kd_nearest(
+            self._points,
+            self._items,
+            self._left,
+            self._right,
+            self._split,
+            self._lo,
+            self._hi,
+            int(self._state[KD_ROOT]),
+            np.asarray(query, dtype=np.float64),
+            self._stack,
+            self._bounds,
+        )
         return int(self._items[row])
 
     @property

@@ -58,8 +58,7 @@ POLICY_RANDOM, POLICY_MIXED, POLICY_MEAN = range(3)
 # ``x * x`` in the last bit for about one value in a thousand. Numba (LLVM) turns
 # ``pow(x, 2.0)`` into ``x * x``, so the library's function is called under a name LLVM
 # does not know (registered before anything is compiled or loaded from the cache).
-llvm.add_symbol("r3l_libm_pow", ctypes.cast(ctypes.CDLL(ctypes.util.find_library("m")).pow,
-                                            ctypes.c_void_p).value)
+llvm.add_symbol("r3l_libm_pow", ctypes.cast(ctypes.CDLL(ctypes.util.find_library("m")).pow, ctypes.c_void_p).value)
 _pow = types.ExternalFunction("r3l_libm_pow", types.float64(types.float64, types.float64))
 
 
@@ -99,12 +98,15 @@ def _acrobot_dsdt(th1, th2, dth1, dth2, torque):
     d1 = m1 * _pow(lc1, 2.0) + m2 * (_pow(l1, 2.0) + _pow(lc2, 2.0) + 2 * l1 * lc2 * math.cos(th2)) + i1 + i2
     d2 = m2 * (_pow(lc2, 2.0) + l1 * lc2 * math.cos(th2)) + i2
     phi2 = m2 * lc2 * g * math.cos(th1 + th2 - PI / 2.0)
-    phi1 = (-m2 * l1 * lc2 * _pow(dth2, 2.0) * math.sin(th2)
-            - 2 * m2 * l1 * lc2 * dth2 * dth1 * math.sin(th2)
-            + (m1 * lc1 + m2 * l1) * g * math.cos(th1 - PI / 2)
-            + phi2)
+    phi1 = (
+        -m2 * l1 * lc2 * _pow(dth2, 2.0) * math.sin(th2)
+        - 2 * m2 * l1 * lc2 * dth2 * dth1 * math.sin(th2)
+        + (m1 * lc1 + m2 * l1) * g * math.cos(th1 - PI / 2)
+        + phi2
+    )
     ddth2 = (torque + d2 / d1 * phi1 - m2 * l1 * lc2 * _pow(dth1, 2.0) * math.sin(th2) - phi2) / (
-        m2 * _pow(lc2, 2.0) + i2 - _pow(d2, 2.0) / d1)
+        m2 * _pow(lc2, 2.0) + i2 - _pow(d2, 2.0) / d1
+    )
     ddth1 = -(d2 * ddth2 + phi1) / d1
     return dth1, dth2, ddth1, ddth2
 
@@ -115,10 +117,8 @@ def acrobot_step(s, a, out):
     h = 0.2
     x0, x1, x2, x3 = s[0], s[1], s[2], s[3]
     a0, a1, a2, a3 = _acrobot_dsdt(x0, x1, x2, x3, torque)
-    b0, b1, b2, b3 = _acrobot_dsdt(x0 + h / 2.0 * a0, x1 + h / 2.0 * a1, x2 + h / 2.0 * a2,
-                                   x3 + h / 2.0 * a3, torque)
-    c0, c1, c2, c3 = _acrobot_dsdt(x0 + h / 2.0 * b0, x1 + h / 2.0 * b1, x2 + h / 2.0 * b2,
-                                   x3 + h / 2.0 * b3, torque)
+    b0, b1, b2, b3 = _acrobot_dsdt(x0 + h / 2.0 * a0, x1 + h / 2.0 * a1, x2 + h / 2.0 * a2, x3 + h / 2.0 * a3, torque)
+    c0, c1, c2, c3 = _acrobot_dsdt(x0 + h / 2.0 * b0, x1 + h / 2.0 * b1, x2 + h / 2.0 * b2, x3 + h / 2.0 * b3, torque)
     d0, d1, d2, d3 = _acrobot_dsdt(x0 + h * c0, x1 + h * c1, x2 + h * c2, x3 + h * c3, torque)
     max1, max2 = 4 * PI, 9 * PI
     out[0] = _wrap(x0 + h / 6.0 * (a0 + 2 * b0 + 2 * c0 + d0))
@@ -249,21 +249,72 @@ def apply_lowrank(cov, lr_g, lr_c, n_lr):
 
 # --------------------------------------------------------------------------- the loop
 @njit(cache=True)
-def grow(kind, max_iters, rng, counters,
-         # the tree
-         t_obs, t_snap, t_act, t_rew, t_parent, t_ret, t_depth, t_goal, t_term, t_trunc, norm,
-         # the index
-         k_points, k_items, k_left, k_right, k_split, k_lo, k_hi, kstate, depth_factor, k_stack, k_bounds,
-         # the task, the sampler, the steering
-         scale, offset, horizon, terminate_at_goal, tag, p_g, goal_dims, goal_norm, steer_step,
-         min_move, act_low, act_high,
-         # the success criterion: in the goal set (at rest in rest_dims), a return reached
-         need_goal, rest_dims, rest_speed, min_return, min_return_at_end,
-         # the local policy: its constants, then its posterior
-         policy, random_prob, pol_low, pol_high, w, feat_scale, beta, refresh_every,
-         cov, mu, pend_phi, pend_y, lr_g, lr_c,
-         # scratch, and the state the env is left in
-         env_snap):
+def grow(
+    kind,
+    max_iters,
+    rng,
+    counters,
+    # the tree
+    t_obs,
+    t_snap,
+    t_act,
+    t_rew,
+    t_parent,
+    t_ret,
+    t_depth,
+    t_goal,
+    t_term,
+    t_trunc,
+    norm,
+    # the index
+    k_points,
+    k_items,
+    k_left,
+    k_right,
+    k_split,
+    k_lo,
+    k_hi,
+    kstate,
+    depth_factor,
+    k_stack,
+    k_bounds,
+    # the task, the sampler, the steering
+    scale,
+    offset,
+    horizon,
+    terminate_at_goal,
+    tag,
+    p_g,
+    goal_dims,
+    goal_norm,
+    steer_step,
+    min_move,
+    act_low,
+    act_high,
+    # the success criterion: in the goal set (at rest in rest_dims), a return reached
+    need_goal,
+    rest_dims,
+    rest_speed,
+    min_return,
+    min_return_at_end,
+    # the local policy: its constants, then its posterior
+    policy,
+    random_prob,
+    pol_low,
+    pol_high,
+    w,
+    feat_scale,
+    beta,
+    refresh_every,
+    cov,
+    mu,
+    pend_phi,
+    pend_y,
+    lr_g,
+    lr_c,
+    # scratch, and the state the env is left in
+    env_snap,
+):
     """Runs up to ``max_iters`` iterations of the planner; returns why it stopped.
 
     ``counters`` holds the planner's counts (``C_*``) and ``kstate`` the index's
@@ -296,8 +347,11 @@ def grow(kind, max_iters, rng, counters,
             for j in range(goal_dims.shape[0]):
                 s_rand[goal_dims[j]] = goal_norm[j]
         # 2. the nearest expandable node
-        near = k_items[kd_nearest(k_points, k_items, k_left, k_right, k_split, k_lo, k_hi,
-                                  kstate[KD_ROOT], s_rand, k_stack, k_bounds)]
+        near = k_items[
+            kd_nearest(
+                k_points, k_items, k_left, k_right, k_split, k_lo, k_hi, kstate[KD_ROOT], s_rand, k_stack, k_bounds
+            )
+        ]
         # 3. the steering delta and the local policy's action
         dist2 = 0.0
         for j in range(dim):

@@ -108,8 +108,11 @@ class NearestNeighbors:
         return self._points[: self._n]
 
     def state_dict(self) -> dict[str, Any]:
-        return {"points": self.points.copy(), "items": self._items[: self._n].copy(),
-                "removed": np.array(self._removed, dtype=np.int64)}
+        return {
+            "points": self.points.copy(),
+            "items": self._items[: self._n].copy(),
+            "removed": np.array(self._removed, dtype=np.int64),
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self._n, self._removed = 0, []
@@ -131,8 +134,7 @@ def _scan(points: np.ndarray, sqnorm: np.ndarray, query: np.ndarray) -> tuple[in
     return j, float(d2[j] + query @ query)
 
 
-def _scan_batch(points: np.ndarray, sqnorm: np.ndarray, queries: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray]:
+def _scan_batch(points: np.ndarray, sqnorm: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_scan` for ``[B, dim]`` queries: one matrix product."""
     d2 = sqnorm[None, :] - 2.0 * (queries @ points.T)
     j = d2.argmin(axis=1)
@@ -170,8 +172,16 @@ class KDTreeIndex(NearestNeighbors):
             removed ones than this (until then a query asks for that many more).
     """
 
-    def __init__(self, dim: int, capacity: int = 1024, *, min_buffer: int = 2048,
-                 buffer_factor: float = 16.0, max_kd_dim: int = 16, max_removed: int = 32) -> None:
+    def __init__(
+        self,
+        dim: int,
+        capacity: int = 1024,
+        *,
+        min_buffer: int = 2048,
+        buffer_factor: float = 16.0,
+        max_kd_dim: int = 16,
+        max_removed: int = 32,
+    ) -> None:
         super().__init__(dim, capacity)
         self.min_buffer, self.buffer_factor = int(min_buffer), float(buffer_factor)
         self.use_kd = dim <= max_kd_dim
@@ -274,8 +284,7 @@ class KDForestIndex(NearestNeighbors):
             (see :class:`KDTreeIndex`).
     """
 
-    def __init__(self, dim: int, capacity: int = 1024, *, leaf_size: int = 256,
-                 max_kd_dim: int = 16) -> None:
+    def __init__(self, dim: int, capacity: int = 1024, *, leaf_size: int = 256, max_kd_dim: int = 16) -> None:
         super().__init__(dim, capacity)
         if leaf_size < 1:
             raise ValueError(f"leaf_size must be >= 1, got {leaf_size}")
@@ -294,8 +303,9 @@ class KDForestIndex(NearestNeighbors):
             return
         while self._n - self._indexed >= self.leaf_size:
             self._blocks.append((self._indexed, self._indexed + self.leaf_size))
-            while len(self._blocks) >= 2 and (self._blocks[-1][1] - self._blocks[-1][0]
-                                              == self._blocks[-2][1] - self._blocks[-2][0]):
+            while len(self._blocks) >= 2 and (
+                self._blocks[-1][1] - self._blocks[-1][0] == self._blocks[-2][1] - self._blocks[-2][0]
+            ):
                 (lo, _), (_, hi) = self._blocks[-2:]
                 self._blocks[-2:] = [(lo, hi)]
         # Trees are built when first queried, so a merge cascade builds only its result;
@@ -311,8 +321,9 @@ class KDForestIndex(NearestNeighbors):
 
     def remove(self, item: int) -> None:
         """Not supported: its k-d trees cannot skip removed points."""
-        raise NotImplementedError("KDForestIndex does not remove points; use KDTreeIndex "
-                                  "or BruteForceIndex (the serial planner's)")
+        raise NotImplementedError(
+            "KDForestIndex does not remove points; use KDTreeIndex or BruteForceIndex (the serial planner's)"
+        )
 
     def nearest(self, query: np.ndarray) -> int:
         return int(self.nearest_batch(np.asarray(query, dtype=np.float64)[None])[0])

@@ -23,7 +23,8 @@ One iteration:
 
 The options beyond Algorithm 1 (``goal_connect``, ``goal_subspace``, ``goal_lookahead``,
 ``goal_tries``, a local policy that corrects the node's own action) are described,
-with where each is measured, in ``docs/planner.md``.
+with where each is measured, in ``docs/planner.md``; ``goal_connect`` is
+:class:`~r3l_torchrl.planning.connect.GoalConnectPlanner`.
 
 A node where the env ends the episode (terminated, or truncated at the horizon) is in
 the tree but never expanded, so every root-to-node path is a feasible episode.
@@ -50,7 +51,8 @@ from r3l_torchrl.planning.nearest import KDTreeIndex, NearestNeighbors
 from r3l_torchrl.planning.samplers import GoalReached, StateSampler, SuccessCriterion
 from r3l_torchrl.planning.tree import SearchTree
 
-__all__ = ["DEFAULT_STEER_STEP", "GoalConnectPlanner", "PlannerResult", "PlannerStatus", "R3LPlanner"]
+__all__ = ["DEFAULT_STEER_STEP", "PlannerResult", "PlannerStatus", "R3LPlanner"]
+
 
 def _trusted(snapshot: np.ndarray) -> np.ndarray:
     return snapshot
@@ -93,20 +95,6 @@ class PlannerResult:
     @property
     def trajectory_length(self) -> int:
         return max(len(self.path) - 1, 0)
-
-
-@dataclass
-class _Connect:
-    """A goal connect in progress: its goal sample, steering subspace, steps left, best gap."""
-
-    s_rand: np.ndarray
-    subspace: np.ndarray | None
-    left: int
-    best: float
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"s_rand": self.s_rand.copy(), "subspace": self.subspace, "left": self.left,
-                "best": self.best}
 
 
 class R3LPlanner:
@@ -161,17 +149,16 @@ class R3LPlanner:
             )
         config = PlannerConfig() if config is None else config
         if sampler.dim != task.state_dim:
-            raise ValueError(
-                f"sampler draws {sampler.dim}-d states, the task's state has {task.state_dim}"
-            )
+            raise ValueError(f"sampler draws {sampler.dim}-d states, the task's state has {task.state_dim}")
         self.env: SnapshotEnv = inner
         self.task, self.local_policy, self.sampler = task, local_policy, sampler
         self.success = success if success is not None else GoalReached()
         self.config = config
         self.nn_factory, self.steer_step, self.min_move = nn_factory, config.steer_step, min_move
         if goal_index is None and config.goal_subspace and task.goal_dims:
-            goal_index = GoalSubspaceIndex(task.goal_dims, lookahead=config.goal_lookahead,
-                                           tries=config.goal_tries, nn_factory=nn_factory)
+            goal_index = GoalSubspaceIndex(
+                task.goal_dims, lookahead=config.goal_lookahead, tries=config.goal_tries, nn_factory=nn_factory
+            )
         self.goal_index = goal_index
         self._uses_node_action = local_policy.uses_node_action
         space = inner.action_space
@@ -182,10 +169,12 @@ class R3LPlanner:
         self._step_from = step_from_function(inner)
         # A built-in task's snapshots are checked by its own layout; a user's env's
         # snapshots are checked here, each as the env hands it over.
-        self._checked_snapshot = (_trusted if isinstance(inner, SparseTaskEnv)
-                                  else functools.partial(check_snapshot, inner))
-        self._handed_snapshot = (_trusted if isinstance(inner, SparseTaskEnv)
-                                 else functools.partial(check_snapshot, inner, handed=True))
+        self._checked_snapshot = (
+            _trusted if isinstance(inner, SparseTaskEnv) else functools.partial(check_snapshot, inner)
+        )
+        self._handed_snapshot = (
+            _trusted if isinstance(inner, SparseTaskEnv) else functools.partial(check_snapshot, inner, handed=True)
+        )
         self.status = PlannerStatus.NOT_STARTED
         self.tree: SearchTree | None = None
         self.timesteps = 0
@@ -206,8 +195,9 @@ class R3LPlanner:
         self.rng = np.random.default_rng([seed, 0x52334C])  # "R3L"
         self.sampler.set_root(obs.astype(np.float64))
         snapshot = self._checked_snapshot(env.save_snapshot())
-        self.tree = SearchTree(obs.shape[0], env.snapshot_size, int(np.prod(self._action_shape)),
-                               observation_dtype=_observation_dtype(obs))
+        self.tree = SearchTree(
+            obs.shape[0], env.snapshot_size, int(np.prod(self._action_shape)), observation_dtype=_observation_dtype(obs)
+        )
         root_goal = bool(self.task.is_goal(obs.astype(np.float64)))
         self.tree.add_root(obs, snapshot, is_goal=root_goal)
         self._norm = np.empty((self.tree.observation.shape[0], self.task.state_dim))
@@ -312,12 +302,10 @@ class R3LPlanner:
         self._targeted(s_rand, goal_dims, subspace)
         return near, *self._steer(s_rand, near, subspace)
 
-    def _targeted(self, s_rand: np.ndarray, goal_dims: np.ndarray | None,
-                  subspace: np.ndarray | None) -> None:
+    def _targeted(self, s_rand: np.ndarray, goal_dims: np.ndarray | None, subspace: np.ndarray | None) -> None:
         """Called with each sample once its node is chosen (a hook for extensions)."""
 
-    def _steer(self, s_rand: np.ndarray, near: int,
-               subspace: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    def _steer(self, s_rand: np.ndarray, near: int, subspace: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """``s_near`` and the steering delta from it toward ``s_rand`` (in ``subspace`` only)."""
         s_near = self._norm[near]
         if subspace is None:
@@ -337,14 +325,21 @@ class R3LPlanner:
 
     def _check_actions(self, action: np.ndarray) -> np.ndarray:
         if not np.isfinite(action).all():
-            raise FloatingPointError(
-                f"{type(self.local_policy).__name__} returned a non-finite action {action}"
-            )
+            raise FloatingPointError(f"{type(self.local_policy).__name__} returned a non-finite action {action}")
         return np.minimum(np.maximum(action, self._action_low), self._action_high)  # np.clip's values
 
-    def _add_node(self, near: int, obs: np.ndarray, snapshot: np.ndarray, action: np.ndarray,
-                  reward: float, is_goal: bool, terminated: bool, truncated: bool,
-                  s_new: np.ndarray) -> int:
+    def _add_node(
+        self,
+        near: int,
+        obs: np.ndarray,
+        snapshot: np.ndarray,
+        action: np.ndarray,
+        reward: float,
+        is_goal: bool,
+        terminated: bool,
+        truncated: bool,
+        s_new: np.ndarray,
+    ) -> int:
         """Step 5-6 for a transition that moved: the new node, indexed; success checked."""
         tree = self._grown
         node = tree.add(near, obs, snapshot, action, reward, is_goal, terminated, truncated)
@@ -386,8 +381,17 @@ class R3LPlanner:
         self.local_policy.update(s_near, moved, action.astype(np.float64), **kw)
         is_goal = info.get("is_goal")
         is_goal = bool(task.is_goal(obs.astype(np.float64)) if is_goal is None else is_goal)
-        self._env_at = self._add_node(near, obs, self._checked_snapshot(env.save_snapshot()), action, reward,
-                                      is_goal, terminated, truncated, s_new)
+        self._env_at = self._add_node(
+            near,
+            obs,
+            self._checked_snapshot(env.save_snapshot()),
+            action,
+            reward,
+            is_goal,
+            terminated,
+            truncated,
+            s_new,
+        )
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, Any]:
@@ -412,13 +416,16 @@ class R3LPlanner:
         if "tree" not in state:
             return
         t = state["tree"]
-        self.tree = SearchTree(t["observation"].shape[1], t["snapshot"].shape[1], t["action"].shape[1],
-                               observation_dtype=t["observation"].dtype)
+        self.tree = SearchTree(
+            t["observation"].shape[1],
+            t["snapshot"].shape[1],
+            t["action"].shape[1],
+            observation_dtype=t["observation"].dtype,
+        )
         self.tree.load_state_dict(t)
         # Derived, as start() and _iterate() derive them: normalised states, sampler root.
         self._norm = np.empty((self.tree.observation.shape[0], self.task.state_dim))
-        self._norm[: len(self.tree)] = self.task.normalize(
-            self.tree.observation[: len(self.tree)].astype(np.float64))
+        self._norm[: len(self.tree)] = self.task.normalize(self.tree.observation[: len(self.tree)].astype(np.float64))
         self.sampler.set_root(self.tree.observation[0].astype(np.float64))
         self.env.restore_snapshot(self._handed_snapshot(self.tree.snapshot[0]))
         self._root_action = self._rest_action()
@@ -433,60 +440,3 @@ class R3LPlanner:
         self.rng = np.random.default_rng()
         self.rng.bit_generator.state = state["rng"]
         self.local_policy.load_state_dict(state["local_policy"])
-
-
-class GoalConnectPlanner(R3LPlanner):
-    """:class:`R3LPlanner` with RRT-Connect's greedy goal extension (``goal_connect=K``).
-
-    After an extension toward a goal-biased sample, up to ``K`` more iterations extend
-    the newest node toward the same sample, for as long as each new node is closer to it
-    in the goal dimensions. Every such step is an iteration of its own (one timestep,
-    the local policy updated), so budgets, resumption and batching of ``run`` calls are
-    unaffected. Measured in ``docs/planner.md``.
-    """
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._goal_dims = np.asarray(self.task.goal_dims, dtype=np.int64)
-        self._connect: _Connect | None = None
-
-    def start(self, *, seed: int, start_snapshot: np.ndarray | None = None) -> np.ndarray:
-        self._connect = None
-        return super().start(seed=seed, start_snapshot=start_snapshot)
-
-    def _choose(self, rng: np.random.Generator) -> tuple[int, np.ndarray, np.ndarray]:
-        step = self._connect_step() if self._connect is not None else None
-        return self._target(rng) if step is None else step
-
-    def _targeted(self, s_rand: np.ndarray, goal_dims: np.ndarray | None,
-                  subspace: np.ndarray | None) -> None:
-        if goal_dims is not None:
-            self._connect = _Connect(s_rand, subspace, self.config.goal_connect, np.inf)
-
-    def _connect_step(self) -> tuple[int, np.ndarray, np.ndarray] | None:
-        """The next extension of a goal connect in progress, or ``None`` if it has ended."""
-        c = self._connect
-        node = self._env_at
-        ended = node < 0 or bool(self._grown.terminated[node] or self._grown.truncated[node])
-        if c is None or c.left == 0 or ended:
-            self._connect = None
-            return None
-        gap = self._norm[node, self._goal_dims] - c.s_rand[self._goal_dims]
-        distance = float(np.sqrt(gap @ gap))
-        if distance >= c.best:
-            self._connect = None
-            return None
-        c.best, c.left = distance, c.left - 1
-        return node, *self._steer(c.s_rand, node, c.subspace)
-
-    def state_dict(self) -> dict[str, Any]:
-        state = super().state_dict()
-        if self.tree is not None:
-            state["connect"] = None if self._connect is None else self._connect.state_dict()
-        return state
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        if "tree" in state:
-            connect = state["connect"]
-            self._connect = None if connect is None else _Connect(**connect)

@@ -78,9 +78,7 @@ class GoalBiasedSampler(StateSampler):
     def set_root(self, root_state: np.ndarray) -> None:
         root = np.asarray(root_state, dtype=np.float64)
         if root.shape != (self.dim,):
-            raise ValueError(
-                f"{self.task.id}: root state has shape {root.shape}, the task's state has ({self.dim},)"
-            )
+            raise ValueError(f"{self.task.id}: root state has shape {root.shape}, the task's state has ({self.dim},)")
         values = np.asarray(self.task.goal_values(root, np.random.default_rng(0)))
         if values.shape != self._dims.shape:
             raise ValueError(

@@ -11,8 +11,16 @@ from tensordict import TensorDict
 __all__ = ["SearchTree"]
 
 _FIELDS = (
-    "observation", "snapshot", "action", "reward", "parent", "ret", "depth", "is_goal",
-    "terminated", "truncated",
+    "observation",
+    "snapshot",
+    "action",
+    "reward",
+    "parent",
+    "ret",
+    "depth",
+    "is_goal",
+    "terminated",
+    "truncated",
 )
 
 
@@ -34,8 +42,14 @@ class SearchTree:
             tasks'): a ``float64`` env's states are kept exactly.
     """
 
-    def __init__(self, obs_dim: int, snapshot_size: int, action_dim: int,
-                 capacity: int = 4096, observation_dtype: Any = np.float32) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        snapshot_size: int,
+        action_dim: int,
+        capacity: int = 4096,
+        observation_dtype: Any = np.float32,
+    ) -> None:
         cap = max(int(capacity), 16)
         self.observation = np.zeros((cap, obs_dim), dtype=observation_dtype)
         self.snapshot = np.zeros((cap, snapshot_size), dtype=np.float64)
@@ -68,9 +82,17 @@ class SearchTree:
         self.n = 1
         return 0
 
-    def add(self, parent: int, observation: np.ndarray, snapshot: np.ndarray,
-            action: np.ndarray, reward: float, is_goal: bool, terminated: bool,
-            truncated: bool) -> int:
+    def add(
+        self,
+        parent: int,
+        observation: np.ndarray,
+        snapshot: np.ndarray,
+        action: np.ndarray,
+        reward: float,
+        is_goal: bool,
+        terminated: bool,
+        truncated: bool,
+    ) -> int:
         if self.n == self.observation.shape[0]:
             self._grow()
         i = self.n
@@ -87,9 +109,17 @@ class SearchTree:
         self.n = i + 1
         return i
 
-    def add_batch(self, parent: np.ndarray, observation: np.ndarray, snapshot: np.ndarray,
-                  action: np.ndarray, reward: np.ndarray, is_goal: np.ndarray,
-                  terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:
+    def add_batch(
+        self,
+        parent: np.ndarray,
+        observation: np.ndarray,
+        snapshot: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        is_goal: np.ndarray,
+        terminated: np.ndarray,
+        truncated: np.ndarray,
+    ) -> np.ndarray:
         """``add`` for ``B`` nodes (their parents already in the tree); returns their ids."""
         n = len(parent)
         while self.n + n > self.observation.shape[0]:
@@ -125,8 +155,13 @@ class SearchTree:
     @classmethod
     def from_tensordict(cls, td: TensorDict) -> SearchTree:
         """A tree from :meth:`as_tensordict`'s layout (e.g. a saved ``r3l explore`` tree)."""
-        tree = cls(td["observation"].shape[-1], td["snapshot"].shape[-1], td["action"].shape[-1], len(td),
-                   observation_dtype=td["observation"].numpy().dtype)
+        tree = cls(
+            td["observation"].shape[-1],
+            td["snapshot"].shape[-1],
+            td["action"].shape[-1],
+            len(td),
+            observation_dtype=td["observation"].numpy().dtype,
+        )
         tree.load_state_dict({name: td[name].numpy() for name in _FIELDS})
         return tree
 

@@ -93,9 +93,13 @@ class Checkpoint:
         # The RL env's episodes in flight (DDPG carries them across iterations) and its
         # start-state generator: BatchedClassicEnv's and LoopedTaskEnv's sim_state_dict.
         sim = getattr(self.env, "sim_state_dict", None)
-        payload = {"format": FORMAT, "objects": {k: v.state_dict() for k, v in objects.items()},
-                   "state": state.to_dict(),
-                   "torch_rng": torch.get_rng_state(), "env": None if sim is None else sim()}
+        payload = {
+            "format": FORMAT,
+            "objects": {k: v.state_dict() for k, v in objects.items()},
+            "state": state.to_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "env": None if sim is None else sim(),
+        }
         try:
             atomic_file(self.path, lambda tmp: torch.save(payload, tmp))
         except (RuntimeError, OSError) as err:
@@ -115,18 +119,24 @@ class Checkpoint:
         try:
             payload = torch.load(self.path, weights_only=False)
         except Exception as err:  # (torch raises several kinds for a damaged file)
-            raise SystemExit(f"{self.path} cannot be read ({type(err).__name__}: {err}); it is damaged: "
-                             "start a new run with another --out") from None
+            raise SystemExit(
+                f"{self.path} cannot be read ({type(err).__name__}: {err}); it is damaged: "
+                "start a new run with another --out"
+            ) from None
         if not isinstance(payload, dict) or payload.get("format") != FORMAT:
             found = payload.get("format", "none") if isinstance(payload, dict) else "none"
-            raise SystemExit(f"{self.path} was written by another version of r3l_torchrl (format "
-                             f"{found}, this one reads {FORMAT}); start a new run with another --out")
+            raise SystemExit(
+                f"{self.path} was written by another version of r3l_torchrl (format "
+                f"{found}, this one reads {FORMAT}); start a new run with another --out"
+            )
         self._objects = payload["objects"]
         try:
             state = RunState(**payload["state"])
         except TypeError:  # a field this version does not have
-            raise SystemExit(f"{self.path} was written by another version of r3l_torchrl (its progress has "
-                             f"{sorted(payload['state'])}); start a new run with another --out") from None
+            raise SystemExit(
+                f"{self.path} was written by another version of r3l_torchrl (its progress has "
+                f"{sorted(payload['state'])}); start a new run with another --out"
+            ) from None
         self._torch_rng = payload["torch_rng"]
         torch.set_rng_state(self._torch_rng)
         if payload["env"] is not None:

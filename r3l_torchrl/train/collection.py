@@ -59,8 +59,9 @@ class RLEnvFactory:
         return make_rl_env(self.env_name, self.num_envs, self.seed)
 
 
-def rl_collector(env: Any, policy: Any, *, frames_per_batch: int, reset_at_each_iter: bool,
-                 resume: bool = False) -> Collector:
+def rl_collector(
+    env: Any, policy: Any, *, frames_per_batch: int, reset_at_each_iter: bool, resume: bool = False
+) -> Collector:
     """A TorchRL ``Collector`` over ``env`` that draws nothing it would not have drawn.
 
     ``env`` is a batched RL env (``make_rl_env``); each batch is ``[num_envs,
@@ -74,15 +75,23 @@ def rl_collector(env: Any, policy: Any, *, frames_per_batch: int, reset_at_each_
         env.keep_episodes()  # the collector's own reset keeps the episodes the env holds
     # device: the env's for policy and storage too (the RL envs and policies live on one
     # device), so no step copies the carrier from one to another.
-    collector = Collector(env, policy, frames_per_batch=frames_per_batch, total_frames=-1, device=env.device,
-                          reset_at_each_iter=reset_at_each_iter, auto_register_policy_transforms=False,
-                          track_traj_ids=False)  # (no loop reads them)
+    collector = Collector(
+        env,
+        policy,
+        frames_per_batch=frames_per_batch,
+        total_frames=-1,
+        device=env.device,
+        reset_at_each_iter=reset_at_each_iter,
+        auto_register_policy_transforms=False,
+        track_traj_ids=False,
+    )  # (no loop reads them)
     torch.set_rng_state(rng)  # (the collector probed the policy once)
     return collector
 
 
-def rl_worker_collector(env_name: str, policy: Any, *, num_envs: int, workers: int, horizon: int,
-                        seed: int, iteration: int) -> MultiSyncCollector:
+def rl_worker_collector(
+    env_name: str, policy: Any, *, num_envs: int, workers: int, horizon: int, seed: int, iteration: int
+) -> MultiSyncCollector:
     """A ``MultiSyncCollector`` of ``workers`` processes, each stepping ``num_envs // workers`` envs.
 
     Every batch is ``[num_envs, horizon]`` (the workers' rows concatenated in worker
@@ -91,6 +100,13 @@ def rl_worker_collector(env_name: str, policy: Any, *, num_envs: int, workers: i
     """
     rows = num_envs // workers
     factories = [RLEnvFactory(env_name, rows, worker_seed(seed, iteration, k)) for k in range(workers)]
-    return MultiSyncCollector(factories, policy, frames_per_batch=num_envs * horizon, total_frames=-1,
-                              reset_at_each_iter=True, cat_results=0, use_buffers=True,
-                              auto_register_policy_transforms=False)
+    return MultiSyncCollector(
+        factories,
+        policy,
+        frames_per_batch=num_envs * horizon,
+        total_frames=-1,
+        reset_at_each_iter=True,
+        cat_results=0,
+        use_buffers=True,
+        auto_register_policy_transforms=False,
+    )

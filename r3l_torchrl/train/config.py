@@ -21,69 +21,119 @@ class TrainConfig(TaskChoice):
     """Settings of ``r3l train`` (defaults: R3L-TRPO on sparse MountainCar, minutes on a CPU)."""
 
     task: str = field(default="r3l/MountainCarSparse-v0", metadata={"help": "task id"})
-    env: str | None = field(default=None, metadata={
-        "help": "your own env instead of --task: MODULE:NAME (an env class, or a function returning an "
-                "env) or a gymnasium id you registered; the env carries its TaskSpec as env.task"})
+    env: str | None = field(
+        default=None,
+        metadata={
+            "help": "your own env instead of --task: MODULE:NAME (an env class, or a function returning an "
+            "env) or a gymnasium id you registered; the env carries its TaskSpec as env.task"
+        },
+    )
     algo: str = field(default="trpo", metadata={"help": "RL algorithm", "choices": list(ALGOS)})
     seed: int = field(default=0, metadata={"help": "seeds torch, numpy, exploration and the envs"})
-    out: str | None = field(default=None, metadata={
-        "help": "output folder (default: runs/train/<task>-r3l-<algo>-seed<seed>; with --no-explore "
-                "runs/train/<task>-<algo>-seed<seed>)"})
-    explore: bool = field(default=True, metadata={
-        "help": "R3L exploration and pretraining first (--no-explore: the vanilla baseline)"})
-    total_timesteps: int = field(default=200_000, metadata={
-        "help": "timestep budget, exploration included (one axis, as the paper plots it)"})
+    out: str | None = field(
+        default=None,
+        metadata={
+            "help": "output folder (default: runs/train/<task>-r3l-<algo>-seed<seed>; with --no-explore "
+            "runs/train/<task>-<algo>-seed<seed>)"
+        },
+    )
+    explore: bool = field(
+        default=True, metadata={"help": "R3L exploration and pretraining first (--no-explore: the vanilla baseline)"}
+    )
+    total_timesteps: int = field(
+        default=200_000, metadata={"help": "timestep budget, exploration included (one axis, as the paper plots it)"}
+    )
     n_demos: int = field(default=10, metadata={"help": "demonstrations from R3L exploration"})
     planner: PlannerConfig = field(default_factory=PlannerConfig)
-    hindsight: int = field(default=0, metadata={
-        "help": "exploration: demonstrations relabelled from each run's tree for goals it reached "
-                "(tasks that keep the goal in the state: Reacher; 0: the paper's demonstrations only)"})
-    explore_seed_stride: int = field(default=1000, metadata={
-        "help": "exploration run r of training seed s is seeded s * STRIDE + r (1000: no two "
-                "training seeds share a run while each takes fewer than 1000 runs; 1: "
-                "consecutive seeds share most runs, as the committed stride-1 learning curves "
-                "did, whose configs pin it)"})
-    explore_workers: int = field(default=1, metadata={
-        "help": "parallel R3L exploration workers (TorchRL's multi-process or Ray collectors)"})
-    explore_backend: str = field(default="process", metadata={
-        "help": "where exploration workers run (ray: local, or the cluster at RAY_ADDRESS)",
-        "choices": ["process", "ray"]})
+    hindsight: int = field(
+        default=0,
+        metadata={
+            "help": "exploration: demonstrations relabelled from each run's tree for goals it reached "
+            "(tasks that keep the goal in the state: Reacher; 0: the paper's demonstrations only)"
+        },
+    )
+    explore_seed_stride: int = field(
+        default=1000,
+        metadata={
+            "help": "exploration run r of training seed s is seeded s * STRIDE + r (1000: no two "
+            "training seeds share a run while each takes fewer than 1000 runs; 1: "
+            "consecutive seeds share most runs, as the committed stride-1 learning curves "
+            "did, whose configs pin it)"
+        },
+    )
+    explore_workers: int = field(
+        default=1, metadata={"help": "parallel R3L exploration workers (TorchRL's multi-process or Ray collectors)"}
+    )
+    explore_backend: str = field(
+        default="process",
+        metadata={
+            "help": "where exploration workers run (ray: local, or the cluster at RAY_ADDRESS)",
+            "choices": ["process", "ray"],
+        },
+    )
     bc_steps: int = field(default=1000, metadata={"help": "behaviour-cloning gradient steps"})
     bc_lr: float = field(default=1e-3, metadata={"help": "behaviour-cloning Adam learning rate"})
     bc_batch_size: int = field(default=256, metadata={"help": "behaviour-cloning minibatch"})
-    num_envs: int = field(default=20, metadata={
-        "help": "parallel envs; a TRPO batch is num_envs x horizon steps"})
-    rl_workers: int = field(default=1, metadata={
-        "help": "TRPO: processes collecting each batch (TorchRL's MultiSyncCollector), each stepping "
-                "num_envs / N envs (1: TorchRL's Collector in this process)"})
-    gamma: float | None = field(default=None, metadata={
-        "help": "discount (default: the task's, TaskSpec.discount: 0.99; 0.999 for Acrobot and "
-                "Cartpole Swingup)"})
-    hidden_sizes: tuple[int, ...] | None = field(default=None, metadata={
-        "help": "policy (and DDPG critic) hidden layers, e.g. 64,64 (default: the task's, "
-                "TaskSpec.hidden_sizes)"})
-    activation: str | None = field(default=None, metadata={
-        "help": "policy activation (default: the task's, TaskSpec.activation)",
-        "choices": ["tanh", "relu"]})
+    num_envs: int = field(default=20, metadata={"help": "parallel envs; a TRPO batch is num_envs x horizon steps"})
+    rl_workers: int = field(
+        default=1,
+        metadata={
+            "help": "TRPO: processes collecting each batch (TorchRL's MultiSyncCollector), each stepping "
+            "num_envs / N envs (1: TorchRL's Collector in this process)"
+        },
+    )
+    gamma: float | None = field(
+        default=None,
+        metadata={
+            "help": "discount (default: the task's, TaskSpec.discount: 0.99; 0.999 for Acrobot and Cartpole Swingup)"
+        },
+    )
+    hidden_sizes: tuple[int, ...] | None = field(
+        default=None,
+        metadata={
+            "help": "policy (and DDPG critic) hidden layers, e.g. 64,64 (default: the task's, TaskSpec.hidden_sizes)"
+        },
+    )
+    activation: str | None = field(
+        default=None,
+        metadata={"help": "policy activation (default: the task's, TaskSpec.activation)", "choices": ["tanh", "relu"]},
+    )
     gae_lambda: float = field(default=1.0, metadata={"help": "GAE lambda (1: Monte Carlo returns)"})
-    baseline: str = field(default="linear", metadata={
-        "help": "TRPO baseline: the paper's linear features, or a value network (use with "
-                "--gae-lambda 0.95)", "choices": ["linear", "value"]})
-    value_normalize: bool = field(default=False, metadata={
-        "help": "--baseline value: the network regresses standardised targets, its output "
-                "layer rescaled at each fit so predictions are kept (PopArt's step; off: it "
-                "climbs from 0 to the returns' scale over many batches)"})
+    baseline: str = field(
+        default="linear",
+        metadata={
+            "help": "TRPO baseline: the paper's linear features, or a value network (use with --gae-lambda 0.95)",
+            "choices": ["linear", "value"],
+        },
+    )
+    value_normalize: bool = field(
+        default=False,
+        metadata={
+            "help": "--baseline value: the network regresses standardised targets, its output "
+            "layer rescaled at each fit so predictions are kept (PopArt's step; off: it "
+            "climbs from 0 to the returns' scale over many batches)"
+        },
+    )
     max_kl: float = field(default=0.01, metadata={"help": "TRPO trust region"})
-    skip_flat_batches: bool = field(default=False, metadata={
-        "help": "TRPO: no policy step on a batch whose rewards are all equal and whose episodes "
-                "all ran to the horizon (a sparse task's batch that never reached the goal; off: "
-                "the paper's TRPO steps on it)"})
-    trpo_bc_weight: float = field(default=0.0, metadata={
-        "help": "TRPO: every demonstrated step joins each batch as a sample with advantage "
-                "W x DECAY^k x the batch's largest advantage at TRPO iteration k (DAPG, "
-                "Rajeswaran et al., 2018; 0: the paper's TRPO)"})
-    trpo_bc_decay: float = field(default=0.95, metadata={
-        "help": "TRPO: DECAY, the per-iteration decay of --trpo-bc-weight (DAPG's lambda_1)"})
+    skip_flat_batches: bool = field(
+        default=False,
+        metadata={
+            "help": "TRPO: no policy step on a batch whose rewards are all equal and whose episodes "
+            "all ran to the horizon (a sparse task's batch that never reached the goal; off: "
+            "the paper's TRPO steps on it)"
+        },
+    )
+    trpo_bc_weight: float = field(
+        default=0.0,
+        metadata={
+            "help": "TRPO: every demonstrated step joins each batch as a sample with advantage "
+            "W x DECAY^k x the batch's largest advantage at TRPO iteration k (DAPG, "
+            "Rajeswaran et al., 2018; 0: the paper's TRPO)"
+        },
+    )
+    trpo_bc_decay: float = field(
+        default=0.95, metadata={"help": "TRPO: DECAY, the per-iteration decay of --trpo-bc-weight (DAPG's lambda_1)"}
+    )
     cg_iters: int = field(default=10, metadata={"help": "conjugate-gradient iterations"})
     cg_damping: float = field(default=0.1, metadata={"help": "Fisher damping"})
     init_std: float = field(default=0.3, metadata={"help": "initial policy standard deviation"})
@@ -93,30 +143,50 @@ class TrainConfig(TaskChoice):
     ddpg_batch_size: int = field(default=256, metadata={"help": "DDPG minibatch"})
     ddpg_buffer_size: int = field(default=1_000_000, metadata={"help": "DDPG replay buffer size"})
     ddpg_warmup: int = field(default=10_000, metadata={"help": "transitions before DDPG updates start"})
-    ddpg_updates_per_step: int = field(default=4, metadata={
-        "help": "DDPG updates per vectorised step (of num_envs transitions)"})
-    ddpg_actor_start: int = field(default=0, metadata={
-        "help": "DDPG: refinement timesteps whose updates train the critic alone, before the actor's "
-                "start (the pretrained actor collects meanwhile; 0: the actor learns from the first)"})
-    ddpg_bc_weight: float = field(default=0.0, metadata={
-        "help": "DDPG: weight of a behaviour-cloning term on a minibatch of demonstrations in "
-                "the actor's loss, each update (Nair et al., 2018; 0: the paper's DDPG)"})
-    ddpg_q_filter: bool = field(default=True, metadata={
-        "help": "DDPG's behaviour-cloning term counts a demonstration step only where the "
-                "critic rates its action above the actor's (Nair et al.'s Q-filter)"})
-    noise_start: float = field(default=0.3, metadata={
-        "help": "DDPG Gaussian action noise at the start (times half the action range)"})
+    ddpg_updates_per_step: int = field(
+        default=4, metadata={"help": "DDPG updates per vectorised step (of num_envs transitions)"}
+    )
+    ddpg_actor_start: int = field(
+        default=0,
+        metadata={
+            "help": "DDPG: refinement timesteps whose updates train the critic alone, before the actor's "
+            "start (the pretrained actor collects meanwhile; 0: the actor learns from the first)"
+        },
+    )
+    ddpg_bc_weight: float = field(
+        default=0.0,
+        metadata={
+            "help": "DDPG: weight of a behaviour-cloning term on a minibatch of demonstrations in "
+            "the actor's loss, each update (Nair et al., 2018; 0: the paper's DDPG)"
+        },
+    )
+    ddpg_q_filter: bool = field(
+        default=True,
+        metadata={
+            "help": "DDPG's behaviour-cloning term counts a demonstration step only where the "
+            "critic rates its action above the actor's (Nair et al.'s Q-filter)"
+        },
+    )
+    noise_start: float = field(
+        default=0.3, metadata={"help": "DDPG Gaussian action noise at the start (times half the action range)"}
+    )
     noise_end: float = field(default=0.05, metadata={"help": "DDPG action noise at the end"})
-    intrinsic: str = field(default="none", metadata={
-        "help": "intrinsic reward for TRPO: VIME's information gain (Houthooft et al., 2016)",
-        "choices": ["none", "vime"]})
+    intrinsic: str = field(
+        default="none",
+        metadata={
+            "help": "intrinsic reward for TRPO: VIME's information gain (Houthooft et al., 2016)",
+            "choices": ["none", "vime"],
+        },
+    )
     vime_eta: float = field(default=1e-4, metadata={"help": "VIME bonus scale (authors: 1e-4)"})
-    vime_updates: int = field(default=5000, metadata={
-        "help": "VIME dynamics-model updates per TRPO batch (authors: 5000)"})
+    vime_updates: int = field(
+        default=5000, metadata={"help": "VIME dynamics-model updates per TRPO batch (authors: 5000)"}
+    )
     eval_every: int = field(default=5, metadata={"help": "TRPO iterations between evaluations"})
     eval_episodes: int = field(default=20, metadata={"help": "episodes per evaluation"})
-    wandb: str = field(default="auto", metadata={
-        "help": "wandb mode", "choices": ["auto", "online", "offline", "disabled"]})
+    wandb: str = field(
+        default="auto", metadata={"help": "wandb mode", "choices": ["auto", "online", "offline", "disabled"]}
+    )
     progress: bool = field(default=True, metadata={"help": "show progress bars"})
 
     def __post_init__(self) -> None:
@@ -126,8 +196,10 @@ class TrainConfig(TaskChoice):
         if self.baseline not in ("linear", "value"):
             raise ValueError(f"--baseline must be 'linear' or 'value', got {self.baseline!r}")
         if self.value_normalize and self.baseline != "value":
-            raise ValueError("--value-normalize goes with --baseline value (the linear baseline "
-                             "is a closed-form fit; it has nothing to normalise)")
+            raise ValueError(
+                "--value-normalize goes with --baseline value (the linear baseline "
+                "is a closed-form fit; it has nothing to normalise)"
+            )
         if self.algo not in ALGOS:
             raise ValueError(f"--algo must be one of {ALGOS}, got {self.algo!r}")
         if self.intrinsic not in ("none", "vime"):
@@ -138,15 +210,28 @@ class TrainConfig(TaskChoice):
             raise ValueError("--vime-eta and --vime-updates must be >= 0")
         if self.seed < 0:
             raise ValueError(f"--seed must be >= 0, got {self.seed}")
-        for name in ("total_timesteps", "n_demos", "explore_workers",
-                     "explore_seed_stride", "bc_steps", "num_envs", "rl_workers",
-                     "eval_every", "eval_episodes", "cg_iters", "ddpg_batch_size",
-                     "ddpg_buffer_size", "ddpg_updates_per_step"):
+        for name in (
+            "total_timesteps",
+            "n_demos",
+            "explore_workers",
+            "explore_seed_stride",
+            "bc_steps",
+            "num_envs",
+            "rl_workers",
+            "eval_every",
+            "eval_episodes",
+            "cg_iters",
+            "ddpg_batch_size",
+            "ddpg_buffer_size",
+            "ddpg_updates_per_step",
+        ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be > 0, got {getattr(self, name)}")
         if self.rl_workers > 1 and self.algo != "trpo":
-            raise ValueError("--rl-workers goes with --algo trpo (DDPG updates after every vectorised step, "
-                             "which a multi-process collector would wait on; use --num-envs)")
+            raise ValueError(
+                "--rl-workers goes with --algo trpo (DDPG updates after every vectorised step, "
+                "which a multi-process collector would wait on; use --num-envs)"
+            )
         if self.num_envs % self.rl_workers:
             raise ValueError(f"--num-envs {self.num_envs} is not a multiple of --rl-workers {self.rl_workers}")
         check_planner(self.planner, task)
@@ -155,8 +240,9 @@ class TrainConfig(TaskChoice):
             self.gamma = task.discount
         if self.hidden_sizes is not None:
             self.hidden_sizes = tuple(self.hidden_sizes)
-            if not self.hidden_sizes or any(isinstance(h, bool) or not isinstance(h, int) or h <= 0
-                                            for h in self.hidden_sizes):
+            if not self.hidden_sizes or any(
+                isinstance(h, bool) or not isinstance(h, int) or h <= 0 for h in self.hidden_sizes
+            ):
                 raise ValueError(f"--hidden-sizes must be positive integers, got {self.hidden_sizes}")
         if self.activation is not None and self.activation not in ("tanh", "relu"):
             raise ValueError(f"--activation must be tanh or relu, got {self.activation!r}")
@@ -171,8 +257,10 @@ class TrainConfig(TaskChoice):
         if self.ddpg_bc_weight < 0:
             raise ValueError(f"--ddpg-bc-weight must be >= 0, got {self.ddpg_bc_weight}")
         if self.trpo_bc_weight < 0 or not 0 < self.trpo_bc_decay <= 1:
-            raise ValueError(f"--trpo-bc-weight must be >= 0 and --trpo-bc-decay in (0, 1], got "
-                             f"{self.trpo_bc_weight} and {self.trpo_bc_decay}")
+            raise ValueError(
+                f"--trpo-bc-weight must be >= 0 and --trpo-bc-decay in (0, 1], got "
+                f"{self.trpo_bc_weight} and {self.trpo_bc_decay}"
+            )
         if self.out is None:
             name = self.task.split("/")[-1]
             prefix = "r3l-" if self.explore else ""

@@ -21,10 +21,18 @@ from r3l_torchrl.train.run import Run
 __all__ = ["TRANSITION_KEYS", "NoisyRolloutActor", "ddpg_update", "refine_ddpg"]
 
 
-def ddpg_update(loss: Any, batch: TensorDict, opt_actor: torch.optim.Optimizer,
-                opt_critic: torch.optim.Optimizer, target_update: Any, *,
-                demos: TensorDict | None = None, bc_weight: float = 0.0,
-                q_filter: bool = True, actor: bool = True) -> dict[str, float]:
+def ddpg_update(
+    loss: Any,
+    batch: TensorDict,
+    opt_actor: torch.optim.Optimizer,
+    opt_critic: torch.optim.Optimizer,
+    target_update: Any,
+    *,
+    demos: TensorDict | None = None,
+    bc_weight: float = 0.0,
+    q_filter: bool = True,
+    actor: bool = True,
+) -> dict[str, float]:
     """One DDPG step: critic and actor gradients from ``DDPGLoss``, then the soft target update.
 
     With ``demos`` and ``bc_weight > 0``, the actor's loss gains ``bc_weight`` times the
@@ -46,13 +54,18 @@ def ddpg_update(loss: Any, batch: TensorDict, opt_actor: torch.optim.Optimizer,
     if actor:
         opt_actor.step()
     target_update.step()
-    return {"loss_actor": float(out["loss_actor"].detach()), "loss_value": float(out["loss_value"].detach()),
-            **logs}
+    return {"loss_actor": float(out["loss_actor"].detach()), "loss_value": float(out["loss_value"].detach()), **logs}
 
 
 #: What DDPG's replay buffer keeps of each transition (the demonstrations' too).
-TRANSITION_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"),
-                    ("next", "done"), ("next", "terminated"))
+TRANSITION_KEYS = (
+    "observation",
+    "action",
+    ("next", "observation"),
+    ("next", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+)
 
 
 def refine_ddpg(run: Run) -> None:
@@ -66,10 +79,14 @@ def refine_ddpg(run: Run) -> None:
     target_update = SoftUpdate(loss, tau=cfg.ddpg_tau)
     opt_actor = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=cfg.ddpg_actor_lr)
     opt_critic = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=cfg.ddpg_critic_lr)
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.ddpg_buffer_size),
-                                    batch_size=cfg.ddpg_batch_size)
-    objects = {"actor": actor, "loss": loss, "opt_actor": opt_actor, "opt_critic": opt_critic,
-               "buffer": BufferState(buffer)}
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.ddpg_buffer_size), batch_size=cfg.ddpg_batch_size)
+    objects = {
+        "actor": actor,
+        "loss": loss,
+        "opt_actor": opt_actor,
+        "opt_critic": opt_critic,
+        "buffer": BufferState(buffer),
+    }
     if "buffer" not in checkpoint.restore(objects) and demos is not None and len(demos):
         buffer.extend(demos[:].select(*TRANSITION_KEYS))  # demonstrations mixed in
     low, high = env.action_spec.space.low, env.action_spec.space.high
@@ -90,8 +107,7 @@ def refine_ddpg(run: Run) -> None:
     explorer.sigma = _noise_at(cfg, start, state.timestep)
     # One vectorised step a batch. A run resumed from a refinement checkpoint (past
     # rl_start) goes on with the episodes that checkpoint restored in the env.
-    collector = rl_collector(env, explorer, frames_per_batch=n,
-                             reset_at_each_iter=False, resume=state.timestep > start)
+    collector = rl_collector(env, explorer, frames_per_batch=n, reset_at_each_iter=False, resume=state.timestep > start)
     try:
         for batch in collector:
             buffer.extend(batch.select(*TRANSITION_KEYS)[:, 0])  # [num_envs, 1] -> [num_envs]
@@ -101,13 +117,27 @@ def refine_ddpg(run: Run) -> None:
                 learn_actor = state.timestep - start > cfg.ddpg_actor_start
                 for _ in range(cfg.ddpg_updates_per_step):
                     bc = demos.sample(cfg.ddpg_batch_size) if with_bc and learn_actor else None
-                    losses = ddpg_update(loss, buffer.sample(), opt_actor, opt_critic, target_update,
-                                         demos=bc, bc_weight=cfg.ddpg_bc_weight, q_filter=cfg.ddpg_q_filter,
-                                         actor=learn_actor)
+                    losses = ddpg_update(
+                        loss,
+                        buffer.sample(),
+                        opt_actor,
+                        opt_critic,
+                        target_update,
+                        demos=bc,
+                        bc_weight=cfg.ddpg_bc_weight,
+                        q_filter=cfg.ddpg_q_filter,
+                        actor=learn_actor,
+                    )
             if state.timestep // per_iteration > state.iteration:
                 state.iteration += 1
-                tracker.log({**{f"train/{k}": v for k, v in losses.items()},
-                             "train/noise_std": explorer.sigma, "train/buffer": len(buffer)}, state.timestep)
+                tracker.log(
+                    {
+                        **{f"train/{k}": v for k, v in losses.items()},
+                        "train/noise_std": explorer.sigma,
+                        "train/buffer": len(buffer),
+                    },
+                    state.timestep,
+                )
                 run.maybe_evaluate(lambda: checkpoint.save(objects, state))
             if state.timestep + n > cfg.total_timesteps:
                 break
@@ -133,8 +163,9 @@ class NoisyRolloutActor(TensorDictModuleBase):
     step (:func:`refine_ddpg` decays it linearly from ``noise_start`` to ``noise_end``).
     """
 
-    def __init__(self, actor: ProbabilisticActor, low: torch.Tensor, high: torch.Tensor,
-                 observation_key: str = "observation") -> None:
+    def __init__(
+        self, actor: ProbabilisticActor, low: torch.Tensor, high: torch.Tensor, observation_key: str = "observation"
+    ) -> None:
         super().__init__()
         self.mean: torch.nn.Module = actor.module[0].module.mean
         self.in_keys, self.out_keys = [observation_key], ["action"]

@@ -23,8 +23,7 @@ def rollout_policy(actor: torch.nn.Module) -> torch.nn.Module:
 
 
 @torch.no_grad()
-def evaluate(actor: torch.nn.Module, task_id: str, episodes: int, seed: int,
-             env: Any = None) -> dict[str, float]:
+def evaluate(actor: torch.nn.Module, task_id: str, episodes: int, seed: int, env: Any = None) -> dict[str, float]:
     """Deterministic evaluation (the policy's mean): undiscounted return, goal success rate.
 
     Each of ``episodes`` parallel envs plays one episode from start states drawn with
@@ -48,5 +47,8 @@ def evaluate(actor: torch.nn.Module, task_id: str, episodes: int, seed: int,
     returns = (rollout["next", "reward"].squeeze(-1) * alive).sum(1)
     in_goal = torch.as_tensor(task.is_goal(rollout["next", "observation"].double().numpy()))
     success = (in_goal & alive).any(1)
-    return {"return": float(returns.mean()), "success_rate": float(success.float().mean()),
-            "episode_length": float(alive.sum(1).float().mean())}
+    return {
+        "return": float(returns.mean()),
+        "success_rate": float(success.float().mean()),
+        "episode_length": float(alive.sum(1).float().mean()),
+    }

@@ -59,8 +59,10 @@ def load_config(out: Path | str) -> TrainConfig:
     except (OSError, ValueError) as err:
         raise SystemExit(f"{path} cannot be read: {err}") from None
     if not isinstance(saved, dict) or saved.pop("format", None) != FORMAT:
-        raise SystemExit(f"{path} was written by another version of r3l_torchrl (this one reads "
-                         f"format {FORMAT}); start a new run with another --out")
+        raise SystemExit(
+            f"{path} was written by another version of r3l_torchrl (this one reads "
+            f"format {FORMAT}); start a new run with another --out"
+        )
     try:
         check_types(TrainConfig, saved, str(path))
         return TrainConfig.from_dict(saved)
@@ -95,8 +97,14 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
     # made it a constant action.
     space = env.action_spec.space  # [num_envs, action_dim]; every row has the same bounds
     bounds = (space.low[0], space.high[0]) if cfg.algo == "ddpg" else None
-    actor = make_actor(task, env.action_spec.shape[-1], hidden=cfg.hidden_sizes, activation=cfg.activation,
-                       init_std=cfg.init_std, action_bounds=bounds)
+    actor = make_actor(
+        task,
+        env.action_spec.shape[-1],
+        hidden=cfg.hidden_sizes,
+        activation=cfg.activation,
+        init_std=cfg.init_std,
+        action_bounds=bounds,
+    )
     eval_env = make_rl_env(cfg.env_name, cfg.eval_episodes, cfg.seed + 10_000)
 
     def run_eval() -> dict[str, float]:  # the same start states at every evaluation
@@ -119,70 +127,111 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
     demo_path = out / "demos"
     if cfg.explore and state.explore is None:
         found = collect_demonstrations(
-            cfg.make_env(), n_demos=cfg.n_demos, num_workers=cfg.explore_workers,
-            backend=cfg.explore_backend, frames_per_batch=2000, planner=cfg.planner,
-            hindsight=cfg.hindsight, seed=cfg.seed * cfg.explore_seed_stride, progress=cfg.progress)
+            cfg.make_env(),
+            n_demos=cfg.n_demos,
+            num_workers=cfg.explore_workers,
+            backend=cfg.explore_backend,
+            frames_per_batch=2000,
+            planner=cfg.planner,
+            hindsight=cfg.hindsight,
+            seed=cfg.seed * cfg.explore_seed_stride,
+            progress=cfg.progress,
+        )
         used = {int(d["collector", "traj_ids"][0]) for d in found.demonstrations}
         solved = [r for r in found.runs if r.run in used]
         state.explore_timesteps = state.timestep = found.timesteps
         state.explore = {
-            "runs": len(found.runs), "demos": len(solved), "timesteps": found.timesteps,
+            "runs": len(found.runs),
+            "demos": len(solved),
+            "timesteps": found.timesteps,
             "demo_return": float(np.mean(np.asarray([r.demo_return for r in solved], dtype=np.float64)))
-            if solved else None,
+            if solved
+            else None,
             "hindsight_demos": len(found.hindsight),
         }
         if solved or found.hindsight:
             flat = cast(TensorDict, torch.cat(found.demonstrations + found.hindsight))
             demos.extend(flat)
             swap_dir(demo_path, lambda version: memmap_checked(flat, version))
-        tracker.log({"explore/timesteps": found.timesteps, "explore/demos": len(solved),
-                     "explore/runs": len(found.runs), "explore/hindsight_demos": len(found.hindsight),
-                     **({"explore/demo_return": state.explore["demo_return"]} if solved else {})}, 0)
-        say(f"explore: {len(solved)}/{len(found.runs)} runs solved in {found.timesteps} timesteps"
-            + (f", {len(found.hindsight)} relabelled demonstrations" if cfg.hindsight else ""))
+        tracker.log(
+            {
+                "explore/timesteps": found.timesteps,
+                "explore/demos": len(solved),
+                "explore/runs": len(found.runs),
+                "explore/hindsight_demos": len(found.hindsight),
+                **({"explore/demo_return": state.explore["demo_return"]} if solved else {}),
+            },
+            0,
+        )
+        say(
+            f"explore: {len(solved)}/{len(found.runs)} runs solved in {found.timesteps} timesteps"
+            + (f", {len(found.hindsight)} relabelled demonstrations" if cfg.hindsight else "")
+        )
         if len(demos):
             history = pretrain_bc(actor, demos, steps=cfg.bc_steps, lr=cfg.bc_lr)
             wall = state.elapsed()
             ev = run_eval()
-            state.pretrain = {"bc_loss": history[-1][1], "eval_return": ev["return"],
-                                 "eval_success_rate": ev["success_rate"]}
-            tracker.log({"pretrain/bc_loss": history[-1][1], "pretrain/eval_return": ev["return"],
-                         "pretrain/eval_success_rate": ev["success_rate"]}, state.timestep)
+            state.pretrain = {
+                "bc_loss": history[-1][1],
+                "eval_return": ev["return"],
+                "eval_success_rate": ev["success_rate"],
+            }
+            tracker.log(
+                {
+                    "pretrain/bc_loss": history[-1][1],
+                    "pretrain/eval_return": ev["return"],
+                    "pretrain/eval_success_rate": ev["success_rate"],
+                },
+                state.timestep,
+            )
             state.add_evaluation(ev, wall)
-            say(f"pretrain: BC loss {history[-1][1]:.4f}, success {ev['success_rate']:.0%}, "
-                f"return {ev['return']:.1f}")
+            say(f"pretrain: BC loss {history[-1][1]:.4f}, success {ev['success_rate']:.0%}, return {ev['return']:.1f}")
             checkpoint.save({"actor": actor}, state)
     elif demo_path.exists():
         demos.extend(TensorDict.load_memmap(demo_path).clone())
 
     # 3. refine
-    bar = tqdm(total=cfg.total_timesteps, initial=min(state.timestep, cfg.total_timesteps),
-               unit="step", desc=cfg.algo, disable=not cfg.progress, file=sys.stderr)
+    bar = tqdm(
+        total=cfg.total_timesteps,
+        initial=min(state.timestep, cfg.total_timesteps),
+        unit="step",
+        desc=cfg.algo,
+        disable=not cfg.progress,
+        file=sys.stderr,
+    )
     REFINE[cfg.algo](Run(cfg, task, env, actor, state, tracker, checkpoint, demos, bar, run_eval))
     bar.close()
     wall = state.elapsed()
     final = run_eval()
     if not state.curve or state.curve[-1][0] != state.timestep:
         state.add_evaluation(final, wall)
-        tracker.log({"eval/return": final["return"], "eval/success_rate": final["success_rate"]},
-                    state.timestep)
+        tracker.log({"eval/return": final["return"], "eval/success_rate": final["success_rate"]}, state.timestep)
     torch.save(actor.state_dict(), out / "policy.pt")
     walls = [None] * (len(state.curve) - len(state.curve_wall)) + state.curve_wall
     summary = {
-        "algo": cfg.label, "task": cfg.task,
-        "seed": cfg.seed, "explore": cfg.explore,
-        "total_timesteps": state.timestep, "explore_timesteps": state.explore_timesteps,
+        "algo": cfg.label,
+        "task": cfg.task,
+        "seed": cfg.seed,
+        "explore": cfg.explore,
+        "total_timesteps": state.timestep,
+        "explore_timesteps": state.explore_timesteps,
         "iterations": state.iteration,
-        "final_eval_return": final["return"], "final_eval_success_rate": final["success_rate"],
+        "final_eval_return": final["return"],
+        "final_eval_success_rate": final["success_rate"],
         "eval_curve": [[t, r] for t, r, _ in state.curve],
         "eval_success_curve": [[t, s] for t, _, s in state.curve],
         # wall-clock seconds at each evaluation's timestep (None: before a resume from an old checkpoint)
         "eval_wall_curve": [[t, w] for (t, _, _), w in zip(state.curve, walls, strict=True)],
-        "exploration": state.explore, "pretrain": state.pretrain, "code": state.code,
-        "wandb_mode": tracker.wandb_mode, "wall_seconds": round(state.elapsed(), 2),
+        "exploration": state.explore,
+        "pretrain": state.pretrain,
+        "code": state.code,
+        "wandb_mode": tracker.wandb_mode,
+        "wall_seconds": round(state.elapsed(), 2),
     }
     write_json(out / "summary.json", summary)
     tracker.close()
-    say(f"final: success {final['success_rate']:.0%}, return {final['return']:.1f} "
-        f"after {state.timestep} timesteps ({summary['wall_seconds']} s); {out}/summary.json")
+    say(
+        f"final: success {final['success_rate']:.0%}, return {final['return']:.1f} "
+        f"after {state.timestep} timesteps ({summary['wall_seconds']} s); {out}/summary.json"
+    )
     return summary

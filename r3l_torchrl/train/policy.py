@@ -27,15 +27,20 @@ def load_policy(run_dir: Path | str) -> ProbabilisticActor:
     cfg = load_config(run_dir)
     path = run_dir / "policy.pt"
     if not path.exists():
-        raise SystemExit(f"{path} not found: the run has not finished; continue it with "
-                         f"r3l train --resume {run_dir}")
+        raise SystemExit(f"{path} not found: the run has not finished; continue it with r3l train --resume {run_dir}")
     task = resolve_task(cfg.env_name)
     space = make_task_env(cfg.env_name).action_space
     assert isinstance(space, gym.spaces.Box) and space.shape is not None  # (every task's)
     bounds = None
     if cfg.algo == "ddpg":
         bounds = (torch.as_tensor(space.low, dtype=torch.float32), torch.as_tensor(space.high, dtype=torch.float32))
-    actor = make_actor(task, space.shape[0], hidden=cfg.hidden_sizes, activation=cfg.activation,
-                       init_std=cfg.init_std, action_bounds=bounds)
+    actor = make_actor(
+        task,
+        space.shape[0],
+        hidden=cfg.hidden_sizes,
+        activation=cfg.activation,
+        init_std=cfg.init_std,
+        action_bounds=bounds,
+    )
     actor.load_state_dict(torch.load(path))  # (tensors only: torch's default weights_only=True)
     return actor

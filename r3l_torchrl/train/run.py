@@ -50,6 +50,12 @@ class Run:
         wall = self.state.elapsed()
         ev = self.evaluate()
         self.state.add_evaluation(ev, wall)
-        self.tracker.log({"eval/return": ev["return"], "eval/success_rate": ev["success_rate"],
-                          "eval/episode_length": ev["episode_length"]}, self.state.timestep)
+        self.tracker.log(
+            {
+                "eval/return": ev["return"],
+                "eval/success_rate": ev["success_rate"],
+                "eval/episode_length": ev["episode_length"],
+            },
+            self.state.timestep,
+        )
         save()

@@ -37,9 +37,16 @@ class Tracker:
 
             id_file = out / "wandb_run_id"
             run_id = id_file.read_text().strip() if resume_at is not None and id_file.exists() else None
-            self.wandb = WandbLogger(exp, offline=self.wandb_mode == "offline", save_dir=str(out),
-                                     project="r3l_torchrl", config=dataclasses.asdict(cfg),
-                                     id=run_id, resume="allow", settings=_quiet_wandb())
+            self.wandb = WandbLogger(
+                exp,
+                offline=self.wandb_mode == "offline",
+                save_dir=str(out),
+                project="r3l_torchrl",
+                config=dataclasses.asdict(cfg),
+                id=run_id,
+                resume="allow",
+                settings=_quiet_wandb(),
+            )
             id_file.write_text(self.wandb.experiment.id + "\n")
         if resume_at is None:
             self.csv.log_hparams(dataclasses.asdict(cfg))

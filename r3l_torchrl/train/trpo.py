@@ -40,8 +40,15 @@ def advantages(batch: TensorDict, baseline: Any, gamma: float, lam: float) -> tu
     value = baseline.predict(batch["observation"], batch["step_count"])
     next_value = baseline.predict(batch["next", "observation"], batch["next", "step_count"])
     adv, target = generalized_advantage_estimate(
-        gamma, lam, value, next_value, batch["next", "reward"], batch["next", "done"],
-        batch["next", "terminated"], time_dim=-2)
+        gamma,
+        lam,
+        value,
+        next_value,
+        batch["next", "reward"],
+        batch["next", "done"],
+        batch["next", "terminated"],
+        time_dim=-2,
+    )
     return adv, target
 
 
@@ -49,9 +56,11 @@ def refine_trpo(run: Run) -> None:
     """TRPO iterations of ``num_envs x horizon`` steps until the budget is spent."""
     cfg, task, env, actor, state = run.cfg, run.task, run.env, run.actor, run.state
     checkpoint, demos = run.checkpoint, run.demos
-    baseline = (LinearFeatureBaseline() if cfg.baseline == "linear"
-                else ValueNetworkBaseline(task.state_low, task.state_high,
-                                          normalize_targets=cfg.value_normalize))
+    baseline = (
+        LinearFeatureBaseline()
+        if cfg.baseline == "linear"
+        else ValueNetworkBaseline(task.state_low, task.state_high, normalize_targets=cfg.value_normalize)
+    )
     loss = TRPOLoss(actor)
     step = TRPOStep(loss, max_kl=cfg.max_kl, damping=cfg.cg_damping, cg_iters=cfg.cg_iters)
     objects: dict[str, Any] = {"actor": actor, "baseline": baseline}
@@ -59,8 +68,13 @@ def refine_trpo(run: Run) -> None:
     if cfg.intrinsic == "vime":
         from r3l_torchrl.modules.vime import VIME  # (imported only for VIME-TRPO)
 
-        vime = objects["vime"] = VIME(task.state_dim, env.action_spec.shape[-1], eta=cfg.vime_eta,
-                                      updates_per_batch=cfg.vime_updates, seed=cfg.seed)
+        vime = objects["vime"] = VIME(
+            task.state_dim,
+            env.action_spec.shape[-1],
+            eta=cfg.vime_eta,
+            updates_per_batch=cfg.vime_updates,
+            seed=cfg.seed,
+        )
     checkpoint.restore(objects)
     batch_steps = cfg.num_envs * task.horizon
     policy = rollout_policy(actor)
@@ -69,10 +83,19 @@ def refine_trpo(run: Run) -> None:
         dapg = demos[:].select("observation", "action")
     if state.timestep + batch_steps > cfg.total_timesteps:
         return
-    collector = (rl_collector(env, policy, frames_per_batch=batch_steps, reset_at_each_iter=True)
-                 if cfg.rl_workers == 1 else
-                 rl_worker_collector(cfg.env_name, policy, num_envs=cfg.num_envs, workers=cfg.rl_workers,
-                                     horizon=task.horizon, seed=cfg.seed, iteration=state.iteration))
+    collector = (
+        rl_collector(env, policy, frames_per_batch=batch_steps, reset_at_each_iter=True)
+        if cfg.rl_workers == 1
+        else rl_worker_collector(
+            cfg.env_name,
+            policy,
+            num_envs=cfg.num_envs,
+            workers=cfg.rl_workers,
+            horizon=task.horizon,
+            seed=cfg.seed,
+            iteration=state.iteration,
+        )
+    )
     try:
         for batch in collector:  # [num_envs, horizon], new episodes in every batch
             _trpo_iteration(run, batch, baseline, step, vime, dapg)
@@ -85,8 +108,9 @@ def refine_trpo(run: Run) -> None:
         collector.shutdown(close_env=cfg.rl_workers > 1)
 
 
-def _trpo_iteration(run: Run, batch: TensorDict, baseline: Any, step: TRPOStep, vime: Any,
-                    dapg: TensorDict | None) -> None:
+def _trpo_iteration(
+    run: Run, batch: TensorDict, baseline: Any, step: TRPOStep, vime: Any, dapg: TensorDict | None
+) -> None:
     """One TRPO iteration on a collected batch: baseline fit, advantages, the trust-region step."""
     cfg, state, tracker, actor = run.cfg, run.state, run.tracker, run.actor
     batch_steps = batch.numel()
@@ -95,9 +119,10 @@ def _trpo_iteration(run: Run, batch: TensorDict, baseline: Any, step: TRPOStep, 
     extrinsic = float(batch["next", "reward"].sum())
     if vime is not None:  # the bonus from the model before it sees this batch
         bonus = vime.bonus(batch)
-        tracker.log({"train/vime_bonus": float(bonus.mean()),
-                     **{f"train/vime_{k}": v for k, v in vime.update(batch).items()}},
-                    state.timestep)
+        tracker.log(
+            {"train/vime_bonus": float(bonus.mean()), **{f"train/vime_{k}": v for k, v in vime.update(batch).items()}},
+            state.timestep,
+        )
         batch["next", "reward"] = batch["next", "reward"] + bonus.to(batch["next", "reward"].dtype)
     adv, target = advantages(batch, baseline, cfg.discount, cfg.gae_lambda)
     baseline.fit(batch["observation"], batch["step_count"], target)
@@ -108,18 +133,23 @@ def _trpo_iteration(run: Run, batch: TensorDict, baseline: Any, step: TRPOStep, 
     if cfg.skip_flat_batches and flat_batch:
         info = {"kl": 0.0, "improvement": 0.0, "accepted": False, "backtracks": 0}
     elif dapg is not None:
-        w = dapg_demo_advantage(flat["advantage"], cfg.trpo_bc_weight, cfg.trpo_bc_decay,
-                                state.iteration - 1)
+        w = dapg_demo_advantage(flat["advantage"], cfg.trpo_bc_weight, cfg.trpo_bc_decay, state.iteration - 1)
         info = {**step(flat, demos=dapg, demo_advantage=w).to_dict(), "demo_advantage": w}
     else:
         info = step(flat).to_dict()
     episodes = max(int(batch["next", "done"].sum()), 1)
-    tracker.log({"train/kl": info["kl"], "train/improvement": info["improvement"],
-                 "train/accepted": info["accepted"], "train/backtracks": info["backtracks"],
-                 "train/flat_batch": flat_batch,
-                 "train/policy_std": float(actor.module[0].module.log_std.detach().exp().mean()),
-                 "train/batch_return": extrinsic / episodes,
-                 "train/episodes": episodes,
-                 **{f"train/{k}": info[k] for k in ("demo_advantage", "demo_log_prob") if k in info}},
-                state.timestep)
+    tracker.log(
+        {
+            "train/kl": info["kl"],
+            "train/improvement": info["improvement"],
+            "train/accepted": info["accepted"],
+            "train/backtracks": info["backtracks"],
+            "train/flat_batch": flat_batch,
+            "train/policy_std": float(actor.module[0].module.log_std.detach().exp().mean()),
+            "train/batch_return": extrinsic / episodes,
+            "train/episodes": episodes,
+            **{f"train/{k}": info[k] for k in ("demo_advantage", "demo_log_prob") if k in info},
+        },
+        state.timestep,
+    )
     run.bar.update(batch_steps)

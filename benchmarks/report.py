@@ -184,11 +184,61 @@ def explore_speed() -> str:
     )
 
 
+def _point(median_steps: float | None, median_s: float | None) -> str:
+    return "not by the median" if median_steps is None else f"{median_steps / 1000:.1f}k, {median_s / 60:.1f} min"
+
+
+def _ratio(entry: dict, side: str) -> str:
+    wall, steps = entry["base_over_r3l_settled_seconds"], entry["base_over_r3l_settled_timesteps"]
+    if side == "r3l":
+        return ""
+    return "-" if wall is None else f"{wall:.2f}x ({steps:.2f}x)"
+
+
+def time_to_result() -> str:
+    """Per preset: timesteps and wall-clock until the evaluation return reaches its target."""
+    d = _load("time_to_result")
+    rows = []
+    for key, e in d["entries"].items():
+        task, name = key.split("|")
+        for side, label in (("r3l", f"R3L-{e['algo'].upper()}"), ("base", e["algo"].upper())):
+            s = e[side]
+            rows.append(
+                [
+                    f"{NAMES.get(task, task)} `{name}`",
+                    label,
+                    f"{e['target']:g}",
+                    f"{s['reached']} / {s['seeds']}",
+                    _point(s["first_median_timesteps"], s["first_median_seconds"]),
+                    f"{s['settled_count']} / {s['seeds']}",
+                    _point(s["settled_median_timesteps"], s["settled_median_seconds"]),
+                    f"{s['run_median_seconds'] / 60:.1f} min",
+                    _ratio(e, side),
+                    e["date"][:10],
+                ]
+            )
+    header = [
+        "pair",
+        "side",
+        "target",
+        "reached",
+        "first reached (median)",
+        "held to the end",
+        "held from (median)",
+        "run (median)",
+        "baseline / R3L, held: wall (timesteps)",
+        "measured",
+    ]
+    commands = "; ".join(f"`{e['command']}`" for e in d["entries"].values())
+    return _table(header, rows) + f"\n\nFrom `results/time_to_result.json` ({commands})."
+
+
 SECTIONS: dict[str, Callable[[], str]] = {
     "table1-glance": table1_glance,
     "rl-collection": rl_collection,
     "env-throughput": env_throughput,
     "explore-speed": explore_speed,
+    "time-to-result": time_to_result,
 }
 
 

@@ -148,68 +148,17 @@ _HAND_NAMES = tuple(
 # Joint positions: the model's joint ranges (``model.jnt_range``) widened by 0.05 for
 # the soft limits; velocities: uniform-random actions reach about +-9 (one joint 13.5);
 # fingertips and their targets stay inside one box.
-_HAND_QPOS_LOW = (
-    np.array(
-        [
-            -0.489,
-            -0.698,
-            -0.349,
-            0.0,
-            0.0,
-            0.0,
-            -0.349,
-            0.0,
-            0.0,
-            0.0,
-            -0.349,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            -0.349,
-            0.0,
-            0.0,
-            0.0,
-            -1.047,
-            0.0,
-            -0.209,
-            -0.524,
-            -1.571,
-        ]
-    )
-    - 0.05
-)
-_HAND_QPOS_HIGH = (
-    np.array(
-        [
-            0.14,
-            0.489,
-            0.349,
-            1.571,
-            1.571,
-            1.571,
-            0.349,
-            1.571,
-            1.571,
-            1.571,
-            0.349,
-            1.571,
-            1.571,
-            1.571,
-            0.785,
-            0.349,
-            1.571,
-            1.571,
-            1.571,
-            1.047,
-            1.222,
-            0.209,
-            0.524,
-            0.0,
-        ]
-    )
-    + 0.05
-)
+# Joint-limit tables, twelve to a row, kept out of the formatter's one-per-line layout.
+# fmt: off
+_HAND_QPOS_LOW = np.array([
+    -0.489, -0.698, -0.349, 0.0, 0.0, 0.0, -0.349, 0.0, 0.0, 0.0, -0.349, 0.0,
+    0.0, 0.0, 0.0, -0.349, 0.0, 0.0, 0.0, -1.047, 0.0, -0.209, -0.524, -1.571,
+]) - 0.05
+_HAND_QPOS_HIGH = np.array([
+    0.14, 0.489, 0.349, 1.571, 1.571, 1.571, 0.349, 1.571, 1.571, 1.571, 0.349, 1.571,
+    1.571, 1.571, 0.785, 0.349, 1.571, 1.571, 1.571, 1.047, 1.222, 0.209, 0.524, 0.0,
+]) + 0.05
+# fmt: on
 _HAND_VEL = 12.0
 _HAND_TIP_LOW = np.array([0.85, 0.75, 0.0])
 _HAND_TIP_HIGH = np.array([1.16, 1.01, 0.30])

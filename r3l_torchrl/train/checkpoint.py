@@ -5,6 +5,7 @@ from __future__ import annotations
 import errno
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -66,11 +67,16 @@ class RunState:
         """The run's wall-clock seconds so far: ``wall_seconds`` plus this stretch's."""
         return self.wall_seconds + time.perf_counter() - self._since
 
-    def add_evaluation(self, ev: dict[str, float], wall: float) -> None:
-        """Records an evaluation (``return``, ``success_rate``) at the current timestep,
-        reached at ``wall`` seconds (:meth:`elapsed`, read before evaluating)."""
-        self.curve.append((self.timestep, ev["return"], ev["success_rate"]))
-        self.curve_wall.append(round(wall, 2))
+    def evaluate(self, run: Callable[[], dict[str, float]], *, record: bool = True) -> dict[str, float]:
+        """``run()``'s evaluation (``return``, ``success_rate``, ...), recorded in ``curve``
+        at the current timestep unless ``record`` is off, with the wall-clock read before
+        it ran."""
+        wall = self.elapsed()
+        ev = run()
+        if record:
+            self.curve.append((self.timestep, ev["return"], ev["success_rate"]))
+            self.curve_wall.append(round(wall, 2))
+        return ev
 
     def to_dict(self) -> dict[str, Any]:
         """The fields, ``wall_seconds`` brought up to now (what a checkpoint saves)."""

@@ -169,8 +169,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
         )
         if len(demos):
             history = pretrain_bc(actor, demos, steps=cfg.bc_steps, lr=cfg.bc_lr)
-            wall = state.elapsed()
-            ev = run_eval()
+            ev = state.evaluate(run_eval)
             state.pretrain = {
                 "bc_loss": history[-1][1],
                 "eval_return": ev["return"],
@@ -184,7 +183,6 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
                 },
                 state.timestep,
             )
-            state.add_evaluation(ev, wall)
             say(f"pretrain: BC loss {history[-1][1]:.4f}, success {ev['success_rate']:.0%}, return {ev['return']:.1f}")
             checkpoint.save({"actor": actor}, state)
     elif demo_path.exists():
@@ -201,10 +199,9 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
     )
     REFINE[cfg.algo](Run(cfg, task, env, actor, state, tracker, checkpoint, demos, bar, run_eval))
     bar.close()
-    wall = state.elapsed()
-    final = run_eval()
-    if not state.curve or state.curve[-1][0] != state.timestep:
-        state.add_evaluation(final, wall)
+    record = not state.curve or state.curve[-1][0] != state.timestep
+    final = state.evaluate(run_eval, record=record)
+    if record:
         tracker.log({"eval/return": final["return"], "eval/success_rate": final["success_rate"]}, state.timestep)
     torch.save(actor.state_dict(), out / "policy.pt")
     walls = [None] * (len(state.curve) - len(state.curve_wall)) + state.curve_wall

@@ -47,9 +47,7 @@ class Run:
         """Every ``eval_every`` iterations: evaluates, logs ``eval/``, then ``save()``."""
         if self.state.iteration % self.cfg.eval_every:
             return
-        wall = self.state.elapsed()
-        ev = self.evaluate()
-        self.state.add_evaluation(ev, wall)
+        ev = self.state.evaluate(self.evaluate)
         self.tracker.log(
             {
                 "eval/return": ev["return"],

@@ -1,9 +1,12 @@
 """Behaviour cloning: the policy's mean regressed onto the demonstrations' actions.
 
-TorchRL's ``BCLoss`` with an MSE loss, evaluated with the actor's mean
-(``ExplorationType.DETERMINISTIC``): the authors' scheme (MSE between the policy mean
-and the demonstrated action; the log-std keeps its initial 0.3). Observations are the
-env's own; the actor normalises them itself, exactly as it will during RL.
+TorchRL's ``BCLoss`` evaluated with the actor's mean (``ExplorationType.DETERMINISTIC``).
+With ``loss="l2"`` (the default) it is the authors' scheme: MSE between the policy mean
+and the demonstrated action, the log-std kept at its initial value. ``loss="l1"`` fits
+the conditional median instead. R3L's local policy takes a uniform random action a
+fifth of the time, so where the demonstrations saturate the torque, their mean action
+is pulled toward zero and their median is not. Observations are the env's own; the actor
+normalises them itself, exactly as it will during RL.
 """
 
 from __future__ import annotations
@@ -23,7 +26,14 @@ _BC_ANNOTATION_WARNING = r"The name \w+ wasn't part of the annotations"
 
 
 def pretrain_bc(
-    actor: torch.nn.Module, replay_buffer, *, steps: int = 2000, lr: float = 1e-3, log_every: int = 100, callback=None
+    actor: torch.nn.Module,
+    replay_buffer,
+    *,
+    steps: int = 2000,
+    lr: float = 1e-3,
+    loss: str = "l2",
+    log_every: int = 100,
+    callback=None,
 ) -> list[tuple[int, float]]:
     """Behaviour-clones ``actor`` on samples from ``replay_buffer`` (``observation``, ``action``).
 
@@ -35,6 +45,7 @@ def pretrain_bc(
     Keyword Args:
         steps: gradient steps.
         lr: Adam learning rate.
+        loss: ``"l2"`` (the mean action) or ``"l1"`` (the median action).
         log_every: steps between recorded losses.
         callback: ``(step, loss) -> None``, called at each recorded step.
 
@@ -42,18 +53,20 @@ def pretrain_bc(
         ``(step, loss)`` pairs.
 
     Raises:
-        ValueError: an empty buffer or a non-positive number of steps.
+        ValueError: an empty buffer, a non-positive number of steps or another loss.
     """
     if len(replay_buffer) == 0:
         raise ValueError("behaviour cloning needs demonstrations: the replay buffer is empty")
     if steps <= 0:
         raise ValueError(f"steps must be > 0, got {steps}")
+    if loss not in ("l2", "l1"):
+        raise ValueError(f"loss must be 'l2' or 'l1', got {loss!r}")
     with warnings.catch_warnings():
         # TorchRL 0.14.1's BCLoss does not declare its own functional attributes, so
         # building one warns "The name target_actor_network_params wasn't part of the
         # annotations" on every run; nothing is wrong with the loss.
         warnings.filterwarnings("ignore", message=_BC_ANNOTATION_WARNING, category=UserWarning)
-        loss_fn = BCLoss(actor, loss_function="mse")
+        loss_fn = BCLoss(actor, loss_function=loss)
     params = policy_mean_parameters(actor)
     optim = torch.optim.Adam(params, lr=lr)
     history: list[tuple[int, float]] = []

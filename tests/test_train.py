@@ -54,6 +54,33 @@ def test_bc_pretraining_warns_nothing():
         pretrain_bc(make_actor(get_task(MC), 1), rb, steps=2)
 
 
+def test_l1_bc_fits_the_median_action_and_l2_the_mean():
+    # Bang-bang demonstrations (sign of the velocity) with a fifth of the actions uniform
+    # in [-1, 1], as R3L's local policy takes them: the mean action is then 0.8 x sign,
+    # the median is sign (0.8 of the mass sits at it).
+    g = torch.Generator().manual_seed(0)
+    n = 4000
+    obs = torch.rand(n, 2, generator=g) * torch.tensor([1.8, 0.14]) - torch.tensor([1.2, 0.07])
+    action = torch.sign(obs[:, 1:2])
+    noisy = torch.rand(n, 1, generator=g) < 0.2
+    action = torch.where(noisy, torch.rand(n, 1, generator=g) * 2 - 1, action)
+    probe = torch.tensor([[-0.5, 0.05], [-0.5, -0.05], [0.2, 0.04], [0.2, -0.04]])  # away from v = 0
+    fitted = {}
+    for loss in ("l2", "l1"):
+        torch.manual_seed(0)
+        rb = TensorDictReplayBuffer(storage=LazyTensorStorage(n), batch_size=256)
+        rb.extend(TensorDict({"observation": obs, "action": action}, [n]))
+        actor = make_actor(get_task(MC), 1)
+        pretrain_bc(actor, rb, steps=800, lr=3e-3, loss=loss)
+        with torch.no_grad():
+            fitted[loss] = actor.module[0](TensorDict({"observation": probe}, [4]))["loc"].squeeze(-1)
+    expected = torch.tensor([1.0, -1.0, 1.0, -1.0])
+    assert torch.allclose(fitted["l2"], 0.8 * expected, atol=0.08), fitted["l2"]
+    assert torch.allclose(fitted["l1"], expected, atol=0.08), fitted["l1"]
+    with pytest.raises(ValueError, match="loss must be 'l2' or 'l1', got 'huber'"):
+        pretrain_bc(actor, rb, steps=1, loss="huber")
+
+
 @pytest.mark.parametrize("task_id", ["r3l/PendulumSparse-v0", "r3l/ReacherSparse-v0"])
 def test_rollout_actor_writes_what_the_probabilistic_actor_writes(task_id):
     from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -297,6 +324,7 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
         ({"planner": {"goal_tries": 10}}, "goal_tries needs goal_subspace=True"),
         ({"hidden_sizes": (64, 0)}, "hidden-sizes must be positive integers"),
         ({"activation": "gelu"}, "activation must be tanh or relu"),
+        ({"bc_loss": "mse"}, "bc-loss must be l2 or l1, got 'mse'"),
         ({"ddpg_bc_weight": -1.0}, "ddpg-bc-weight must be >= 0, got -1.0"),
         ({"trpo_bc_weight": -1.0}, "trpo-bc-weight must be >= 0 and --trpo-bc-decay in"),
         ({"trpo_bc_decay": 0.0}, r"trpo-bc-decay in \(0, 1\], got 0.0 and 0.0"),

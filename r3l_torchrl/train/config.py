@@ -74,6 +74,15 @@ class TrainConfig(TaskChoice):
     bc_steps: int = field(default=1000, metadata={"help": "behaviour-cloning gradient steps"})
     bc_lr: float = field(default=1e-3, metadata={"help": "behaviour-cloning Adam learning rate"})
     bc_batch_size: int = field(default=256, metadata={"help": "behaviour-cloning minibatch"})
+    bc_loss: str = field(
+        default="l2",
+        metadata={
+            "help": "behaviour-cloning loss on the policy mean: l2 fits the demonstrated actions' "
+            "mean (the authors'), l1 their median, which the local policy's uniform random "
+            "actions do not pull toward zero",
+            "choices": ["l2", "l1"],
+        },
+    )
     num_envs: int = field(default=20, metadata={"help": "parallel envs; a TRPO batch is num_envs x horizon steps"})
     rl_workers: int = field(
         default=1,
@@ -244,6 +253,8 @@ class TrainConfig(TaskChoice):
                 isinstance(h, bool) or not isinstance(h, int) or h <= 0 for h in self.hidden_sizes
             ):
                 raise ValueError(f"--hidden-sizes must be positive integers, got {self.hidden_sizes}")
+        if self.bc_loss not in ("l2", "l1"):
+            raise ValueError(f"--bc-loss must be l2 or l1, got {self.bc_loss!r}")
         if self.activation is not None and self.activation not in ("tanh", "relu"):
             raise ValueError(f"--activation must be tanh or relu, got {self.activation!r}")
         if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:

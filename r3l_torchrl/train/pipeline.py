@@ -168,7 +168,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
             + (f", {len(found.hindsight)} relabelled demonstrations" if cfg.hindsight else "")
         )
         if len(demos):
-            history = pretrain_bc(actor, demos, steps=cfg.bc_steps, lr=cfg.bc_lr)
+            history = pretrain_bc(actor, demos, steps=cfg.bc_steps, lr=cfg.bc_lr, loss=cfg.bc_loss)
             ev = state.evaluate(run_eval)
             state.pretrain = {
                 "bc_loss": history[-1][1],

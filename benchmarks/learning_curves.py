@@ -42,6 +42,7 @@ from __future__ import annotations
 import argparse
 import json
 import textwrap
+import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
@@ -101,6 +102,13 @@ def run_dir(task: str, algo: str, variant: str, seed: int, budget: int, label: s
     tag = "" if budget == paper else f"-{budget // 1000}k"
     label = f"-{label}" if label else ""
     return RUNS / task.split("/")[1] / f"{_name(algo, variant)}{label}{tag}-seed{seed}"
+
+
+def entry_key(task: str, algo: str, budget: int, label: str = "") -> str:
+    """A pair's key in ``results/learning_curves.json`` (and its figure's name after the
+    task): a budget other than the paper's is in it, then the label."""
+    tag = "" if budget == PAPER.get(task, {}).get("budget") else f"-{budget // 1000}k"
+    return f"{task}|{algo}{tag}" + (f"-{label}" if label else "")
 
 
 def archive_key(out: Path) -> str:
@@ -164,7 +172,8 @@ def _curve_stats(summaries: list[dict], grid: np.ndarray) -> dict:
         # Before the first evaluation (during exploration) the return is the minimum.
         curves.append(np.interp(grid, t, r, left=np.nan))
     arr = np.array(curves)
-    with np.errstate(all="ignore"):
+    with warnings.catch_warnings():  # grid points before every run's first evaluation are all NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
         q = np.nanpercentile(arr, [25, 50, 75], axis=0)
     return {"timesteps": grid.tolist(), "q25": q[0].tolist(), "median": q[1].tolist(), "q75": q[2].tolist()}
 
@@ -539,11 +548,9 @@ def main() -> None:
             offsets = [s["explore_timesteps"] for s in r3l_runs]
             demo_returns = [s["exploration"]["demo_return"] for s in r3l_runs if s["exploration"]]
             demo = float(np.mean(demo_returns)) if demo_returns else None
-            tag = "" if budget == PAPER.get(task, {}).get("budget") else f"-{budget // 1000}k"
-            tag += f"-{args.label}" if args.label else ""
-            png = OUT / f"{task.split('/')[1]}-{algo}{tag}.png"
+            key = entry_key(task, algo, budget, args.label)
+            png = OUT / f"{task.split('/')[1]}-{key.split('|')[1]}.png"
             plot(task, algo, stats, offsets, demo, png, args.label)
-            key = f"{task}|{algo}{tag}"
             figures[key] = _refresh(
                 key,
                 {  # + the comparisons, derived from the curves

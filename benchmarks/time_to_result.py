@@ -34,7 +34,7 @@ import sys
 
 import numpy as np
 from _common import RESULTS, stamp, write_result
-from learning_curves import ARCHIVE, PAPER, STORED, archive_key, run_dir
+from learning_curves import ARCHIVE, PAPER, STORED, archive_key, entry_key, run_dir
 
 OUT = RESULTS / "time_to_result.json"
 
@@ -125,8 +125,8 @@ def main() -> None:
             f"recorded their wall-clock (eval_wall_curve), first {missing[0]}: run learning_curves.py first"
         )
     r3l, base = side(sides["r3l"], target), side(sides["base"], target)
-    name = f"{args.algo}-{budget // 1000}k" + (f"-{args.label}" if args.label else "")
-    pair = json.loads(STORED.read_text())["runs"].get(f"{args.task}|{name}", {}) if STORED.exists() else {}
+    key = entry_key(args.task, args.algo, budget, args.label)  # the pair's learning_curves.json entry
+    pair = json.loads(STORED.read_text())["runs"].get(key, {}) if STORED.exists() else {}
     entry = {
         **stamp(),
         "task": args.task,
@@ -142,7 +142,7 @@ def main() -> None:
         "base_over_r3l_settled_timesteps": _ratio(base["settled_median_timesteps"], r3l["settled_median_timesteps"]),
     }
     stored = json.loads(OUT.read_text())["entries"] if OUT.exists() else {}
-    stored[f"{args.task}|{name}"] = entry
+    stored[key] = entry
     print(f"wrote {write_result('time_to_result', {'entries': stored})}")
     for what, s in (("R3L", r3l), ("baseline", base)):
         print(

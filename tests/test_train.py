@@ -793,7 +793,8 @@ def test_every_config_file_is_a_valid_train_config():
         settings = load_settings(f)
         check_types(TrainConfig, settings, str(f))
         cfg = TrainConfig.from_dict(settings)
-        assert cfg.algo in f.name and cfg.max_kl == 0.01 and cfg.planner.p_g == 0.05
+        assert cfg.algo in f.name and cfg.planner.p_g == 0.05
+        assert cfg.max_kl == 0.01 or "max_kl = " in f.read_text(), f  # the paper's, unless a file says otherwise
         if f.parent == root:
             assert f.read_text().startswith("# Preset: "), f  # one line saying what it reached
 

@@ -77,7 +77,7 @@ class TrainConfig(TaskChoice):
     bc_loss: str = field(
         default="l2",
         metadata={
-            "help": "behaviour-cloning loss on the policy mean: l2 fits the demonstrated actions' "
+            "help": "pretraining's behaviour-cloning loss on the policy mean: l2 fits the demonstrated actions' "
             "mean (the authors'), l1 their median, which the local policy's uniform random "
             "actions do not pull toward zero",
             "choices": ["l2", "l1"],

@@ -95,20 +95,22 @@ def _name(algo: str, variant: str) -> str:
     return VARIANTS[variant].format(algo=algo)
 
 
+def _budget_tag(task: str, budget: int) -> str:
+    """``-<budget>k`` for a budget other than the paper's, else nothing."""
+    return "" if budget == PAPER.get(task, {}).get("budget") else f"-{budget // 1000}k"
+
+
 def run_dir(task: str, algo: str, variant: str, seed: int, budget: int, label: str = "") -> Path:
     """A run's folder; a budget other than the paper's is in its name (a finished run is
     reused), and so is the label of runs with their own config."""
-    paper = PAPER.get(task, {}).get("budget")
-    tag = "" if budget == paper else f"-{budget // 1000}k"
     label = f"-{label}" if label else ""
-    return RUNS / task.split("/")[1] / f"{_name(algo, variant)}{label}{tag}-seed{seed}"
+    return RUNS / task.split("/")[1] / f"{_name(algo, variant)}{label}{_budget_tag(task, budget)}-seed{seed}"
 
 
 def entry_key(task: str, algo: str, budget: int, label: str = "") -> str:
     """A pair's key in ``results/learning_curves.json`` (and its figure's name after the
     task): a budget other than the paper's is in it, then the label."""
-    tag = "" if budget == PAPER.get(task, {}).get("budget") else f"-{budget // 1000}k"
-    return f"{task}|{algo}{tag}" + (f"-{label}" if label else "")
+    return f"{task}|{algo}{_budget_tag(task, budget)}" + (f"-{label}" if label else "")
 
 
 def archive_key(out: Path) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import tomllib
 
 import numpy as np
 import pytest
@@ -794,7 +795,8 @@ def test_every_config_file_is_a_valid_train_config():
         check_types(TrainConfig, settings, str(f))
         cfg = TrainConfig.from_dict(settings)
         assert cfg.algo in f.name and cfg.planner.p_g == 0.05
-        assert cfg.max_kl == 0.01 or "max_kl = " in f.read_text(), f  # the paper's, unless a file says otherwise
+        own = tomllib.loads(f.read_text())  # the file's own settings, before what it extends
+        assert cfg.max_kl == 0.01 or "max_kl" in own, f  # the paper's, unless the file sets another
         if f.parent == root:
             assert f.read_text().startswith("# Preset: "), f  # one line saying what it reached
 

@@ -90,6 +90,20 @@ def test_bad_parallel_settings_fail_before_any_worker_starts():
 
 
 # ----------------------------------------------------------------------------- processes
+def test_kept_transitions_are_every_step_the_runs_took_with_the_demonstrations_among_them():
+    result = collect_demonstrations(MC, n_demos=2, keep_transitions=True, budget=5000)
+    kept = result.transitions
+    assert kept is not None and kept.shape[0] == result.timesteps == sum(r.timesteps for r in result.runs)
+    assert "snapshot" not in kept.keys() and ("next", "snapshot") not in kept.keys(True)
+    steps = torch.cat([kept["observation"], kept["action"], kept["next", "observation"]], -1)
+    for demo in result.demonstrations:  # each demonstration step is one of the trees' transitions
+        path = torch.cat([demo["observation"], demo["action"], demo["next", "observation"]], -1)
+        assert (path[:, None] == steps[None]).all(-1).any(-1).all()
+    assert collect_demonstrations(MC, n_demos=1, budget=5000).transitions is None  # (off by default)
+    with pytest.raises(ValueError, match="keep_transitions needs num_workers=1"):
+        collect_demonstrations(MC, n_demos=1, num_workers=2, keep_transitions=True)
+
+
 def test_process_workers_gather_valid_demonstrations_and_leave_nothing_behind():
     result = collect_demonstrations(MC, n_demos=4, num_workers=2, backend="process", budget=5000)
     _check_demo_set(result, MC, 4)

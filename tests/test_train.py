@@ -713,6 +713,27 @@ def test_ddpg_actor_start_keeps_the_pretrained_actor_until_then(tmp_path):
         _tiny(tmp_path, ddpg_actor_start=-1, **settings)
 
 
+def test_ddpg_explored_transitions_fill_the_buffer_with_every_exploration_step(tmp_path):
+    settings = dict(algo="ddpg", wandb="disabled", total_timesteps=3000, num_envs=2, eval_every=100, eval_episodes=1)
+    settings.update(ddpg_warmup=300, ddpg_updates_per_step=1)
+
+    def buffer_sizes(name, **kw):
+        summary = train(_tiny(tmp_path / name, **settings, **kw))
+        log = (tmp_path / name / "run" / "csv").rglob("buffer.csv")
+        rows = np.loadtxt(next(log), delimiter=",", ndmin=2)
+        return summary["explore_timesteps"], rows
+
+    offset, rows = buffer_sizes("explored", ddpg_explored_transitions=True)
+    assert offset > 400 and (rows[:, 1] == rows[:, 0]).all()  # the buffer holds every timestep taken
+    assert (tmp_path / "explored" / "run" / "explored").exists()  # (kept for a resume)
+    demo_steps = len(TensorDict.load_memmap(tmp_path / "explored" / "run" / "demos"))
+    offset_default, default = buffer_sizes("default")
+    assert offset_default == offset
+    assert (default[:, 1] == default[:, 0] - offset + demo_steps).all()  # the demonstrations, then RL steps
+    with pytest.raises(ValueError, match="--ddpg-explored-transitions .* --explore-workers 1"):
+        _tiny(tmp_path, ddpg_explored_transitions=True, explore_workers=2, **settings)
+
+
 def test_interrupted_ddpg_run_resumes_exactly(tmp_path, monkeypatch):
     """The replay buffer, the envs' episodes and the noise schedule come back with it."""
     import r3l_torchrl.train.pipeline as train_module

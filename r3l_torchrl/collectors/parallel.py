@@ -27,7 +27,7 @@ import time
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import torch
 from tensordict import TensorDict
@@ -53,13 +53,16 @@ _NO_POLICY_WARNINGS = "(The policy is not an nn.Module|RayCollector iteration st
 
 @dataclass
 class DemoSet:
-    """What a set of runs produced: demonstrations (by run index), runs, timesteps, and the
-    relabelled demonstrations of every finished run (``hindsight=``; by run, then index)."""
+    """What a set of runs produced: demonstrations (by run index), runs, timesteps, the
+    relabelled demonstrations of every finished run (``hindsight=``; by run, then index),
+    and with ``keep_transitions=True`` every tree transition the runs took, in order
+    (without the snapshots), else ``None``."""
 
     demonstrations: list[TensorDict]
     runs: list[RunSummary]
     timesteps: int
     hindsight: list[TensorDict] = field(default_factory=list)
+    transitions: TensorDict | None = None
 
 
 def _check_backend(backend: str, num_workers: int) -> None:
@@ -230,6 +233,7 @@ def collect_demonstrations(
     poll_seconds: float = 0.5,
     ray_init_config: dict[str, Any] | None = None,
     hindsight: int = 0,
+    keep_transitions: bool = False,
     **r3l_kwargs: Any,
 ) -> DemoSet:
     """R3L runs until ``n_demos`` demonstrations are found or the runs are spent.
@@ -243,6 +247,8 @@ def collect_demonstrations(
     spent); ``timesteps`` counts every step taken, runs cut short included.
     ``hindsight=k`` relabels up to ``k`` more demonstrations from every finished run's
     tree (see :class:`R3LCollector`), returned in ``DemoSet.hindsight``.
+    ``keep_transitions=True`` also returns every tree transition (``DemoSet.transitions``:
+    real environment steps, for an off-policy learner's replay buffer); one worker only.
 
     ``r3l_kwargs`` are :class:`R3LCollector`'s (``planner=PlannerConfig(...)``, or its
     fields).
@@ -257,6 +263,8 @@ def collect_demonstrations(
     check_collector_kwargs(r3l_kwargs)
     if n_demos <= 0:
         raise ValueError(f"n_demos must be > 0, got {n_demos}")
+    if keep_transitions and num_workers > 1:
+        raise ValueError(f"keep_transitions needs num_workers=1, got {num_workers}")
     ids = list(range(2 * n_demos if max_runs is None else max_runs)) if run_ids is None else list(run_ids)
     if not ids:
         return DemoSet([], [], 0)
@@ -271,8 +279,11 @@ def collect_demonstrations(
             hindsight=hindsight,
             **r3l_kwargs,
         )
+        kept: list[TensorDict] = []
         try:
-            for _ in collector:
+            for batch in collector:
+                if keep_transitions:
+                    kept.append(batch.exclude("snapshot", ("next", "snapshot")))
                 bar.show(len(collector.runs), len(collector.demonstrations), collector.timesteps)
         finally:
             collector.shutdown()
@@ -282,6 +293,7 @@ def collect_demonstrations(
             list(collector.runs),
             collector.timesteps,
             list(collector.hindsight_demonstrations),
+            cast(TensorDict, torch.cat(kept)) if kept else None,
         )
 
     num_workers = min(num_workers, len(ids))

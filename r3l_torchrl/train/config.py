@@ -169,6 +169,14 @@ class TrainConfig(TaskChoice):
             "the actor's loss, each update (Nair et al., 2018; 0: the paper's DDPG)"
         },
     )
+    ddpg_explored_transitions: bool = field(
+        default=False,
+        metadata={
+            "help": "DDPG: every transition exploration took goes into the replay buffer (each "
+            "tree's real environment steps, the demonstrations among them), not only the "
+            "demonstrations (needs --explore-workers 1)"
+        },
+    )
     ddpg_q_filter: bool = field(
         default=True,
         metadata={
@@ -265,6 +273,11 @@ class TrainConfig(TaskChoice):
             raise ValueError("--ddpg-tau must be in (0, 1] and the noise levels >= 0")
         if self.ddpg_actor_start < 0:
             raise ValueError(f"--ddpg-actor-start must be >= 0, got {self.ddpg_actor_start}")
+        if self.ddpg_explored_transitions and self.explore_workers > 1:
+            raise ValueError(
+                f"--ddpg-explored-transitions keeps one worker's tree transitions: it needs "
+                f"--explore-workers 1, got {self.explore_workers}"
+            )
         if self.ddpg_bc_weight < 0:
             raise ValueError(f"--ddpg-bc-weight must be >= 0, got {self.ddpg_bc_weight}")
         if self.trpo_bc_weight < 0 or not 0 < self.trpo_bc_decay <= 1:

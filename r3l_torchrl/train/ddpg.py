@@ -69,7 +69,10 @@ TRANSITION_KEYS = (
 
 
 def refine_ddpg(run: Run) -> None:
-    """DDPG with the demonstrations in its replay buffer; noise decays 0.3 -> 0.05."""
+    """DDPG with the demonstrations (or every explored transition) in its replay buffer.
+
+    The noise decays linearly from ``noise_start`` to ``noise_end``.
+    """
     cfg, task, env, actor, state = run.cfg, run.task, run.env, run.actor, run.state
     tracker, checkpoint, demos, bar = run.tracker, run.checkpoint, run.demos, run.bar
     policy = deterministic_actor(actor)
@@ -87,8 +90,11 @@ def refine_ddpg(run: Run) -> None:
         "opt_critic": opt_critic,
         "buffer": BufferState(buffer),
     }
-    if "buffer" not in checkpoint.restore(objects) and demos is not None and len(demos):
-        buffer.extend(demos[:].select(*TRANSITION_KEYS))  # demonstrations mixed in
+    if "buffer" not in checkpoint.restore(objects):
+        if run.explored is not None:  # every step exploration took (the demonstrations among them)
+            buffer.extend(run.explored.select(*TRANSITION_KEYS))
+        elif demos is not None and len(demos):
+            buffer.extend(demos[:].select(*TRANSITION_KEYS))  # demonstrations mixed in
     low, high = env.action_spec.space.low, env.action_spec.space.high
     if state.rl_start is None:
         state.rl_start = state.timestep  # the noise decays from here

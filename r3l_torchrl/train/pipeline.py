@@ -25,7 +25,7 @@ from r3l_torchrl.modules.actor import make_actor
 from r3l_torchrl.pretrain import pretrain_bc
 from r3l_torchrl.train.checkpoint import Checkpoint, RunState
 from r3l_torchrl.train.config import TrainConfig
-from r3l_torchrl.train.ddpg import refine_ddpg
+from r3l_torchrl.train.ddpg import TRANSITION_KEYS, refine_ddpg
 from r3l_torchrl.train.evaluation import evaluate
 from r3l_torchrl.train.run import Run
 from r3l_torchrl.train.tracking import Tracker
@@ -124,7 +124,9 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
 
     # 1-2. explore and pretrain (skipped by --no-explore; resumed runs keep their demos)
     demos = TensorDictReplayBuffer(storage=LazyTensorStorage(1_000_000), batch_size=cfg.bc_batch_size)
-    demo_path = out / "demos"
+    demo_path, explored_path = out / "demos", out / "explored"
+    explored: TensorDict | None = None
+    keep = cfg.algo == "ddpg" and cfg.ddpg_explored_transitions
     if cfg.explore and state.explore is None:
         found = collect_demonstrations(
             cfg.make_env(),
@@ -136,6 +138,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
             hindsight=cfg.hindsight,
             seed=cfg.seed * cfg.explore_seed_stride,
             progress=cfg.progress,
+            keep_transitions=keep,
         )
         used = {int(d["collector", "traj_ids"][0]) for d in found.demonstrations}
         solved = [r for r in found.runs if r.run in used]
@@ -153,6 +156,12 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
             flat = cast(TensorDict, torch.cat(found.demonstrations + found.hindsight))
             demos.extend(flat)
             swap_dir(demo_path, lambda version: memmap_checked(flat, version))
+        if keep and found.transitions is not None:  # DDPG's first buffer: the trees' steps
+            explored = cast(
+                TensorDict, torch.cat([td.select(*TRANSITION_KEYS) for td in [found.transitions, *found.hindsight]])
+            )
+            kept = explored
+            swap_dir(explored_path, lambda version: memmap_checked(kept, version))
         tracker.log(
             {
                 "explore/timesteps": found.timesteps,
@@ -185,8 +194,11 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
             )
             say(f"pretrain: BC loss {history[-1][1]:.4f}, success {ev['success_rate']:.0%}, return {ev['return']:.1f}")
             checkpoint.save({"actor": actor}, state)
-    elif demo_path.exists():
-        demos.extend(TensorDict.load_memmap(demo_path).clone())
+    else:
+        if demo_path.exists():
+            demos.extend(TensorDict.load_memmap(demo_path).clone())
+        if keep and explored_path.exists():
+            explored = TensorDict.load_memmap(explored_path).clone()
 
     # 3. refine
     bar = tqdm(
@@ -197,7 +209,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
         disable=not cfg.progress,
         file=sys.stderr,
     )
-    REFINE[cfg.algo](Run(cfg, task, env, actor, state, tracker, checkpoint, demos, bar, run_eval))
+    REFINE[cfg.algo](Run(cfg, task, env, actor, state, tracker, checkpoint, demos, bar, run_eval, explored))
     bar.close()
     record = not state.curve or state.curve[-1][0] != state.timestep
     final = state.evaluate(run_eval, record=record)

@@ -6,6 +6,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from tensordict import TensorDict
+
 from r3l_torchrl.envs.tasks import TaskSpec
 from r3l_torchrl.train.checkpoint import Checkpoint, RunState
 from r3l_torchrl.train.config import TrainConfig
@@ -30,6 +32,8 @@ class Run:
         bar: the progress bar over timesteps.
         evaluate: ``() -> {"return", "success_rate", "episode_length"}`` on the
             evaluation envs (the same start states every time).
+        explored: every transition exploration took and the relabelled demonstrations
+            (``--ddpg-explored-transitions``), else ``None``.
     """
 
     cfg: TrainConfig
@@ -42,6 +46,7 @@ class Run:
     demos: Any
     bar: Any
     evaluate: Callable[[], dict[str, float]]
+    explored: TensorDict | None = None
 
     def maybe_evaluate(self, save: Callable[[], None]) -> None:
         """Every ``eval_every`` iterations: evaluates, logs ``eval/``, then ``save()``."""

@@ -89,7 +89,6 @@ def test_bad_parallel_settings_fail_before_any_worker_starts():
         collect_demonstrations(MC, n_demos=0, num_workers=2)
 
 
-# ----------------------------------------------------------------------------- processes
 def test_kept_transitions_are_every_step_the_runs_took_with_the_demonstrations_among_them():
     result = collect_demonstrations(MC, n_demos=2, keep_transitions=True, budget=5000)
     kept = result.transitions
@@ -104,6 +103,7 @@ def test_kept_transitions_are_every_step_the_runs_took_with_the_demonstrations_a
         collect_demonstrations(MC, n_demos=1, num_workers=2, keep_transitions=True)
 
 
+# ----------------------------------------------------------------------------- processes
 def test_process_workers_gather_valid_demonstrations_and_leave_nothing_behind():
     result = collect_demonstrations(MC, n_demos=4, num_workers=2, backend="process", budget=5000)
     _check_demo_set(result, MC, 4)

@@ -2,17 +2,29 @@
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 import platform
 import shlex
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from r3l_torchrl.utils import atomic_file, code_version, write_json  # write_json re-exported
 
-__all__ = ["CONFIGS", "RESULTS", "config_path", "machine", "write_json", "write_result", "write_text"]
+__all__ = [
+    "CONFIGS",
+    "RESULTS",
+    "config_path",
+    "locked",
+    "machine",
+    "write_json",
+    "write_result",
+    "write_text",
+]
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -23,6 +35,21 @@ def config_path(task_id: str, algo: str) -> Path:
     for a task the paper trains nothing on (Fetch, Hand), its preset ``configs/<task>-<algo>.toml``."""
     name = f"{task_id.split('/')[1].replace('Sparse-v0', '').lower()}-{algo}.toml"
     return CONFIGS / "paper" / name if (CONFIGS / "paper" / name).exists() else CONFIGS / name
+
+
+@contextlib.contextmanager
+def locked(path: Path) -> Iterator[None]:
+    """Holds an exclusive ``fcntl.flock`` on ``<path>.lock`` (waiting for it): a results
+    file that several invocations read, update and write back (two halves of a pair run
+    side by side) is updated by one at a time, so none loses another's rows."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(f".{path.name}.lock"), "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def machine() -> dict[str, Any]:

@@ -47,7 +47,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
-from _common import RESULTS, atomic_file, config_path, stamp, write_result, write_text
+from _common import RESULTS, atomic_file, config_path, locked, stamp, write_result, write_text
 
 OUT = RESULTS / "learning_curves"  # the figures
 # Per-seed run folders: outside the source tree; their summaries are archived in
@@ -123,10 +123,11 @@ def _archived() -> dict:
 
 def archive(summaries: dict[str, dict]) -> None:
     """Adds finished runs' summaries (by archive key) to ``results/learning_curves_runs.json``."""
-    payload = json.loads(ARCHIVE.read_text()) if ARCHIVE.exists() else {"about": "", "runs": {}}
-    payload["runs"].update(summaries)
-    text = json.dumps(payload, separators=(",", ":"), sort_keys=True) + "\n"
-    atomic_file(ARCHIVE, lambda tmp: Path(tmp).write_text(text))
+    with locked(ARCHIVE):  # another invocation (the pair's other half) may be adding its runs
+        payload = json.loads(ARCHIVE.read_text()) if ARCHIVE.exists() else {"about": "", "runs": {}}
+        payload["runs"].update(summaries)
+        text = json.dumps(payload, separators=(",", ":"), sort_keys=True) + "\n"
+        atomic_file(ARCHIVE, lambda tmp: Path(tmp).write_text(text))
 
 
 def one_run(
@@ -574,9 +575,10 @@ def main() -> None:
             finals = ", ".join(f"{name} {np.median(s['final_returns']):.1f}" for name, s in stats.items())
             print(f"{task} {algo}: final medians {finals}" + (f"; offset {np.median(offsets):.0f}" if offsets else ""))
     # Tasks run by earlier invocations stay in the file; this one's replace their own.
-    figures = {**_stored_entries(), **figures}
-    path = write_result("learning_curves", {"runs": figures})
-    print(f"wrote {path} and {write_markdown(figures)}")
+    with locked(STORED):
+        figures = {**_stored_entries(), **figures}
+        path = write_result("learning_curves", {"runs": figures})
+        print(f"wrote {path} and {write_markdown(figures)}")
 
 
 if __name__ == "__main__":

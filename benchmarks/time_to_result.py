@@ -33,7 +33,7 @@ import math
 import sys
 
 import numpy as np
-from _common import RESULTS, stamp, write_result
+from _common import RESULTS, locked, stamp, write_result
 from learning_curves import ARCHIVE, PAPER, STORED, archive_key, entry_key, run_dir
 
 OUT = RESULTS / "time_to_result.json"
@@ -141,9 +141,10 @@ def main() -> None:
         "base_over_r3l_settled_seconds": _ratio(base["settled_median_seconds"], r3l["settled_median_seconds"]),
         "base_over_r3l_settled_timesteps": _ratio(base["settled_median_timesteps"], r3l["settled_median_timesteps"]),
     }
-    stored = json.loads(OUT.read_text())["entries"] if OUT.exists() else {}
-    stored[key] = entry
-    print(f"wrote {write_result('time_to_result', {'entries': stored})}")
+    with locked(OUT):
+        stored = json.loads(OUT.read_text())["entries"] if OUT.exists() else {}
+        stored[key] = entry
+        print(f"wrote {write_result('time_to_result', {'entries': stored})}")
     for what, s in (("R3L", r3l), ("baseline", base)):
         print(
             f"{what}: reached {s['reached']}/{s['seeds']}, settled {s['settled_count']}/{s['seeds']}, "

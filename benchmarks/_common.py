@@ -39,7 +39,7 @@ def config_path(task_id: str, algo: str) -> Path:
 
 @contextlib.contextmanager
 def locked(path: Path) -> Iterator[None]:
-    """Holds an exclusive ``fcntl.flock`` on ``<path>.lock`` (waiting for it): a results
+    """Holds an exclusive ``fcntl.flock`` on ``.<name>.lock`` beside ``path`` (waiting for it): a results
     file that several invocations read, update and write back (two halves of a pair run
     side by side) is updated by one at a time, so none loses another's rows."""
     path = Path(path)

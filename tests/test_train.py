@@ -485,7 +485,7 @@ def test_the_demonstration_term_pulls_the_actor_to_the_demonstrations_and_leaves
         for _ in range(50):
             logs = ddpg_update(loss, batch, opt_a, opt_c, update, demos=demos, bc_weight=weight, q_filter=False)
         assert ("loss_bc" in logs) == (weight > 0)
-        errors[weight] = float(demo_bc_loss(loss, demos, q_filter=False)["loss_bc"])
+        errors[weight] = float(demo_bc_loss(loss, demos, q_filter=False)["loss_bc"].detach())
     assert errors[10.0] < 0.5 * errors[0.0]
 
 

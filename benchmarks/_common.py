@@ -39,17 +39,18 @@ def config_path(task_id: str, algo: str) -> Path:
 
 @contextlib.contextmanager
 def locked(path: Path) -> Iterator[None]:
-    """Holds an exclusive ``fcntl.flock`` on ``.<name>.lock`` beside ``path`` (waiting for it): a results
-    file that several invocations read, update and write back (two halves of a pair run
-    side by side) is updated by one at a time, so none loses another's rows."""
+    """Holds an exclusive ``fcntl.flock`` on ``.<name>.lock`` beside ``path``, waiting for
+    it: a results file that several invocations read, update and write back (two halves
+    of a pair run side by side) is updated by one at a time, so none loses another's
+    rows. Closing the lock file releases the lock (a killed process's too).
+
+    Not :class:`r3l_torchrl._io.RunFolder`: that one refuses a held folder at once; a
+    results update waits its turn."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path.with_name(f".{path.name}.lock"), "a") as f:
         fcntl.flock(f, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+        yield
 
 
 def machine() -> dict[str, Any]:

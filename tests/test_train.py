@@ -330,6 +330,7 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
         ({"trpo_bc_weight": -1.0}, "trpo-bc-weight must be >= 0 and --trpo-bc-decay in"),
         ({"trpo_bc_decay": 0.0}, r"trpo-bc-decay in \(0, 1\], got 0.0 and 0.0"),
         ({"value_normalize": True}, "value-normalize goes with --baseline value"),
+        ({"max_kl_end": 0.0}, "max-kl-end must be > 0, got 0.0"),
     ],
 )
 def test_bad_train_settings(kwargs, match):
@@ -576,6 +577,27 @@ def test_skip_flat_batches_takes_no_step_on_a_flat_batch(tmp_path, monkeypatch, 
     assert len(calls) == (len(flat) - sum(flat) if skip else len(flat))
     kl = _csv(tmp_path / "run", "kl")
     assert all((k == 0) == (skip and f == 1) for k, f in zip(kl, flat, strict=True))
+
+
+def test_linear_decay_runs_from_begin_at_start_to_end_at_total():
+    from r3l_torchrl.train.run import linear_decay
+
+    assert linear_decay(0.01, 0.002, 100, 100, 500) == 0.01
+    assert linear_decay(0.01, 0.002, 300, 100, 500) == pytest.approx(0.006)
+    assert linear_decay(0.01, 0.002, 500, 100, 500) == pytest.approx(0.002)
+    assert linear_decay(0.3, 0.05, 900, 100, 500) == pytest.approx(0.05)  # held beyond total
+    assert linear_decay(0.3, 0.05, 7, 7, 7) == 0.3  # (an empty span does not divide by zero)
+
+
+@pytest.mark.parametrize("end", [None, 0.001])
+def test_max_kl_end_shrinks_the_trust_region_of_each_step_toward_the_budget(tmp_path, end):
+    # Vanilla TRPO, 5 batches of 2000 steps from rl_start 0 to 10k: the region at each
+    # batch's end (2k ... 10k) is 0.01 - 0.009 k / 5.
+    train(_tiny(tmp_path, wandb="disabled", explore=False, total_timesteps=10_000, max_kl_end=end))
+    regions, kl = _csv(tmp_path / "run", "max_kl"), _csv(tmp_path / "run", "kl")
+    expected = [0.01] * 5 if end is None else [0.01 - 0.009 * k / 5 for k in range(1, 6)]
+    assert regions == pytest.approx(expected)
+    assert all(k <= r * (1 + 1e-4) for k, r in zip(kl, regions, strict=True)) and max(kl) > 0
 
 
 def test_training_seeds_explore_with_disjoint_runs_unless_the_stride_says_otherwise(tmp_path, monkeypatch):

@@ -39,7 +39,8 @@ class RunState:
         explore: exploration's summary (runs, demos, timesteps, demo return), once done.
         pretrain: behaviour cloning's summary (loss, evaluation), once done.
         code: the code each stretch of the run ran (``from_timestep`` and the version).
-        rl_start: DDPG: the timestep its noise decay starts from.
+        rl_start: the timestep refinement started at (DDPG's noise and ``--max-kl-end``'s
+            trust region decay from it).
 
     DDPG's episodes in flight are the RL env's (its ``sim_state_dict``, in the
     checkpoint beside this state); a resumed run's collector goes on with them.

@@ -124,6 +124,13 @@ class TrainConfig(TaskChoice):
         },
     )
     max_kl: float = field(default=0.01, metadata={"help": "TRPO trust region"})
+    max_kl_end: float | None = field(
+        default=None,
+        metadata={
+            "help": "TRPO: the trust region decays linearly from --max-kl where refinement "
+            "starts to this at the budget (steadier steps late; default: --max-kl throughout)"
+        },
+    )
     skip_flat_batches: bool = field(
         default=False,
         metadata={
@@ -269,6 +276,8 @@ class TrainConfig(TaskChoice):
             raise ValueError("--gamma must be in (0, 1] and --gae-lambda in [0, 1]")
         if self.max_kl <= 0 or self.init_std <= 0:
             raise ValueError("--max-kl and --init-std must be > 0")
+        if self.max_kl_end is not None and self.max_kl_end <= 0:
+            raise ValueError(f"--max-kl-end must be > 0, got {self.max_kl_end}")
         if not 0 < self.ddpg_tau <= 1 or self.noise_start < 0 or self.noise_end < 0:
             raise ValueError("--ddpg-tau must be in (0, 1] and the noise levels >= 0")
         if self.ddpg_actor_start < 0:

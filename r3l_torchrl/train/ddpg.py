@@ -16,7 +16,7 @@ from r3l_torchrl.objectives import demo_bc_loss
 from r3l_torchrl.train.checkpoint import BufferState
 from r3l_torchrl.train.collection import rl_collector
 from r3l_torchrl.train.config import TrainConfig
-from r3l_torchrl.train.run import Run
+from r3l_torchrl.train.run import Run, linear_decay
 
 __all__ = ["TRANSITION_KEYS", "NoisyRolloutActor", "ddpg_update", "refine_ddpg"]
 
@@ -154,8 +154,7 @@ def refine_ddpg(run: Run) -> None:
 
 def _noise_at(cfg: TrainConfig, start: int, timestep: int) -> float:
     """The action noise's standard deviation (in half action ranges) at ``timestep``: linear decay."""
-    frac = (timestep - start) / max(1, cfg.total_timesteps - start)
-    return cfg.noise_start + (cfg.noise_end - cfg.noise_start) * frac
+    return linear_decay(cfg.noise_start, cfg.noise_end, timestep, start, cfg.total_timesteps)
 
 
 class NoisyRolloutActor(TensorDictModuleBase):

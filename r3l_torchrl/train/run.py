@@ -13,7 +13,13 @@ from r3l_torchrl.train.checkpoint import Checkpoint, RunState
 from r3l_torchrl.train.config import TrainConfig
 from r3l_torchrl.train.tracking import Tracker
 
-__all__ = ["Run"]
+__all__ = ["Run", "linear_decay"]
+
+
+def linear_decay(begin: float, end: float, timestep: int, start: int, total: int) -> float:
+    """``begin`` at ``start``, ``end`` at ``total``, linear between (and held beyond ``total``)."""
+    frac = min(max((timestep - start) / max(1, total - start), 0.0), 1.0)
+    return begin + (end - begin) * frac
 
 
 @dataclass

@@ -17,7 +17,7 @@ from r3l_torchrl.objectives import (
 )
 from r3l_torchrl.train.collection import rl_collector, rl_worker_collector
 from r3l_torchrl.train.evaluation import rollout_policy
-from r3l_torchrl.train.run import Run
+from r3l_torchrl.train.run import Run, linear_decay
 
 __all__ = ["advantages", "is_flat_batch", "refine_trpo"]
 
@@ -81,6 +81,8 @@ def refine_trpo(run: Run) -> None:
     dapg = None  # every demonstrated step, for DAPG's term
     if cfg.trpo_bc_weight > 0 and demos is not None and len(demos) > 0:
         dapg = demos[:].select("observation", "action")
+    if state.rl_start is None:
+        state.rl_start = state.timestep  # --max-kl-end's decay starts here
     if state.timestep + batch_steps > cfg.total_timesteps:
         return
     collector = (
@@ -130,6 +132,9 @@ def _trpo_iteration(
     adv = adv.reshape(-1)
     flat["advantage"] = (adv - adv.mean()) / (adv.std() + 1e-8)
     flat_batch = is_flat_batch(batch)
+    if cfg.max_kl_end is not None:  # the trust region at this batch's end on the timestep axis
+        assert state.rl_start is not None  # set by refine_trpo
+        step.max_kl = linear_decay(cfg.max_kl, cfg.max_kl_end, state.timestep, state.rl_start, cfg.total_timesteps)
     if cfg.skip_flat_batches and flat_batch:
         info = {"kl": 0.0, "improvement": 0.0, "accepted": False, "backtracks": 0}
     elif dapg is not None:
@@ -141,6 +146,7 @@ def _trpo_iteration(
     tracker.log(
         {
             "train/kl": info["kl"],
+            "train/max_kl": step.max_kl,
             "train/improvement": info["improvement"],
             "train/accepted": info["accepted"],
             "train/backtracks": info["backtracks"],

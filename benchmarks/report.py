@@ -200,7 +200,7 @@ def time_to_result() -> str:
     d = _load("time_to_result")
     rows = []
     for key, e in d["entries"].items():
-        task, name = key.split("|")
+        task, name = key.split("@")[0].split("|")
         for side, label in (("r3l", f"R3L-{e['algo'].upper()}"), ("base", e["algo"].upper())):
             s = e[side]
             rows.append(

@@ -21,8 +21,9 @@ final R3L-TRPO median for the task; ``--target`` states another.
     python benchmarks/time_to_result.py --task r3l/MountainCarSparse-v0 --algo ddpg --budget 30000 \\
         --seeds 10 --label preset --target -68
 
-Every invocation adds (or replaces) its entry in ``results/time_to_result.json``; the
-table in ``benchmarks/README.md`` is generated from it (``report.py``).
+Every invocation adds (or replaces) its entry in ``results/time_to_result.json``, one per
+pair and target (keyed ``<pair>@<target>``); the table in ``benchmarks/README.md`` is
+generated from it (``report.py``).
 """
 
 from __future__ import annotations
@@ -127,6 +128,7 @@ def main() -> None:
     r3l, base = side(sides["r3l"], target), side(sides["base"], target)
     key = entry_key(args.task, args.algo, budget, args.label)  # the pair's learning_curves.json entry
     pair = json.loads(STORED.read_text())["runs"].get(key, {}) if STORED.exists() else {}
+    key = f"{key}@{target:g}"  # one entry per pair and target
     entry = {
         **stamp(),
         "task": args.task,

@@ -8,6 +8,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_info
 
 import r3l_torchrl  # noqa: F401  (registers the tasks)
 from r3l_torchrl.collectors import R3LCollector, collect_demonstrations
@@ -85,27 +86,53 @@ def _digest(tree) -> str:
     return h.hexdigest()[:16]
 
 
-# Trees grown before PlannerConfig existed (commit 2d78f08, this machine type): the
-# first 16 hex digits of the sha256 of the tree's arrays, a run capped at 2500 timesteps.
-# They pin the Python planner (compiled=False); tests/test_compiled.py holds the
-# compiled one to it.
+def _blas_kernels() -> str:
+    """The kernel family of numpy's OpenBLAS on this machine: its matrix products round
+    differently from one family to the next, and so grow different trees."""
+    arch = next((i.get("architecture", "") for i in threadpool_info() if i["internal_api"] == "openblas"), "")
+    return {"Zen": "Haswell", "Cooperlake": "SkylakeX", "SapphireRapids": "SkylakeX"}.get(arch, arch)
+
+
+# Trees grown before PlannerConfig existed (commit 2d78f08), per OpenBLAS kernel family
+# (Haswell: AMD EPYC, and OPENBLAS_CORETYPE=Haswell on Intel; SkylakeX: an AVX-512 Intel
+# Xeon, grown at 2d78f08 on it): the first 16 hex digits of the sha256 of the tree's
+# arrays, a run capped at 2500 timesteps. They pin the Python planner (compiled=False);
+# tests/test_compiled.py holds the compiled one to it.
 DEFAULT_TREES = {
-    "r3l/MountainCarSparse-v0": ("e69cdc6828f85b09", "9589b2c13c33b865", "00f091ab0f4869b9"),
-    "r3l/PendulumSparse-v0": ("43c52f661f95ffab", "e154a01d8c8ba844", "bf63b98bd79dba24"),
-    "r3l/AcrobotSparse-v0": ("94e4d92f4f2428b0", "a4720709800fedf0", "119f4626c476564e"),
-    "r3l/CartpoleSwingupSparse-v0": ("278dad7e472090fa", "d65f25a6c6fb1555", "c216e920c64f23b9"),
-    "r3l/ReacherSparse-v0": ("20410066dfb78576", "a99d2ccfe394ddf7", "bb210d6cb4e9ab4c"),
+    "r3l/MountainCarSparse-v0": {
+        "Haswell": ("e69cdc6828f85b09", "9589b2c13c33b865", "00f091ab0f4869b9"),
+        "SkylakeX": ("e69cdc6828f85b09", "9589b2c13c33b865", "00f091ab0f4869b9"),
+    },
+    "r3l/PendulumSparse-v0": {
+        "Haswell": ("43c52f661f95ffab", "e154a01d8c8ba844", "bf63b98bd79dba24"),
+        "SkylakeX": ("43c52f661f95ffab", "e154a01d8c8ba844", "bf63b98bd79dba24"),
+    },
+    "r3l/AcrobotSparse-v0": {
+        "Haswell": ("94e4d92f4f2428b0", "a4720709800fedf0", "119f4626c476564e"),
+        "SkylakeX": ("4738cd32f83423bc", "6755bbd5c9de1845", "09897790d80dd1a8"),
+    },
+    "r3l/CartpoleSwingupSparse-v0": {
+        "Haswell": ("278dad7e472090fa", "d65f25a6c6fb1555", "c216e920c64f23b9"),
+        "SkylakeX": ("48e8985382c8c8a6", "f2af8954bd740fa6", "c216e920c64f23b9"),
+    },
+    "r3l/ReacherSparse-v0": {
+        "Haswell": ("20410066dfb78576", "a99d2ccfe394ddf7", "bb210d6cb4e9ab4c"),
+        "SkylakeX": ("20410066dfb78576", "a99d2ccfe394ddf7", "e6b5ec1e645893c8"),
+    },
 }
 
 
 @pytest.mark.parametrize("task", list(DEFAULT_TREES))
 def test_default_trees_are_bit_identical_to_those_before_the_options_object(task):
-    for seed, want in enumerate(DEFAULT_TREES[task]):
+    kernels = _blas_kernels()
+    if kernels not in DEFAULT_TREES[task]:
+        pytest.skip(f"no trees grown at 2d78f08 with OpenBLAS's {kernels or 'unknown'} kernels")
+    for seed, want in enumerate(DEFAULT_TREES[task][kernels]):
         collector = R3LCollector(
             task, n_demos=1, max_runs=1, budget=2500, seed=seed, frames_per_batch=100_000, compiled=False
         )
         collector.collect()
-        assert _digest(collector.last_tree) == want, (task, seed)
+        assert _digest(collector.last_tree) == want, (task, kernels, seed)
 
 
 # The same for the options (2000 timesteps): goal lookahead with batching, goal connect,

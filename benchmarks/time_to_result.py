@@ -126,9 +126,9 @@ def main() -> None:
             f"recorded their wall-clock (eval_wall_curve), first {missing[0]}: run learning_curves.py first"
         )
     r3l, base = side(sides["r3l"], target), side(sides["base"], target)
-    key = entry_key(args.task, args.algo, budget, args.label)  # the pair's learning_curves.json entry
-    pair = json.loads(STORED.read_text())["runs"].get(key, {}) if STORED.exists() else {}
-    key = f"{key}@{target:g}"  # one entry per pair and target
+    pair_key = entry_key(args.task, args.algo, budget, args.label)  # the pair's learning_curves.json entry
+    pair = json.loads(STORED.read_text())["runs"].get(pair_key, {}) if STORED.exists() else {}
+    key = f"{pair_key}@{target:g}"  # one entry per pair and target
     entry = {
         **stamp(),
         "task": args.task,

@@ -410,6 +410,73 @@ def _label(args: argparse.Namespace, variant: str) -> str:
     return args.base_label if variant == "base" and args.base_label else args.label
 
 
+def _jobs(args: argparse.Namespace) -> list[tuple]:
+    """The runs the command names, as ``one_run``'s arguments."""
+    jobs = []
+    for task in args.tasks:
+        budget = args.budget or PAPER[task]["budget"]
+        for algo in args.algos:
+            config = config_path(task, algo)
+            variants = args.variants or ["r3l", "base"] + (["vime"] if args.vime else [])
+            variants = [v for v in variants if v != "vime" or algo == "trpo"]
+            for variant in variants:
+                seeds = args.vime_seeds if variant == "vime" and args.vime_seeds else args.seeds
+                own = {"r3l": args.r3l_config, "base": args.base_config}.get(variant)
+                cfg = own or config
+                for seed in range(seeds):
+                    jobs.append(
+                        (
+                            task,
+                            algo,
+                            variant,
+                            seed,
+                            budget,
+                            str(cfg) if cfg.exists() else None,
+                            args.vime_updates,
+                            _label(args, variant) if own else "",
+                        )
+                    )
+    # Seed by seed, every side of a seed before the next seed: an interrupted grid leaves
+    # whole seeds behind it.
+    jobs.sort(key=lambda job: job[3])
+    return jobs
+
+
+def partial(args: argparse.Namespace, jobs: list[tuple]) -> None:
+    """Prints each pair's comparison over the runs finished so far (archived, or with a
+    summary in their folder): the median and lower quartile of both sides at each grid
+    point, and whether R3L is above at all of them. Writes nothing."""
+    done, archived = {}, _archived()
+    for job in jobs:
+        out = run_dir(*job[:5], job[7])
+        summary = out / "summary.json"
+        found = json.loads(summary.read_text()) if summary.exists() else archived.get(archive_key(out))
+        if found is not None:
+            done[job] = found
+    for task in args.tasks:
+        budget = args.budget or PAPER[task]["budget"]
+        grid = np.linspace(0, budget, args.points)
+        for algo in args.algos:
+            sides = {
+                variant: [s for job, s in done.items() if job[:3] == (task, algo, variant)]
+                for variant in ("r3l", "base")
+            }
+            counts = ", ".join(f"{_name(algo, v)} {len(runs)} of {args.seeds}" for v, runs in sides.items())
+            print(f"{entry_key(task, algo, budget, args.label)}: {counts} runs finished")
+            if not all(sides.values()):
+                continue
+            ours, theirs = (_curve_stats(sides[v], grid) for v in ("r3l", "base"))
+            print(f"{'timesteps':>10} {'R3L median':>11} {'median':>8} {'R3L q25':>8} {'q25':>8}")
+            for t, m, bm, q, bq in zip(grid, ours["median"], theirs["median"], ours["q25"], theirs["q25"], strict=True):
+                if not (np.isnan(m) or np.isnan(bm)):
+                    print(f"{t:>10.0f} {m:>11.1f} {bm:>8.1f} {q:>8.1f} {bq:>8.1f}")
+            flags = _compare(grid, ours, theirs)
+            print(
+                f"so far: median above at every point {flags['r3l_median_above_at_every_point']}, "
+                f"lower quartile {flags['r3l_q25_above_at_every_point']}"
+            )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="*", default=["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0"])
@@ -457,6 +524,11 @@ def main() -> None:
         help="rewrite results/learning_curves.md from the stored JSON; run nothing",
     )
     parser.add_argument(
+        "--partial",
+        action="store_true",
+        help="print each pair's comparison over the runs finished so far; run nothing, write nothing",
+    )
+    parser.add_argument(
         "--refresh",
         action="store_true",
         help="derive every stored entry's comparisons again from its curves and "
@@ -485,33 +557,10 @@ def main() -> None:
     for flag, label in (("--label", args.label), ("--base-label", args.base_label)):
         if label and not label.replace("-", "").isalnum():
             parser.error(f"{flag} must be letters, digits and '-', got {label!r}")
-    jobs = []
-    for task in args.tasks:
-        budget = args.budget or PAPER[task]["budget"]
-        for algo in args.algos:
-            config = config_path(task, algo)
-            variants = args.variants or ["r3l", "base"] + (["vime"] if args.vime else [])
-            variants = [v for v in variants if v != "vime" or algo == "trpo"]
-            for variant in variants:
-                seeds = args.vime_seeds if variant == "vime" and args.vime_seeds else args.seeds
-                own = {"r3l": args.r3l_config, "base": args.base_config}.get(variant)
-                cfg = own or config
-                for seed in range(seeds):
-                    jobs.append(
-                        (
-                            task,
-                            algo,
-                            variant,
-                            seed,
-                            budget,
-                            str(cfg) if cfg.exists() else None,
-                            args.vime_updates,
-                            _label(args, variant) if own else "",
-                        )
-                    )
-    # Seed by seed, every side of a seed before the next seed: an interrupted grid leaves
-    # whole seeds behind it.
-    jobs.sort(key=lambda job: job[3])
+    jobs = _jobs(args)
+    if args.partial:
+        partial(args, jobs)
+        return
     results: list[dict] = [{}] * len(jobs)
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         futures = {pool.submit(one_run, *job): i for i, job in enumerate(jobs)}

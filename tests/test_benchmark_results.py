@@ -29,3 +29,39 @@ def test_two_invocations_archiving_side_by_side_keep_every_run(tmp_path):
     assert [w.wait(timeout=300) for w in writers] == [0, 0]
     runs = json.loads(archive.read_text())["runs"]
     assert sorted(runs) == sorted(f"{side}/run{i}" for side in ("r3l", "base") for i in range(rows))
+
+
+def test_partial_report_compares_the_finished_runs_and_writes_nothing(tmp_path, monkeypatch, capsys):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    import learning_curves
+
+    archive = tmp_path / "runs.json"
+    monkeypatch.setattr(learning_curves, "ARCHIVE", archive)
+    monkeypatch.setattr(learning_curves, "RUNS", tmp_path / "runs")
+    monkeypatch.setattr(learning_curves, "STORED", tmp_path / "stored.json")
+
+    def curve(*returns):
+        return {"eval_curve": [[t * 1000, r] for t, r in enumerate(returns, 1)]}
+
+    # Two of three R3L runs and one of three baseline runs are in; R3L's median falls to
+    # the baseline's at 3000 timesteps in the second case.
+    for r3l_second in ((-20, -30, -25, -10), (-20, -30, -50, -10)):
+        learning_curves.archive(
+            {
+                "ReacherSparse-v0/r3l-ddpg-x-4k-seed0": curve(-10, -20, -30, -5),
+                "ReacherSparse-v0/r3l-ddpg-x-4k-seed1": curve(*r3l_second),
+                "ReacherSparse-v0/ddpg-x-4k-seed2": curve(-40, -40, -40, -40),
+            }
+        )
+        argv = ["learning_curves.py", "--tasks", "r3l/ReacherSparse-v0", "--algos", "ddpg", "--budget", "4000"]
+        argv += ["--seeds", "3", "--points", "5", "--label", "x", "--partial"]
+        argv += ["--r3l-config", "configs/reacher-ddpg.toml", "--base-config", "configs/reacher-ddpg.toml"]
+        monkeypatch.setattr(sys, "argv", argv)
+        monkeypatch.chdir(BENCHMARKS.parent)
+        learning_curves.main()
+        out = capsys.readouterr().out
+        assert "r3l-ddpg 2 of 3, ddpg 1 of 3 runs finished" in out
+        above = r3l_second[2] == -25
+        assert f"median above at every point {above}, lower quartile {above}" in out
+        assert "      3000       -27.5    -40.0" in out if above else "      3000       -40.0    -40.0" in out
+    assert not (tmp_path / "stored.json").exists() and not (tmp_path / "runs").exists()

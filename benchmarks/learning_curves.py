@@ -117,7 +117,8 @@ def archive_key(out: Path) -> str:
     return f"{out.parent.name}/{out.name}"
 
 
-def _archived() -> dict:
+def archived_runs() -> dict:
+    """Every archived run's summary, by archive key (none before the first)."""
     return json.loads(ARCHIVE.read_text())["runs"] if ARCHIVE.exists() else {}
 
 
@@ -128,6 +129,12 @@ def archive(summaries: dict[str, dict]) -> None:
         payload["runs"].update(summaries)
         text = json.dumps(payload, separators=(",", ":"), sort_keys=True) + "\n"
         atomic_file(ARCHIVE, lambda tmp: Path(tmp).write_text(text))
+
+
+def finished_run(out: Path, archived: dict) -> dict | None:
+    """A finished run's summary: from its folder, else from the archive; ``None`` if neither."""
+    summary = out / "summary.json"
+    return json.loads(summary.read_text()) if summary.exists() else archived.get(archive_key(out))
 
 
 def one_run(
@@ -144,11 +151,9 @@ def one_run(
     from r3l_torchrl.train import TrainConfig, train
 
     out = run_dir(task, algo, variant, seed, budget, label)
-    if (out / "summary.json").exists():
-        return json.loads((out / "summary.json").read_text())
-    archived = _archived().get(archive_key(out))
-    if archived is not None:
-        return archived
+    finished = finished_run(out, archived_runs())
+    if finished is not None:
+        return finished
     settings = {}
     if config:
         settings = load_settings(config)  # (extends resolved: configs/ablations/*.toml)
@@ -446,11 +451,9 @@ def partial(args: argparse.Namespace, jobs: list[tuple]) -> None:
     """Prints each pair's comparison over the runs finished so far (archived, or with a
     summary in their folder): the median and lower quartile of both sides at each grid
     point, and whether R3L is above at all of them. Writes nothing."""
-    done, archived = {}, _archived()
+    done, archived = {}, archived_runs()
     for job in jobs:
-        out = run_dir(*job[:5], job[7])
-        summary = out / "summary.json"
-        found = json.loads(summary.read_text()) if summary.exists() else archived.get(archive_key(out))
+        found = finished_run(run_dir(*job[:5], job[7]), archived)
         if found is not None:
             done[job] = found
     for task in args.tasks:

@@ -35,7 +35,7 @@ import sys
 
 import numpy as np
 from _common import RESULTS, locked, stamp, write_result
-from learning_curves import ARCHIVE, PAPER, STORED, archive_key, entry_key, run_dir
+from learning_curves import ARCHIVE, PAPER, STORED, archive_key, archived_runs, entry_key, run_dir
 
 OUT = RESULTS / "time_to_result.json"
 
@@ -113,7 +113,7 @@ def main() -> None:
     target = args.target if args.target is not None else (paper or {}).get("r3l-trpo", [[None, None]])[-1][1]
     if target is None:
         parser.error(f"--target: the paper has no final R3L-TRPO median for {args.task}")
-    runs = json.loads(ARCHIVE.read_text())["runs"] if ARCHIVE.exists() else {}
+    runs = archived_runs()
     sides, missing = {}, []
     base_label = args.label if args.base_label is None else args.base_label
     for variant, label in (("r3l", args.label), ("base", base_label)):

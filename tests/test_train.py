@@ -326,7 +326,8 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
         ({"hidden_sizes": (64, 0)}, "hidden-sizes must be positive integers"),
         ({"activation": "gelu"}, "activation must be tanh or relu"),
         ({"bc_loss": "mse"}, "bc-loss must be l2 or l1, got 'mse'"),
-        ({"ddpg_bc_weight": -1.0}, "ddpg-bc-weight must be >= 0, got -1.0"),
+        ({"ddpg_bc_weight": -1.0}, "ddpg-bc-weight and --ddpg-bc-timesteps must be >= 0, got -1.0 and 0"),
+        ({"ddpg_bc_timesteps": -5}, "ddpg-bc-timesteps must be >= 0, got 0.0 and -5"),
         ({"trpo_bc_weight": -1.0}, "trpo-bc-weight must be >= 0 and --trpo-bc-decay in"),
         ({"trpo_bc_decay": 0.0}, r"trpo-bc-decay in \(0, 1\], got 0.0 and 0.0"),
         ({"value_normalize": True}, "value-normalize goes with --baseline value"),
@@ -733,6 +734,27 @@ def test_ddpg_actor_start_keeps_the_pretrained_actor_until_then(tmp_path):
     assert any(not torch.equal(v, weights["moved"][k]) for k, v in weights["held"].items())
     with pytest.raises(ValueError, match="--ddpg-actor-start must be >= 0"):
         _tiny(tmp_path, ddpg_actor_start=-1, **settings)
+
+
+def test_ddpg_bc_weight_decays_to_zero_then_the_term_is_dropped(tmp_path):
+    settings = dict(algo="ddpg", wandb="disabled", total_timesteps=3000, num_envs=2, eval_every=100, eval_episodes=1)
+    settings.update(ddpg_warmup=300, ddpg_updates_per_step=1, ddpg_actor_start=200, ddpg_bc_weight=2.0)
+
+    def run(name, **kw):
+        summary = train(_tiny(tmp_path / name, **{**settings, **kw}))
+        logs = {p.stem: p for p in (tmp_path / name / "run" / "csv").rglob("*.csv")}
+        return summary, logs, torch.load(tmp_path / name / "run" / "policy.pt")
+
+    summary, logs, decayed = run("decayed", ddpg_bc_timesteps=600)
+    t, w = np.loadtxt(logs["bc_weight"], delimiter=",", ndmin=2).T
+    begin = summary["explore_timesteps"] + 200  # the actor's start
+    np.testing.assert_allclose(w, np.clip(2.0 * (1 - (t - begin) / 600), 0.0, 2.0), atol=1e-6)
+    assert ((0 < w) & (w < 2)).any() and w[-1] == 0.0 and (np.diff(w) <= 0).all()
+    # Decayed within the first actor update, the term is never applied: a run without it.
+    *_, at_once = run("at_once", ddpg_bc_timesteps=1)
+    *_, without = run("without", ddpg_bc_weight=0.0)
+    assert all(torch.equal(v, without[k]) for k, v in at_once.items())
+    assert any(not torch.equal(v, without[k]) for k, v in decayed.items())
 
 
 def test_ddpg_explored_transitions_fill_the_buffer_with_every_exploration_step(tmp_path):

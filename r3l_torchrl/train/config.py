@@ -176,6 +176,14 @@ class TrainConfig(TaskChoice):
             "the actor's loss, each update (Nair et al., 2018; 0: the paper's DDPG)"
         },
     )
+    ddpg_bc_timesteps: int = field(
+        default=0,
+        metadata={
+            "help": "DDPG: the behaviour-cloning term's weight decays linearly from --ddpg-bc-weight "
+            "to 0 over this many timesteps from the actor's start, then the term is dropped "
+            "(0: the weight stays)"
+        },
+    )
     ddpg_explored_transitions: bool = field(
         default=False,
         metadata={
@@ -287,8 +295,11 @@ class TrainConfig(TaskChoice):
                 f"--ddpg-explored-transitions keeps one worker's tree transitions: it needs "
                 f"--explore-workers 1, got {self.explore_workers}"
             )
-        if self.ddpg_bc_weight < 0:
-            raise ValueError(f"--ddpg-bc-weight must be >= 0, got {self.ddpg_bc_weight}")
+        if self.ddpg_bc_weight < 0 or self.ddpg_bc_timesteps < 0:
+            raise ValueError(
+                f"--ddpg-bc-weight and --ddpg-bc-timesteps must be >= 0, got "
+                f"{self.ddpg_bc_weight} and {self.ddpg_bc_timesteps}"
+            )
         if self.trpo_bc_weight < 0 or not 0 < self.trpo_bc_decay <= 1:
             raise ValueError(
                 f"--trpo-bc-weight must be >= 0 and --trpo-bc-decay in (0, 1], got "

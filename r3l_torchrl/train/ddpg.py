@@ -121,8 +121,9 @@ def refine_ddpg(run: Run) -> None:
             bar.update(n)
             if len(buffer) >= cfg.ddpg_warmup:
                 learn_actor = state.timestep - start > cfg.ddpg_actor_start
+                bc_weight = _bc_weight_at(cfg, start, state.timestep)
                 for _ in range(cfg.ddpg_updates_per_step):
-                    bc = demos.sample(cfg.ddpg_batch_size) if with_bc and learn_actor else None
+                    bc = demos.sample(cfg.ddpg_batch_size) if with_bc and learn_actor and bc_weight > 0 else None
                     losses = ddpg_update(
                         loss,
                         buffer.sample(),
@@ -130,7 +131,7 @@ def refine_ddpg(run: Run) -> None:
                         opt_critic,
                         target_update,
                         demos=bc,
-                        bc_weight=cfg.ddpg_bc_weight,
+                        bc_weight=bc_weight,
                         q_filter=cfg.ddpg_q_filter,
                         actor=learn_actor,
                     )
@@ -140,6 +141,7 @@ def refine_ddpg(run: Run) -> None:
                     {
                         **{f"train/{k}": v for k, v in losses.items()},
                         "train/noise_std": explorer.sigma,
+                        **({"train/bc_weight": _bc_weight_at(cfg, start, state.timestep)} if with_bc else {}),
                         "train/buffer": len(buffer),
                     },
                     state.timestep,
@@ -155,6 +157,15 @@ def refine_ddpg(run: Run) -> None:
 def _noise_at(cfg: TrainConfig, start: int, timestep: int) -> float:
     """The action noise's standard deviation (in half action ranges) at ``timestep``: linear decay."""
     return linear_decay(cfg.noise_start, cfg.noise_end, timestep, start, cfg.total_timesteps)
+
+
+def _bc_weight_at(cfg: TrainConfig, start: int, timestep: int) -> float:
+    """The behaviour-cloning term's weight at ``timestep``: ``ddpg_bc_weight`` until the actor's
+    start, then linear to 0 over ``ddpg_bc_timesteps`` (held when that is 0)."""
+    if cfg.ddpg_bc_timesteps == 0:
+        return cfg.ddpg_bc_weight
+    begin = start + cfg.ddpg_actor_start
+    return linear_decay(cfg.ddpg_bc_weight, 0.0, timestep, begin, begin + cfg.ddpg_bc_timesteps)
 
 
 class NoisyRolloutActor(TensorDictModuleBase):

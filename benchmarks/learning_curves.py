@@ -28,7 +28,9 @@ same for the baseline; ``--label`` names the runs made with either, the figure a
 JSON entry; ``--base-label`` names the baseline's runs instead, so that a new R3L config
 is compared with an earlier label's baseline runs (reused when finished, made with
 ``--base-config`` when not). ``--variants r3l`` runs (or aggregates) one side only; the
-comparison flags then stay ``null``.
+comparison flags then stay ``null``. ``--partial`` prints the comparison over the runs
+finished so far; ``--adopt DIR ...`` archives screens made with ``r3l train --out DIR`` as
+the command's jobs, after checking that each ran exactly the job's settings.
 
 For the TRPO pair, ``moonshot`` compares R3L's median at half the paper's budget (or at
 the runs' own budget, when that is smaller) with the paper's final R3L-TRPO median: the
@@ -45,9 +47,13 @@ import textwrap
 import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from _common import RESULTS, atomic_file, config_path, locked, stamp, write_result, write_text
+
+if TYPE_CHECKING:
+    from r3l_torchrl.train import TrainConfig
 
 OUT = RESULTS / "learning_curves"  # the figures
 # Per-seed run folders: outside the source tree; their summaries are archived in
@@ -147,30 +153,97 @@ def one_run(
     vime_updates: int = 5000,
     label: str = "",
 ) -> dict:
-    from r3l_torchrl.config import load_settings
-    from r3l_torchrl.train import TrainConfig, train
+    from r3l_torchrl.train import train
 
     out = run_dir(task, algo, variant, seed, budget, label)
     finished = finished_run(out, archived_runs())
     if finished is not None:
         return finished
-    settings = {}
-    if config:
-        settings = load_settings(config)  # (extends resolved: configs/ablations/*.toml)
+    resume = (out / "checkpoint.pt").exists()
+    return train(job_config(task, algo, variant, seed, budget, config, vime_updates, label), resume=resume)
+
+
+def job_config(
+    task: str,
+    algo: str,
+    variant: str,
+    seed: int,
+    budget: int,
+    config: str | None,
+    vime_updates: int = 5000,
+    label: str = "",
+) -> TrainConfig:
+    """What ``one_run`` trains for a job (``one_run``'s arguments)."""
+    from r3l_torchrl.config import load_settings
+    from r3l_torchrl.train import TrainConfig
+
+    settings = load_settings(config) if config else {}  # (extends resolved: configs/ablations/*.toml)
     settings.update(
         task=task,
         algo=algo,
         seed=seed,
         explore=variant == "r3l",
         total_timesteps=budget,
-        out=str(out),
+        out=str(run_dir(task, algo, variant, seed, budget, label)),
         wandb="disabled",
         progress=False,
     )
     if variant == "vime":
         settings.update(intrinsic="vime", vime_updates=vime_updates)
-    resume = (out / "checkpoint.pt").exists()
-    return train(TrainConfig.from_dict(settings), resume=resume)
+    return TrainConfig.from_dict(settings)
+
+
+#: Settings that change where a run writes and what it shows, not what it trains.
+UNTRAINED = ("out", "wandb", "progress")
+
+
+def adopt(jobs: list[tuple], folders: list[Path]) -> None:
+    """Archives finished runs made outside this script (a screen's ``r3l train --out DIR``)
+    as the command's jobs they are: each folder's ``config.json`` must hold what
+    ``one_run`` would train for that job, setting by setting (where it writes and shows
+    aside), or nothing is archived. A job already finished keeps its run."""
+    import dataclasses
+
+    from r3l_torchrl.train.pipeline import load_config
+
+    def settings(cfg: TrainConfig) -> dict:
+        return {k: v for k, v in dataclasses.asdict(cfg).items() if k not in UNTRAINED}
+
+    by_identity = {(job[0], job[1], job[2], job[3], job[4]): job for job in jobs}
+    adopted, archived = {}, archived_runs()
+    for folder in folders:
+        if not (folder / "summary.json").is_file():
+            raise SystemExit(f"--adopt {folder}: no summary.json (not a finished r3l train run)")
+        cfg = load_config(folder)  # one line naming the file when it is missing or unreadable
+        variant = "vime" if cfg.intrinsic == "vime" else ("r3l" if cfg.explore else "base")
+        identity = (cfg.task, cfg.algo, variant, cfg.seed, cfg.total_timesteps)
+        job = by_identity.get(identity)
+        if job is None:
+            raise SystemExit(
+                f"--adopt {folder}: this command runs no {_name(cfg.algo, variant)} job on {cfg.task} "
+                f"with seed {cfg.seed} and budget {cfg.total_timesteps}"
+            )
+        ours, theirs = settings(cfg), settings(job_config(*job))
+        differ = [f"{k} {ours[k]!r} (the job's {theirs[k]!r})" for k in ours if _norm(ours[k]) != _norm(theirs[k])]
+        if differ:
+            raise SystemExit(f"--adopt {folder}: not the job's settings: {', '.join(differ)}")
+        key = archive_key(run_dir(*job[:5], job[7]))
+        if key in adopted or finished_run(run_dir(*job[:5], job[7]), archived) is not None:
+            print(f"{key}: already finished; {folder} not adopted")
+            continue
+        adopted[key] = json.loads((folder / "summary.json").read_text())
+    archive(adopted)
+    for key in adopted:
+        print(f"adopted as {key}")
+
+
+def _norm(value: object) -> object:
+    """Lists and tuples alike (``config.json`` stores tuples as lists)."""
+    if isinstance(value, (list, tuple)):
+        return [_norm(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _norm(v) for k, v in value.items()}
+    return value
 
 
 def _curve_stats(summaries: list[dict], grid: np.ndarray) -> dict:
@@ -532,6 +605,14 @@ def main() -> None:
         help="print each pair's comparison over the runs finished so far; run nothing, write nothing",
     )
     parser.add_argument(
+        "--adopt",
+        nargs="+",
+        type=Path,
+        metavar="DIR",
+        help="archive these finished run folders (r3l train --out DIR) as the command's jobs "
+        "whose settings they ran; run nothing else",
+    )
+    parser.add_argument(
         "--refresh",
         action="store_true",
         help="derive every stored entry's comparisons again from its curves and "
@@ -561,6 +642,9 @@ def main() -> None:
         if label and not label.replace("-", "").isalnum():
             parser.error(f"{flag} must be letters, digits and '-', got {label!r}")
     jobs = _jobs(args)
+    if args.adopt:
+        adopt(jobs, args.adopt)
+        return
     if args.partial:
         partial(args, jobs)
         return

@@ -65,3 +65,50 @@ def test_partial_report_compares_the_finished_runs_and_writes_nothing(tmp_path, 
         assert f"median above at every point {above}, lower quartile {above}" in out
         assert "      3000       -27.5    -40.0" in out if above else "      3000       -40.0    -40.0" in out
     assert not (tmp_path / "stored.json").exists() and not (tmp_path / "runs").exists()
+
+
+def test_adopt_archives_a_screen_only_when_it_ran_the_jobs_settings(tmp_path, monkeypatch, capsys):
+    import dataclasses
+
+    import pytest
+
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    import learning_curves
+
+    from r3l_torchrl.explore.config import FORMAT
+
+    monkeypatch.setattr(learning_curves, "ARCHIVE", tmp_path / "runs.json")
+    monkeypatch.setattr(learning_curves, "RUNS", tmp_path / "runs")
+    monkeypatch.chdir(BENCHMARKS.parent)
+    config = "configs/reacher-ddpg.toml"
+    argv = ["learning_curves.py", "--tasks", "r3l/ReacherSparse-v0", "--algos", "ddpg", "--budget", "4000"]
+    argv += ["--seeds", "2", "--label", "x", "--r3l-config", config, "--base-config", config, "--adopt"]
+
+    def screen(name, seed=1, **changes):
+        """A finished `r3l train --out` folder of the baseline's job with this seed."""
+        cfg = learning_curves.job_config("r3l/ReacherSparse-v0", "ddpg", "base", seed, 4000, config, label="x")
+        folder = tmp_path / "screen" / name
+        folder.mkdir(parents=True)
+        saved = dataclasses.asdict(dataclasses.replace(cfg, out=str(folder), wandb="offline", **changes))
+        (folder / "config.json").write_text(json.dumps({"format": FORMAT, **saved}))
+        (folder / "summary.json").write_text(json.dumps({"final_eval_return": -33.0, "name": name}))
+        return str(folder)
+
+    def adopt(*folders):
+        monkeypatch.setattr(sys, "argv", argv + list(folders))
+        learning_curves.main()
+        return capsys.readouterr().out
+
+    good, other = screen("good"), screen("other", n_demos=3)
+    for folders, message in (
+        ([good, other], r"other: not the job's settings: n_demos 3 \(the job's 10\)"),
+        ([screen("seed5", seed=5)], "runs no ddpg job on r3l/ReacherSparse-v0 with seed 5 and budget 4000"),
+        ([str(tmp_path / "screen")], "no summary.json"),
+    ):
+        with pytest.raises(SystemExit, match=message):
+            adopt(*folders)
+        assert not (tmp_path / "runs.json").exists()  # one bad folder: none archived
+    assert "adopted as ReacherSparse-v0/ddpg-x-4k-seed1" in adopt(good)
+    assert learning_curves.archived_runs()["ReacherSparse-v0/ddpg-x-4k-seed1"]["name"] == "good"
+    assert "already finished" in adopt(screen("again"))
+    assert learning_curves.archived_runs()["ReacherSparse-v0/ddpg-x-4k-seed1"]["name"] == "good"

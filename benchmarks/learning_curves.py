@@ -47,7 +47,7 @@ import textwrap
 import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from _common import RESULTS, atomic_file, config_path, locked, stamp, write_result, write_text
@@ -143,53 +143,50 @@ def finished_run(out: Path, archived: dict) -> dict | None:
     return json.loads(summary.read_text()) if summary.exists() else archived.get(archive_key(out))
 
 
-def one_run(
-    task: str,
-    algo: str,
-    variant: str,
-    seed: int,
-    budget: int,
-    config: str | None,
-    vime_updates: int = 5000,
-    label: str = "",
-) -> dict:
+class Job(NamedTuple):
+    """One run a command names: a side of a pair with one seed."""
+
+    task: str
+    algo: str
+    variant: str
+    seed: int
+    budget: int
+    config: str | None  # the config file, or None for the task's defaults
+    vime_updates: int = 5000
+    label: str = ""
+
+    @property
+    def out(self) -> Path:
+        return run_dir(self.task, self.algo, self.variant, self.seed, self.budget, self.label)
+
+
+def one_run(job: Job) -> dict:
     from r3l_torchrl.train import train
 
-    out = run_dir(task, algo, variant, seed, budget, label)
-    finished = finished_run(out, archived_runs())
+    finished = finished_run(job.out, archived_runs())
     if finished is not None:
         return finished
-    resume = (out / "checkpoint.pt").exists()
-    return train(job_config(task, algo, variant, seed, budget, config, vime_updates, label), resume=resume)
+    return train(job_config(job), resume=(job.out / "checkpoint.pt").exists())
 
 
-def job_config(
-    task: str,
-    algo: str,
-    variant: str,
-    seed: int,
-    budget: int,
-    config: str | None,
-    vime_updates: int = 5000,
-    label: str = "",
-) -> TrainConfig:
-    """What ``one_run`` trains for a job (``one_run``'s arguments)."""
+def job_config(job: Job) -> TrainConfig:
+    """What ``one_run`` trains for ``job``."""
     from r3l_torchrl.config import load_settings
     from r3l_torchrl.train import TrainConfig
 
-    settings = load_settings(config) if config else {}  # (extends resolved: configs/ablations/*.toml)
+    settings = load_settings(job.config) if job.config else {}  # (extends resolved: configs/ablations/*.toml)
     settings.update(
-        task=task,
-        algo=algo,
-        seed=seed,
-        explore=variant == "r3l",
-        total_timesteps=budget,
-        out=str(run_dir(task, algo, variant, seed, budget, label)),
+        task=job.task,
+        algo=job.algo,
+        seed=job.seed,
+        explore=job.variant == "r3l",
+        total_timesteps=job.budget,
+        out=str(job.out),
         wandb="disabled",
         progress=False,
     )
-    if variant == "vime":
-        settings.update(intrinsic="vime", vime_updates=vime_updates)
+    if job.variant == "vime":
+        settings.update(intrinsic="vime", vime_updates=job.vime_updates)
     return TrainConfig.from_dict(settings)
 
 
@@ -197,7 +194,7 @@ def job_config(
 UNTRAINED = ("out", "wandb", "progress")
 
 
-def adopt(jobs: list[tuple], folders: list[Path]) -> None:
+def adopt(jobs: list[Job], folders: list[Path]) -> None:
     """Archives finished runs made outside this script (a screen's ``r3l train --out DIR``)
     as the command's jobs they are: each folder's ``config.json`` must hold what
     ``one_run`` would train for that job, setting by setting (where it writes and shows
@@ -209,7 +206,7 @@ def adopt(jobs: list[tuple], folders: list[Path]) -> None:
     def settings(cfg: TrainConfig) -> dict:
         return {k: v for k, v in dataclasses.asdict(cfg).items() if k not in UNTRAINED}
 
-    by_identity = {(job[0], job[1], job[2], job[3], job[4]): job for job in jobs}
+    by_identity = {job[:5]: job for job in jobs}
     adopted, archived = {}, archived_runs()
     for folder in folders:
         if not (folder / "summary.json").is_file():
@@ -223,12 +220,12 @@ def adopt(jobs: list[tuple], folders: list[Path]) -> None:
                 f"--adopt {folder}: this command runs no {_name(cfg.algo, variant)} job on {cfg.task} "
                 f"with seed {cfg.seed} and budget {cfg.total_timesteps}"
             )
-        ours, theirs = settings(cfg), settings(job_config(*job))
+        ours, theirs = settings(cfg), settings(job_config(job))
         differ = [f"{k} {ours[k]!r} (the job's {theirs[k]!r})" for k in ours if _norm(ours[k]) != _norm(theirs[k])]
         if differ:
             raise SystemExit(f"--adopt {folder}: not the job's settings: {', '.join(differ)}")
-        key = archive_key(run_dir(*job[:5], job[7]))
-        if key in adopted or finished_run(run_dir(*job[:5], job[7]), archived) is not None:
+        key = archive_key(job.out)
+        if key in adopted or finished_run(job.out, archived) is not None:
             print(f"{key}: already finished; {folder} not adopted")
             continue
         adopted[key] = json.loads((folder / "summary.json").read_text())
@@ -488,8 +485,8 @@ def _label(args: argparse.Namespace, variant: str) -> str:
     return args.base_label if variant == "base" and args.base_label else args.label
 
 
-def _jobs(args: argparse.Namespace) -> list[tuple]:
-    """The runs the command names, as ``one_run``'s arguments."""
+def _jobs(args: argparse.Namespace) -> list[Job]:
+    """The runs the command names."""
     jobs = []
     for task in args.tasks:
         budget = args.budget or PAPER[task]["budget"]
@@ -502,31 +499,21 @@ def _jobs(args: argparse.Namespace) -> list[tuple]:
                 own = {"r3l": args.r3l_config, "base": args.base_config}.get(variant)
                 cfg = own or config
                 for seed in range(seeds):
-                    jobs.append(
-                        (
-                            task,
-                            algo,
-                            variant,
-                            seed,
-                            budget,
-                            str(cfg) if cfg.exists() else None,
-                            args.vime_updates,
-                            _label(args, variant) if own else "",
-                        )
-                    )
+                    file, label = (str(cfg) if cfg.exists() else None), (_label(args, variant) if own else "")
+                    jobs.append(Job(task, algo, variant, seed, budget, file, args.vime_updates, label))
     # Seed by seed, every side of a seed before the next seed: an interrupted grid leaves
     # whole seeds behind it.
-    jobs.sort(key=lambda job: job[3])
+    jobs.sort(key=lambda job: job.seed)
     return jobs
 
 
-def partial(args: argparse.Namespace, jobs: list[tuple]) -> None:
+def partial(args: argparse.Namespace, jobs: list[Job]) -> None:
     """Prints each pair's comparison over the runs finished so far (archived, or with a
     summary in their folder): the median and lower quartile of both sides at each grid
     point, and whether R3L is above at all of them. Writes nothing."""
     done, archived = {}, archived_runs()
     for job in jobs:
-        found = finished_run(run_dir(*job[:5], job[7]), archived)
+        found = finished_run(job.out, archived)
         if found is not None:
             done[job] = found
     for task in args.tasks:
@@ -650,13 +637,13 @@ def main() -> None:
         return
     results: list[dict] = [{}] * len(jobs)
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        futures = {pool.submit(one_run, *job): i for i, job in enumerate(jobs)}
+        futures = {pool.submit(one_run, job): i for i, job in enumerate(jobs)}
         for n, done in enumerate(as_completed(futures), 1):
             i = futures[done]
             results[i] = done.result()
             # Every finished run's summary is kept as it finishes (the run folders stay
             # outside the tree), so an interrupted grid resumes from the archive.
-            key = archive_key(run_dir(*jobs[i][:5], jobs[i][7]))
+            key = archive_key(jobs[i].out)
             archive({key: results[i]})
             print(f"[{n}/{len(jobs)}] {key}: final return {results[i]['final_eval_return']:.1f}", flush=True)
     figures: dict = {}

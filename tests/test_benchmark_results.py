@@ -86,7 +86,8 @@ def test_adopt_archives_a_screen_only_when_it_ran_the_jobs_settings(tmp_path, mo
 
     def screen(name, seed=1, **changes):
         """A finished `r3l train --out` folder of the baseline's job with this seed."""
-        cfg = learning_curves.job_config("r3l/ReacherSparse-v0", "ddpg", "base", seed, 4000, config, label="x")
+        job = learning_curves.Job("r3l/ReacherSparse-v0", "ddpg", "base", seed, 4000, config, label="x")
+        cfg = learning_curves.job_config(job)
         folder = tmp_path / "screen" / name
         folder.mkdir(parents=True)
         saved = dataclasses.asdict(dataclasses.replace(cfg, out=str(folder), wandb="offline", **changes))

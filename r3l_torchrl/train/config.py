@@ -166,7 +166,8 @@ class TrainConfig(TaskChoice):
         default=0,
         metadata={
             "help": "DDPG: refinement timesteps whose updates train the critic alone, before the actor's "
-            "start (the pretrained actor collects meanwhile; 0: the actor learns from the first)"
+            "start (the pretrained actor, or without exploration the initial one, collects meanwhile; "
+            "0: the actor learns from the first)"
         },
     )
     ddpg_bc_weight: float = field(

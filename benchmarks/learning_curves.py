@@ -221,7 +221,7 @@ def adopt(jobs: list[Job], folders: list[Path]) -> None:
                 f"with seed {cfg.seed} and budget {cfg.total_timesteps}"
             )
         ours, theirs = settings(cfg), settings(job_config(job))
-        differ = [f"{k} {ours[k]!r} (the job's {theirs[k]!r})" for k in ours if _norm(ours[k]) != _norm(theirs[k])]
+        differ = [f"{k} {ours[k]!r} (the job's {theirs[k]!r})" for k in ours if ours[k] != theirs[k]]
         if differ:
             raise SystemExit(f"--adopt {folder}: not the job's settings: {', '.join(differ)}")
         key = archive_key(job.out)
@@ -232,15 +232,6 @@ def adopt(jobs: list[Job], folders: list[Path]) -> None:
     archive(adopted)
     for key in adopted:
         print(f"adopted as {key}")
-
-
-def _norm(value: object) -> object:
-    """Lists and tuples alike (``config.json`` stores tuples as lists)."""
-    if isinstance(value, (list, tuple)):
-        return [_norm(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _norm(v) for k, v in value.items()}
-    return value
 
 
 def _curve_stats(summaries: list[dict], grid: np.ndarray) -> dict:

@@ -119,9 +119,9 @@ def refine_ddpg(run: Run) -> None:
             buffer.extend(batch.select(*TRANSITION_KEYS)[:, 0])  # [num_envs, 1] -> [num_envs]
             state.timestep += n
             bar.update(n)
+            bc_weight = _bc_weight_at(cfg, start, state.timestep)
             if len(buffer) >= cfg.ddpg_warmup:
                 learn_actor = state.timestep - start > cfg.ddpg_actor_start
-                bc_weight = _bc_weight_at(cfg, start, state.timestep)
                 for _ in range(cfg.ddpg_updates_per_step):
                     bc = demos.sample(cfg.ddpg_batch_size) if with_bc and learn_actor and bc_weight > 0 else None
                     losses = ddpg_update(
@@ -141,7 +141,7 @@ def refine_ddpg(run: Run) -> None:
                     {
                         **{f"train/{k}": v for k, v in losses.items()},
                         "train/noise_std": explorer.sigma,
-                        **({"train/bc_weight": _bc_weight_at(cfg, start, state.timestep)} if with_bc else {}),
+                        **({"train/bc_weight": bc_weight} if with_bc else {}),
                         "train/buffer": len(buffer),
                     },
                     state.timestep,

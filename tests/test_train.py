@@ -331,6 +331,11 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
         ({"trpo_bc_weight": -1.0}, "trpo-bc-weight must be >= 0 and --trpo-bc-decay in"),
         ({"trpo_bc_decay": 0.0}, r"trpo-bc-decay in \(0, 1\], got 0.0 and 0.0"),
         ({"value_normalize": True}, "value-normalize goes with --baseline value"),
+        (
+            {"value_pretrain_epochs": 50},
+            "value-pretrain-epochs must be >= 0 and goes with --baseline value, got 50 with",
+        ),
+        ({"baseline": "value", "value_pretrain_epochs": -1}, "value-pretrain-epochs must be >= 0"),
         ({"max_kl_end": 0.0}, "max-kl-end must be > 0, got 0.0"),
     ],
 )

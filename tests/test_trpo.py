@@ -205,3 +205,41 @@ def test_value_network_baseline_normalised_targets_keep_predictions_and_reach_th
     plain = ValueNetworkBaseline(torch.tensor([-1.0, -1.0]), torch.tensor([1.0, 1.0]))
     with pytest.raises(ValueError, match="normalize_targets"):
         plain.load_state_dict(b.state_dict())
+
+
+def test_returns_to_go_restart_at_each_path_and_match_the_geometric_sum():
+    from r3l_torchrl.objectives import returns_to_go
+
+    gamma, lengths = 0.9, [4, 1, 6]
+    first = torch.cat([torch.arange(n) == 0 for n in lengths])
+    g = returns_to_go(-torch.ones(sum(lengths), 1), first, gamma)
+    # -1 a step until the path ends: G = -(1 - gamma^k) / (1 - gamma), k steps left
+    k = torch.cat([torch.arange(n, 0, -1, dtype=torch.float64) for n in lengths])
+    torch.testing.assert_close(g, -(1 - gamma**k) / (1 - gamma))
+    rewards = torch.tensor([0.0, 0.0, 5.0, 1.0])  # one path: the 5 reaches back discounted
+    torch.testing.assert_close(
+        returns_to_go(rewards, torch.tensor([True, False, False, False]), 0.5),
+        torch.tensor([0.25 * 5 + 0.125, 0.5 * 5 + 0.25, 5.5, 1.0], dtype=torch.float64),
+    )
+
+
+def test_pretrain_value_fits_the_demonstrations_returns_to_go():
+    """Paths of -1 rewards ending at the goal: after pretraining the value network
+    predicts minus the discounted steps left (the plain network starts near 0)."""
+    from r3l_torchrl.objectives import ValueNetworkBaseline
+    from r3l_torchrl.train.trpo import pretrain_value
+
+    torch.manual_seed(0)
+    gamma, n, paths = 0.99, 60, 20
+    progress = torch.arange(1, n + 1, dtype=torch.float32) / n  # observation: how far along
+    obs = torch.stack([progress, torch.zeros(n)], -1).repeat(paths, 1) + 0.01 * torch.randn(n * paths, 2)
+    depth = torch.arange(1, n + 1).repeat(paths)
+    demos = TensorDict(
+        {"observation": obs, "next": {"reward": -torch.ones(n * paths, 1)}, "tree": {"depth": depth}},
+        batch_size=[n * paths],
+    )
+    target = -(1 - gamma ** (n - depth + 1.0)) / (1 - gamma)
+    b = ValueNetworkBaseline(torch.tensor([0.0, -1.0]), torch.tensor([1.0, 1.0]), lr=1e-2)
+    assert float((b.predict(obs, None).squeeze(-1) - target).abs().mean()) > 20
+    pretrain_value(b, demos, gamma, epochs=100)
+    assert float((b.predict(obs, None).squeeze(-1) - target).abs().mean()) < 3

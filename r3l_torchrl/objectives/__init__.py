@@ -3,7 +3,7 @@ demonstration terms: Q-filtered behaviour cloning for DDPG, DAPG's weight for TR
 
 from __future__ import annotations
 
-from r3l_torchrl.objectives.baselines import LinearFeatureBaseline, ValueNetworkBaseline
+from r3l_torchrl.objectives.baselines import LinearFeatureBaseline, ValueNetworkBaseline, returns_to_go
 from r3l_torchrl.objectives.demo_bc import dapg_demo_advantage, demo_bc_loss, q_filtered_bc
 from r3l_torchrl.objectives.functional import (
     backtracking_line_search,
@@ -25,5 +25,6 @@ __all__ = [
     "fisher_vector_product",
     "flat_grad",
     "q_filtered_bc",
+    "returns_to_go",
     "trpo_step",
 ]

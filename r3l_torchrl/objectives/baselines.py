@@ -6,7 +6,25 @@ from typing import Any, cast
 
 import torch
 
-__all__ = ["LinearFeatureBaseline", "ValueNetworkBaseline"]
+__all__ = ["LinearFeatureBaseline", "ValueNetworkBaseline", "returns_to_go"]
+
+
+def returns_to_go(reward: torch.Tensor, first: torch.Tensor, gamma: float) -> torch.Tensor:
+    """Discounted returns-to-go of consecutive paths laid end to end: ``[N]``.
+
+    ``reward[i]`` is step ``i``'s reward and ``first[i]`` marks the first step of a path;
+    ``G[i] = reward[i] + gamma * G[i + 1]`` within a path, and a path's last step returns
+    its own reward. Where each path ends with its episode (a goal that terminates it),
+    these are the steps' Monte Carlo returns.
+    """
+    reward = reward.reshape(-1).to(torch.float64)
+    first = first.reshape(-1).to(torch.bool)
+    out = torch.empty_like(reward)
+    g = 0.0
+    for i in range(reward.shape[0] - 1, -1, -1):
+        g = float(reward[i]) + (gamma * g if i + 1 < reward.shape[0] and not first[i + 1] else 0.0)
+        out[i] = g
+    return out
 
 
 class LinearFeatureBaseline:
@@ -128,13 +146,14 @@ class ValueNetworkBaseline:
             out.bias.mul_(self.scale).add_(self.loc - loc).div_(scale)
         self.loc, self.scale, self.fitted = loc, scale, True
 
-    def fit(self, obs: torch.Tensor, step: torch.Tensor, returns: torch.Tensor) -> None:
+    def fit(self, obs: torch.Tensor, step: torch.Tensor, returns: torch.Tensor, *, epochs: int | None = None) -> None:
+        """Regresses ``returns`` for ``epochs`` passes (default: the constructor's)."""
         x = obs.reshape(-1, obs.shape[-1]).float()
         y = returns.reshape(-1, 1).float()
         if self.normalize_targets:
             self._rescale(y)
             y = (y - self.loc) / self.scale
-        for _ in range(self.epochs):
+        for _ in range(self.epochs if epochs is None else epochs):
             for idx in torch.randperm(x.shape[0]).split(self.batch_size):
                 loss = torch.nn.functional.mse_loss(self.net(x[idx]), y[idx])
                 self.optim.zero_grad()

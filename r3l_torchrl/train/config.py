@@ -123,6 +123,14 @@ class TrainConfig(TaskChoice):
             "climbs from 0 to the returns' scale over many batches)"
         },
     )
+    value_pretrain_epochs: int = field(
+        default=0,
+        metadata={
+            "help": "--baseline value: before TRPO's first batch the network fits the "
+            "demonstrations' discounted returns-to-go (exact where the goal ends the episode) "
+            "for this many passes (0: it starts untrained)"
+        },
+    )
     max_kl: float = field(default=0.01, metadata={"help": "TRPO trust region"})
     max_kl_end: float | None = field(
         default=None,
@@ -232,6 +240,11 @@ class TrainConfig(TaskChoice):
             raise ValueError(
                 "--value-normalize goes with --baseline value (the linear baseline "
                 "is a closed-form fit; it has nothing to normalise)"
+            )
+        if self.value_pretrain_epochs < 0 or (self.value_pretrain_epochs and self.baseline != "value"):
+            raise ValueError(
+                f"--value-pretrain-epochs must be >= 0 and goes with --baseline value, got "
+                f"{self.value_pretrain_epochs} with --baseline {self.baseline}"
             )
         if self.algo not in ALGOS:
             raise ValueError(f"--algo must be one of {ALGOS}, got {self.algo!r}")

@@ -14,12 +14,13 @@ from r3l_torchrl.objectives import (
     TRPOStep,
     ValueNetworkBaseline,
     dapg_demo_advantage,
+    returns_to_go,
 )
 from r3l_torchrl.train.collection import rl_collector, rl_worker_collector
 from r3l_torchrl.train.evaluation import rollout_policy
 from r3l_torchrl.train.run import Run, linear_decay
 
-__all__ = ["advantages", "is_flat_batch", "refine_trpo"]
+__all__ = ["advantages", "is_flat_batch", "pretrain_value", "refine_trpo"]
 
 
 def is_flat_batch(batch: TensorDict) -> bool:
@@ -52,6 +53,20 @@ def advantages(batch: TensorDict, baseline: Any, gamma: float, lam: float) -> tu
     return adv, target
 
 
+def pretrain_value(baseline: ValueNetworkBaseline, demos: TensorDict, gamma: float, epochs: int) -> float:
+    """Fits ``baseline`` to the demonstrations' discounted returns-to-go for ``epochs`` passes;
+    returns the fit's root-mean-square error.
+
+    Each demonstration is a root-to-goal tree path (its first step at tree depth 1), so
+    where the goal ends the episode these are the returns of the states they visit.
+    """
+    first = demos["tree", "depth"] == 1
+    target = returns_to_go(demos["next", "reward"], first, gamma).to(torch.float32)
+    step = demos["tree", "depth"] - 1  # (the value network reads observations only)
+    baseline.fit(demos["observation"], step, target, epochs=epochs)
+    return float((baseline.predict(demos["observation"], step).squeeze(-1) - target).pow(2).mean().sqrt())
+
+
 def refine_trpo(run: Run) -> None:
     """TRPO iterations of ``num_envs x horizon`` steps until the budget is spent."""
     cfg, task, env, actor, state = run.cfg, run.task, run.env, run.actor, run.state
@@ -81,8 +96,12 @@ def refine_trpo(run: Run) -> None:
     dapg = None  # every demonstrated step, for DAPG's term
     if cfg.trpo_bc_weight > 0 and demos is not None and len(demos) > 0:
         dapg = demos[:].select("observation", "action")
-    if state.rl_start is None:
+    if state.rl_start is None:  # refinement starts (not a run resumed in it)
         state.rl_start = state.timestep  # --max-kl-end's decay starts here
+        if cfg.value_pretrain_epochs and demos is not None and len(demos) > 0:
+            assert isinstance(baseline, ValueNetworkBaseline)  # (TrainConfig checks it)
+            rmse = pretrain_value(baseline, demos[:], cfg.discount, cfg.value_pretrain_epochs)
+            run.tracker.log({"pretrain/value_rmse": rmse}, state.timestep)
     if state.timestep + batch_steps > cfg.total_timesteps:
         return
     collector = (

@@ -70,7 +70,7 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *, exclu
             continue
         if kind == (float | None):
             kwargs["type"] = _parse_optional_float
-        elif kind == (tuple[int, ...] | None):
+        elif kind in (tuple[int, ...] | None, tuple[int, ...]):
             kwargs["type"] = _parse_int_tuple
             kwargs["metavar"] = "N,N,..."
         elif kind == (str | None):

@@ -324,6 +324,8 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
         ({"planner": {"goal_lookahead": 1.0}}, "goal_lookahead needs goal_subspace=True"),
         ({"planner": {"goal_tries": 10}}, "goal_tries needs goal_subspace=True"),
         ({"hidden_sizes": (64, 0)}, "hidden-sizes must be positive integers"),
+        ({"value_hidden_sizes": ()}, "value-hidden-sizes must be positive integers, got ()"),
+        ({"value_epochs": 0}, "value-epochs must be >= 1, got 0"),
         ({"activation": "gelu"}, "activation must be tanh or relu"),
         ({"bc_loss": "mse"}, "bc-loss must be l2 or l1, got 'mse'"),
         ({"ddpg_bc_weight": -1.0}, "ddpg-bc-weight and --ddpg-bc-timesteps must be >= 0, got -1.0 and 0"),

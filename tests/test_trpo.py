@@ -243,3 +243,14 @@ def test_pretrain_value_fits_the_demonstrations_returns_to_go():
     assert float((b.predict(obs, None).squeeze(-1) - target).abs().mean()) > 20
     pretrain_value(b, demos, gamma, epochs=100)
     assert float((b.predict(obs, None).squeeze(-1) - target).abs().mean()) < 3
+
+
+def test_explained_variance_is_one_for_a_perfect_baseline_and_zero_for_the_mean():
+    from r3l_torchrl.train.trpo import explained_variance
+
+    target = torch.tensor([1.0, 2.0, 4.0, 9.0])
+    assert explained_variance(target.clone(), target) == 1.0
+    assert abs(explained_variance(torch.full((4,), float(target.mean())), target)) < 1e-12
+    half = torch.tensor([0.5, -0.5, 0.5, -0.5])  # an error uncorrelated with the target
+    expected = 1 - float(half.double().var() / target.double().var())
+    assert abs(explained_variance(target - half, target) - expected) < 1e-12 and 0 < expected < 1

@@ -123,6 +123,12 @@ class TrainConfig(TaskChoice):
             "climbs from 0 to the returns' scale over many batches)"
         },
     )
+    value_epochs: int = field(
+        default=5, metadata={"help": "--baseline value: Adam passes over each TRPO batch (minibatches of 256)"}
+    )
+    value_hidden_sizes: tuple[int, ...] = field(
+        default=(32, 32), metadata={"help": "--baseline value: the value network's tanh hidden layers, e.g. 64,64"}
+    )
     value_pretrain_epochs: int = field(
         default=0,
         metadata={
@@ -285,11 +291,10 @@ class TrainConfig(TaskChoice):
         if self.gamma is None:
             self.gamma = task.discount
         if self.hidden_sizes is not None:
-            self.hidden_sizes = tuple(self.hidden_sizes)
-            if not self.hidden_sizes or any(
-                isinstance(h, bool) or not isinstance(h, int) or h <= 0 for h in self.hidden_sizes
-            ):
-                raise ValueError(f"--hidden-sizes must be positive integers, got {self.hidden_sizes}")
+            self.hidden_sizes = _layer_sizes("hidden-sizes", self.hidden_sizes)
+        self.value_hidden_sizes = _layer_sizes("value-hidden-sizes", self.value_hidden_sizes)
+        if self.value_epochs < 1:
+            raise ValueError(f"--value-epochs must be >= 1, got {self.value_epochs}")
         if self.bc_loss not in ("l2", "l1"):
             raise ValueError(f"--bc-loss must be l2 or l1, got {self.bc_loss!r}")
         if self.activation is not None and self.activation not in ("tanh", "relu"):
@@ -349,3 +354,11 @@ class TrainConfig(TaskChoice):
             TypeError: an unknown key, by name.
         """
         return config_from_dict(cls, d)
+
+
+def _layer_sizes(option: str, sizes: Any) -> tuple[int, ...]:
+    """``sizes`` as a tuple of hidden-layer widths, or one line naming ``--option``'s problem."""
+    sizes = tuple(sizes)
+    if not sizes or any(isinstance(h, bool) or not isinstance(h, int) or h <= 0 for h in sizes):
+        raise ValueError(f"--{option} must be positive integers, got {sizes}")
+    return sizes

@@ -20,7 +20,7 @@ from r3l_torchrl.train.collection import rl_collector, rl_worker_collector
 from r3l_torchrl.train.evaluation import rollout_policy
 from r3l_torchrl.train.run import Run, linear_decay
 
-__all__ = ["advantages", "is_flat_batch", "pretrain_value", "refine_trpo"]
+__all__ = ["advantages", "explained_variance", "is_flat_batch", "pretrain_value", "refine_trpo"]
 
 
 def is_flat_batch(batch: TensorDict) -> bool:
@@ -67,6 +67,13 @@ def pretrain_value(baseline: ValueNetworkBaseline, demos: TensorDict, gamma: flo
     return float((baseline.predict(demos["observation"], step).squeeze(-1) - target).pow(2).mean().sqrt())
 
 
+def explained_variance(prediction: torch.Tensor, target: torch.Tensor) -> float:
+    """``1 - Var(target - prediction) / Var(target)``: 1 for a perfect baseline, 0 for a
+    constant one, negative for one worse than a constant (NaN for constant targets)."""
+    prediction, target = prediction.reshape(-1).double(), target.reshape(-1).double()
+    return float(1 - (target - prediction).var() / target.var())
+
+
 def refine_trpo(run: Run) -> None:
     """TRPO iterations of ``num_envs x horizon`` steps until the budget is spent."""
     cfg, task, env, actor, state = run.cfg, run.task, run.env, run.actor, run.state
@@ -74,7 +81,13 @@ def refine_trpo(run: Run) -> None:
     baseline = (
         LinearFeatureBaseline()
         if cfg.baseline == "linear"
-        else ValueNetworkBaseline(task.state_low, task.state_high, normalize_targets=cfg.value_normalize)
+        else ValueNetworkBaseline(
+            task.state_low,
+            task.state_high,
+            hidden=cfg.value_hidden_sizes,
+            epochs=cfg.value_epochs,
+            normalize_targets=cfg.value_normalize,
+        )
     )
     loss = TRPOLoss(actor)
     step = TRPOStep(loss, max_kl=cfg.max_kl, damping=cfg.cg_damping, cg_iters=cfg.cg_iters)
@@ -146,6 +159,7 @@ def _trpo_iteration(
         )
         batch["next", "reward"] = batch["next", "reward"] + bonus.to(batch["next", "reward"].dtype)
     adv, target = advantages(batch, baseline, cfg.discount, cfg.gae_lambda)
+    explained = explained_variance(baseline.predict(batch["observation"], batch["step_count"]), target)
     baseline.fit(batch["observation"], batch["step_count"], target)
     flat = batch.reshape(-1)
     adv = adv.reshape(-1)
@@ -172,6 +186,7 @@ def _trpo_iteration(
             "train/flat_batch": flat_batch,
             "train/policy_std": float(actor.module[0].module.log_std.detach().exp().mean()),
             "train/batch_return": extrinsic / episodes,
+            "train/value_explained_variance": explained,
             "train/episodes": episodes,
             **{f"train/{k}": info[k] for k in ("demo_advantage", "demo_log_prob") if k in info},
         },

@@ -544,11 +544,19 @@ def test_trpo_with_a_value_network_and_gae_runs(tmp_path, monkeypatch, normalize
             gae_lambda=0.95,
             value_normalize=normalize,
             total_timesteps=12_000,
+            # the network's options (and pretraining on the demonstrations) in one of the two runs
+            **({"value_epochs": 2, "value_hidden_sizes": (16,), "value_pretrain_epochs": 3} if normalize else {}),
         )
     )
     assert summary["iterations"] >= 1 and all(math.isfinite(r) for _, r in summary["eval_curve"])
     [baseline] = made
     assert baseline.normalize_targets is normalize
+    widths = [m.out_features for m in baseline.net if isinstance(m, torch.nn.Linear)]
+    assert (baseline.epochs, widths) == ((2, [16, 1]) if normalize else (5, [32, 32, 1]))
+    explained = _csv(tmp_path / "run", "value_explained_variance")
+    assert len(explained) == summary["iterations"] and all(v <= 1 for v in explained)
+    pretrained = tmp_path / "run" / "csv" / "run" / "scalars" / "pretrain" / "value_rmse.csv"
+    assert pretrained.exists() is normalize
     # MountainCar's returns are -1 per step: the normalised baseline has their scale
     assert (baseline.loc < -10) if normalize else (baseline.loc == 0.0)
 

@@ -112,7 +112,7 @@ def refine_trpo(run: Run) -> None:
     if state.rl_start is None:  # refinement starts (not a run resumed in it)
         state.rl_start = state.timestep  # --max-kl-end's decay starts here
         if cfg.value_pretrain_epochs and demos is not None and len(demos) > 0:
-            assert isinstance(baseline, ValueNetworkBaseline)  # (TrainConfig checks it)
+            assert not isinstance(baseline, LinearFeatureBaseline)  # (TrainConfig checks it)
             rmse = pretrain_value(baseline, demos[:], cfg.discount, cfg.value_pretrain_epochs)
             run.tracker.log({"pretrain/value_rmse": rmse}, state.timestep)
     if state.timestep + batch_steps > cfg.total_timesteps:

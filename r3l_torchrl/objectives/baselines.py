@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any, cast
 
 import torch
+from torchrl.objectives.value.functional import reward2go
 
 __all__ = ["LinearFeatureBaseline", "ValueNetworkBaseline", "returns_to_go"]
 
@@ -15,16 +16,13 @@ def returns_to_go(reward: torch.Tensor, first: torch.Tensor, gamma: float) -> to
     ``reward[i]`` is step ``i``'s reward and ``first[i]`` marks the first step of a path;
     ``G[i] = reward[i] + gamma * G[i + 1]`` within a path, and a path's last step returns
     its own reward. Where each path ends with its episode (a goal that terminates it),
-    these are the steps' Monte Carlo returns.
+    these are the steps' Monte Carlo returns (TorchRL's ``reward2go``, the path ends marked
+    as episode ends).
     """
-    reward = reward.reshape(-1).to(torch.float64)
     first = first.reshape(-1).to(torch.bool)
-    out = torch.empty_like(reward)
-    g = 0.0
-    for i in range(reward.shape[0] - 1, -1, -1):
-        g = float(reward[i]) + (gamma * g if i + 1 < reward.shape[0] and not first[i + 1] else 0.0)
-        out[i] = g
-    return out
+    last = torch.ones_like(first)  # a path's last step: the next one starts a path, or none follows
+    last[:-1] = first[1:]
+    return reward2go(reward.reshape(-1, 1).to(torch.float64), last.unsqueeze(-1), gamma, time_dim=-2).reshape(-1)
 
 
 class LinearFeatureBaseline:

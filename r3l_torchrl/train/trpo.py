@@ -159,7 +159,7 @@ def _trpo_iteration(
         )
         batch["next", "reward"] = batch["next", "reward"] + bonus.to(batch["next", "reward"].dtype)
     adv, target = advantages(batch, baseline, cfg.discount, cfg.gae_lambda)
-    explained = explained_variance(baseline.predict(batch["observation"], batch["step_count"]), target)
+    explained = explained_variance(target - adv, target)  # (GAE's target is the advantage plus the prediction)
     baseline.fit(batch["observation"], batch["step_count"], target)
     flat = batch.reshape(-1)
     adv = adv.reshape(-1)

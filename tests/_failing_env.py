@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import gymnasium as gym
 
 import r3l_torchrl  # noqa: F401  (registers the tasks)
@@ -24,7 +26,8 @@ class FailingEnv:
     def step(self, action):
         self.steps += 1
         if self.steps > self.after:
-            raise RuntimeError("simulator exploded")
+            # (the worker's niceness: what Ray's tests check the priority by)
+            raise RuntimeError(f"simulator exploded at niceness {os.nice(0)}")
         return self.env.step(action)
 
 

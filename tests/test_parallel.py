@@ -158,36 +158,51 @@ def test_a_failing_process_worker_is_an_error_in_the_parent():
 
 
 # ----------------------------------------------------------------------------- Ray
-@pytest.fixture(scope="module")
-def ray_cluster():
+# Each call starts its own local Ray instance and must shut it down at the end.
+def _ray_down():
     ray = pytest.importorskip("ray")  # (conftest.py turned Ray's token authentication off)
-    ray.init(
-        num_cpus=2, include_dashboard=False, log_to_driver=False, runtime_env={"env_vars": {"PYTHONPATH": TESTS_DIR}}
-    )
-    yield ray
-    ray.shutdown()
+    assert not ray.is_initialized(), "an earlier test left Ray running"
+    return ray
 
 
-def _cpus_back(ray, timeout=20.0):
-    deadline = time.monotonic() + timeout
-    while ray.available_resources().get("CPU", 0) < 2 and time.monotonic() < deadline:
-        time.sleep(0.2)
-    return ray.available_resources().get("CPU", 0) >= 2
-
-
-def test_ray_workers_gather_valid_demonstrations(ray_cluster):
+def test_ray_workers_gather_valid_demonstrations():
+    ray = _ray_down()
     result = collect_demonstrations(MC, n_demos=3, num_workers=2, backend="ray", budget=5000)
     _check_demo_set(result, MC, 3)
     _same_as_serial(result, 5000)
-    assert _cpus_back(ray_cluster)  # the actors are gone
+    assert not ray.is_initialized()  # the actors, and the instance this call started, are gone
 
 
-def test_a_failing_ray_worker_is_an_error_in_the_parent(ray_cluster):
+def test_a_failing_ray_worker_is_an_error_in_the_parent(monkeypatch):
+    ray = _ray_down()
+    # The local instance inherits this environment: its workers can import _failing_env.
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [TESTS_DIR, os.environ.get("PYTHONPATH")])))
     t0 = time.monotonic()
-    with pytest.raises(Exception, match="simulator exploded"):
+    # Niceness 0: the default local instance's workers are not Ray's niceness-15 ones,
+    # which any other work on the machine starves (this test then took > 120 s).
+    with pytest.raises(Exception, match="simulator exploded at niceness 0"):
         collect_demonstrations(make_failing_env, task=MC, n_demos=2, num_workers=2, backend="ray", budget=2000)
-    assert time.monotonic() - t0 < 120  # ~8 s on an idle 2-core machine; Ray is slow under load
-    assert _cpus_back(ray_cluster)
+    assert time.monotonic() - t0 < 120  # ~10 s on an idle 2-core machine
+    assert not ray.is_initialized()
+
+
+def test_collect_demonstrations_starts_ray_with_the_given_config():
+    ray = _ray_down()
+    # Only this config's runtime_env lets the workers import _failing_env (else they
+    # fail on the import, not in the simulator): the workers and the demonstrations'
+    # buffer, whichever starts Ray, both take it.
+    config = {
+        "num_cpus": 2,
+        "include_dashboard": False,
+        "log_to_driver": False,
+        "runtime_env": {"env_vars": {"PYTHONPATH": TESTS_DIR}},
+        "_system_config": {"worker_niceness": 0},  # (as the default's: fast under load)
+    }
+    with pytest.raises(Exception, match="simulator exploded"):
+        collect_demonstrations(
+            make_failing_env, task=MC, n_demos=2, num_workers=2, backend="ray", budget=2000, ray_init_config=config
+        )
+    assert not ray.is_initialized()
 
 
 def test_unbounded_runs_are_stopped_by_the_parent():

@@ -77,12 +77,21 @@ def _check_backend(backend: str, num_workers: int) -> None:
             raise ImportError("backend='ray' needs Ray: pip install 'r3l_torchrl[ray]'") from err
 
 
-def make_demo_buffer(capacity: int, backend: str = "process", batch_size: int | None = None) -> Any:
+def make_demo_buffer(
+    capacity: int,
+    backend: str = "process",
+    batch_size: int | None = None,
+    ray_init_config: dict[str, Any] | None = None,
+) -> Any:
     """A TorchRL replay buffer that workers of ``backend`` can all write to.
 
     ``"process"``: a ``LazyTensorStorage(shared_init=True)`` buffer (shared memory,
     laid out by the first write); ``"ray"``: the same buffer as a Ray service
     (``service_backend="ray"``, an actor holding no CPU, so it never takes a worker's).
+    The service starts Ray when it is not running yet, with ``ray_init_config``
+    (default: join the cluster at ``RAY_ADDRESS`` when set, else a local instance of
+    every CPU, as :func:`make_parallel_collector`'s); pass the collector's own config
+    here, since the first to start Ray decides its settings.
     """
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
@@ -92,7 +101,10 @@ def make_demo_buffer(capacity: int, backend: str = "process", batch_size: int | 
             storage=LazyTensorStorage(capacity),
             batch_size=batch_size,
             service_backend="ray",
-            service_backend_options={"remote_config": {"num_cpus": 0}},
+            service_backend_options={
+                "ray_init_config": ray_init_config or _default_ray_init(None),
+                "remote_config": {"num_cpus": 0},
+            },
         )
     return TensorDictReplayBuffer(storage=LazyTensorStorage(capacity, shared_init=True), batch_size=batch_size)
 
@@ -152,7 +164,8 @@ def make_parallel_collector(
             their demonstrations into it, and iteration yields ``None``.
         ray_init_config: ``ray.init`` arguments when Ray is not initialised yet
             (default: join the cluster at ``RAY_ADDRESS`` when set, else start a
-            local instance with ``num_workers`` CPUs).
+            local instance with ``num_workers`` CPUs whose workers run at normal
+            priority; Ray's own default is niceness 15).
         **r3l_kwargs: :class:`R3LCollector` settings, the same for every worker
             (``planner=PlannerConfig(...)`` or its fields; ``run_ids`` may hold one list
             per worker). An unknown one raises ``TypeError`` here, before any worker
@@ -204,10 +217,19 @@ def make_parallel_collector(
     )
 
 
-def _default_ray_init(num_workers: int) -> dict[str, Any]:
-    """Join the cluster in ``RAY_ADDRESS`` if set, else a local instance of ``num_workers`` CPUs."""
+def _default_ray_init(num_workers: int | None) -> dict[str, Any]:
+    """Join the cluster in ``RAY_ADDRESS`` if set, else a local instance of ``num_workers``
+    CPUs (``None``: every CPU) whose workers run at normal priority.
+
+    Ray starts its workers at niceness 15, so on a local instance any other work on the
+    machine (the parent included) takes nearly all the CPU from the trees; the process
+    backend's workers run at normal priority, and so do these. A cluster keeps its own
+    settings.
+    """
     address = os.environ.get("RAY_ADDRESS")
-    return {"address": address} if address else {"num_cpus": num_workers}
+    if address:
+        return {"address": address}
+    return {"num_cpus": num_workers, "_system_config": {"worker_niceness": 0}}
 
 
 def _split_by_run(flat: TensorDict) -> dict[tuple[int, int], TensorDict]:
@@ -251,7 +273,8 @@ def collect_demonstrations(
     real environment steps, for an off-policy learner's replay buffer); one worker only.
 
     ``r3l_kwargs`` are :class:`R3LCollector`'s (``planner=PlannerConfig(...)``, or its
-    fields).
+    fields). ``ray_init_config`` is :func:`make_parallel_collector`'s, for the workers and
+    the demonstrations' buffer alike; Ray is shut down at the end if this call started it.
 
     Raises:
         TypeError: an unknown keyword argument, before any worker starts.
@@ -298,62 +321,70 @@ def collect_demonstrations(
 
     num_workers = min(num_workers, len(ids))
     horizon = _horizon(r3l_kwargs.get("task", create_env_fn))
+    if backend == "ray":  # the buffer's service may be the first to start Ray: same settings
+        ray_init_config = ray_init_config or _default_ray_init(num_workers)
     # Room for every worker's n_demos own demonstrations and every run's relabelled ones.
-    buffer = make_demo_buffer((num_workers * n_demos + len(ids) * hindsight) * (horizon + 1), backend)
-    # Processes report on a shared-memory board (no messages: TorchRL's worker loop
-    # drops the batch it is making when a control message arrives, which hangs an
-    # asynchronous parent); Ray actors answer stats() calls in turn.
-    board = torch.zeros(num_workers, 4, dtype=torch.float64).share_memory_() if backend == "process" else None
-    extra = {} if board is None else {"progress_board": board}
-    collector = make_parallel_collector(
-        create_env_fn,
-        num_workers=num_workers,
-        backend=backend,
-        frames_per_batch=frames_per_batch,
-        replay_buffer=buffer,
-        ray_init_config=ray_init_config,
-        n_demos=n_demos,
-        seed=seed,
-        hindsight=hindsight,
-        run_ids=[ids[w::num_workers] for w in range(num_workers)],
-        **extra,
-        **r3l_kwargs,
+    buffer = make_demo_buffer(
+        (num_workers * n_demos + len(ids) * hindsight) * (horizon + 1), backend, ray_init_config=ray_init_config
     )
-
-    def tally() -> tuple[int, int, int, bool]:
-        if board is not None:
-            runs_, demos_, steps_, done_ = board.sum(0).tolist()
-            return int(runs_), int(demos_), int(steps_), done_ == num_workers
-        per = _worker_stats(collector, num_workers)
-        return (
-            sum(s["runs"] for s in per),
-            sum(s["demos"] for s in per),
-            sum(s["timesteps"] for s in per),
-            all(s["exhausted"] for s in per),
+    try:  # (a Ray buffer is an actor, and holds the Ray instance if it started it)
+        # Processes report on a shared-memory board (no messages: TorchRL's worker loop
+        # drops the batch it is making when a control message arrives, which hangs an
+        # asynchronous parent); Ray actors answer stats() calls in turn.
+        board = torch.zeros(num_workers, 4, dtype=torch.float64).share_memory_() if backend == "process" else None
+        extra = {} if board is None else {"progress_board": board}
+        collector = make_parallel_collector(
+            create_env_fn,
+            num_workers=num_workers,
+            backend=backend,
+            frames_per_batch=frames_per_batch,
+            replay_buffer=buffer,
+            ray_init_config=ray_init_config,
+            n_demos=n_demos,
+            seed=seed,
+            hindsight=hindsight,
+            run_ids=[ids[w::num_workers] for w in range(num_workers)],
+            **extra,
+            **r3l_kwargs,
         )
 
-    runs: list[RunSummary] = []
-    try:
-        next_poll = time.monotonic()
-        for _ in collector:
-            if board is None and time.monotonic() < next_poll:
-                continue
-            next_poll = time.monotonic() + poll_seconds
-            n_runs, found, timesteps, exhausted = tally()
-            bar.show(n_runs, found, timesteps)
-            if found >= n_demos or exhausted:
-                break
-        for worker_runs in collector.get_distant_attr("runs"):  # (ends the batches in flight)
-            runs.extend(worker_runs)
-        timesteps = max(tally()[2], sum(r.timesteps for r in runs))
+        def tally() -> tuple[int, int, int, bool]:
+            if board is not None:
+                runs_, demos_, steps_, done_ = board.sum(0).tolist()
+                return int(runs_), int(demos_), int(steps_), done_ == num_workers
+            per = _worker_stats(collector, num_workers)
+            return (
+                sum(s["runs"] for s in per),
+                sum(s["demos"] for s in per),
+                sum(s["timesteps"] for s in per),
+                all(s["exhausted"] for s in per),
+            )
+
+        runs: list[RunSummary] = []
+        try:
+            next_poll = time.monotonic()
+            for _ in collector:
+                if board is None and time.monotonic() < next_poll:
+                    continue
+                next_poll = time.monotonic() + poll_seconds
+                n_runs, found, timesteps, exhausted = tally()
+                bar.show(n_runs, found, timesteps)
+                if found >= n_demos or exhausted:
+                    break
+            for worker_runs in collector.get_distant_attr("runs"):  # (ends the batches in flight)
+                runs.extend(worker_runs)
+            timesteps = max(tally()[2], sum(r.timesteps for r in runs))
+        finally:
+            collector.shutdown()
+            bar.close()
+        runs.sort(key=lambda r: r.run)
+        by_run = _split_by_run(buffer[:]) if len(buffer) else {}
+        demos = [by_run[r.run, 0] for r in runs if r.success and (r.run, 0) in by_run][:n_demos]
+        finished = {r.run for r in runs}
+        relabelled = [td for (run_id, j), td in sorted(by_run.items()) if j and run_id in finished]
     finally:
-        collector.shutdown()
-        bar.close()
-    runs.sort(key=lambda r: r.run)
-    by_run = _split_by_run(buffer[:]) if len(buffer) else {}
-    demos = [by_run[r.run, 0] for r in runs if r.success and (r.run, 0) in by_run][:n_demos]
-    finished = {r.run for r in runs}
-    relabelled = [td for (run_id, j), td in sorted(by_run.items()) if j and run_id in finished]
+        if backend == "ray":
+            buffer.close()
     return DemoSet(demos, runs, timesteps, relabelled)
 
 

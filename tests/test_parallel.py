@@ -159,14 +159,14 @@ def test_a_failing_process_worker_is_an_error_in_the_parent():
 
 # ----------------------------------------------------------------------------- Ray
 # Each call starts its own local Ray instance and must shut it down at the end.
-def _ray_down():
+def _ray_not_running():
     ray = pytest.importorskip("ray")  # (conftest.py turned Ray's token authentication off)
     assert not ray.is_initialized(), "an earlier test left Ray running"
     return ray
 
 
 def test_ray_workers_gather_valid_demonstrations():
-    ray = _ray_down()
+    ray = _ray_not_running()
     result = collect_demonstrations(MC, n_demos=3, num_workers=2, backend="ray", budget=5000)
     _check_demo_set(result, MC, 3)
     _same_as_serial(result, 5000)
@@ -174,7 +174,7 @@ def test_ray_workers_gather_valid_demonstrations():
 
 
 def test_a_failing_ray_worker_is_an_error_in_the_parent(monkeypatch):
-    ray = _ray_down()
+    ray = _ray_not_running()
     # The local instance inherits this environment: its workers can import _failing_env.
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [TESTS_DIR, os.environ.get("PYTHONPATH")])))
     t0 = time.monotonic()
@@ -187,7 +187,7 @@ def test_a_failing_ray_worker_is_an_error_in_the_parent(monkeypatch):
 
 
 def test_collect_demonstrations_starts_ray_with_the_given_config():
-    ray = _ray_down()
+    ray = _ray_not_running()
     # Only this config's runtime_env lets the workers import _failing_env (else they
     # fail on the import, not in the simulator): the workers and the demonstrations'
     # buffer, whichever starts Ray, both take it.

@@ -347,45 +347,59 @@ def collect_demonstrations(
             **extra,
             **r3l_kwargs,
         )
-
-        def tally() -> tuple[int, int, int, bool]:
-            if board is not None:
-                runs_, demos_, steps_, done_ = board.sum(0).tolist()
-                return int(runs_), int(demos_), int(steps_), done_ == num_workers
-            per = _worker_stats(collector, num_workers)
-            return (
-                sum(s["runs"] for s in per),
-                sum(s["demos"] for s in per),
-                sum(s["timesteps"] for s in per),
-                all(s["exhausted"] for s in per),
-            )
-
-        runs: list[RunSummary] = []
-        try:
-            next_poll = time.monotonic()
-            for _ in collector:
-                if board is None and time.monotonic() < next_poll:
-                    continue
-                next_poll = time.monotonic() + poll_seconds
-                n_runs, found, timesteps, exhausted = tally()
-                bar.show(n_runs, found, timesteps)
-                if found >= n_demos or exhausted:
-                    break
-            for worker_runs in collector.get_distant_attr("runs"):  # (ends the batches in flight)
-                runs.extend(worker_runs)
-            timesteps = max(tally()[2], sum(r.timesteps for r in runs))
-        finally:
-            collector.shutdown()
-            bar.close()
-        runs.sort(key=lambda r: r.run)
+        runs, timesteps = _drain(collector, board, num_workers, n_demos, poll_seconds, bar)
         by_run = _split_by_run(buffer[:]) if len(buffer) else {}
-        demos = [by_run[r.run, 0] for r in runs if r.success and (r.run, 0) in by_run][:n_demos]
-        finished = {r.run for r in runs}
-        relabelled = [td for (run_id, j), td in sorted(by_run.items()) if j and run_id in finished]
     finally:
         if backend == "ray":
             buffer.close()
+    demos = [by_run[r.run, 0] for r in runs if r.success and (r.run, 0) in by_run][:n_demos]
+    finished = {r.run for r in runs}
+    relabelled = [td for (run_id, j), td in sorted(by_run.items()) if j and run_id in finished]
     return DemoSet(demos, runs, timesteps, relabelled)
+
+
+def _drain(
+    collector: BaseCollector,
+    board: torch.Tensor | None,
+    num_workers: int,
+    n_demos: int,
+    poll_seconds: float,
+    bar: _Progress,
+) -> tuple[list[RunSummary], int]:
+    """Iterates ``collector`` until ``n_demos`` are in or every worker is out of runs,
+    then shuts it down: the finished runs (in run order) and the timesteps taken."""
+
+    def tally() -> tuple[int, int, int, bool]:
+        if board is not None:
+            runs_, demos_, steps_, done_ = board.sum(0).tolist()
+            return int(runs_), int(demos_), int(steps_), done_ == num_workers
+        per = _worker_stats(collector, num_workers)
+        return (
+            sum(s["runs"] for s in per),
+            sum(s["demos"] for s in per),
+            sum(s["timesteps"] for s in per),
+            all(s["exhausted"] for s in per),
+        )
+
+    runs: list[RunSummary] = []
+    try:
+        next_poll = time.monotonic()
+        for _ in collector:
+            if board is None and time.monotonic() < next_poll:
+                continue
+            next_poll = time.monotonic() + poll_seconds
+            n_runs, found, timesteps, exhausted = tally()
+            bar.show(n_runs, found, timesteps)
+            if found >= n_demos or exhausted:
+                break
+        for worker_runs in collector.get_distant_attr("runs"):  # (ends the batches in flight)
+            runs.extend(worker_runs)
+        timesteps = max(tally()[2], sum(r.timesteps for r in runs))
+    finally:
+        collector.shutdown()
+        bar.close()
+    runs.sort(key=lambda r: r.run)
+    return runs, timesteps
 
 
 def check_picklable(create_env_fn: Any, r3l_kwargs: dict[str, Any], num_workers: int) -> None:

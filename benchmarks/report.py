@@ -128,6 +128,35 @@ def env_throughput() -> str:
     )
 
 
+def ddpg_update() -> str:
+    """DDPG's update with the fused soft target update against TorchRL's ``SoftUpdate``."""
+    d = _load("ddpg_update")
+    rows = [
+        [
+            f"`{config}`",
+            " x ".join(map(str, r["hidden_sizes"])),
+            f"{r['torchrl_soft_update_update_us']:.0f}",
+            f"{r['fused_soft_update_update_us']:.0f}",
+            f"{r['update_speedup']:.2f}",
+            f"{r['torchrl_soft_update_target_step_us']:.0f} -> {r['fused_soft_update_target_step_us']:.0f}",
+            f"{r['load_average_1min']:.1f}",
+            r["date"][:10],
+        ]
+        for config, r in d["configs"].items()
+    ]
+    header = [
+        "config",
+        "networks",
+        "update, us (SoftUpdate)",
+        "update, us (fused)",
+        "ratio",
+        "target step, us",
+        "load",
+        "measured",
+    ]
+    return _table(header, rows) + "\n\n" + _source("ddpg_update")
+
+
 COMPILED_PARTS = ("nearest", "featurise", "act", "blr_update", "fold", "step")
 PYTHON_PARTS = ("sample", "nearest", "featurise", "act", "update", "blr_update")
 
@@ -236,6 +265,7 @@ def time_to_result() -> str:
 SECTIONS: dict[str, Callable[[], str]] = {
     "table1-glance": table1_glance,
     "rl-collection": rl_collection,
+    "ddpg-update": ddpg_update,
     "env-throughput": env_throughput,
     "explore-speed": explore_speed,
     "time-to-result": time_to_result,

@@ -449,6 +449,53 @@ def one_thread():
         yield
 
 
+def test_the_fused_soft_update_is_torchrls_bit_for_bit(one_thread):
+    from torchrl.objectives import SoftUpdate
+
+    from r3l_torchrl.objectives import FusedSoftUpdate
+    from r3l_torchrl.train import ddpg_update
+
+    task = get_task(MC)
+    n = 64
+    torch.manual_seed(1)
+    obs = torch.rand(n, 2) * torch.tensor([1.8, 0.14]) - torch.tensor([1.2, 0.07])
+    batch = TensorDict(
+        {
+            "observation": obs,
+            "action": torch.rand(n, 1) * 2 - 1,
+            "next": {
+                "observation": obs + 0.01,
+                "reward": -torch.ones(n, 1),
+                "done": torch.zeros(n, 1, dtype=torch.bool),
+                "terminated": torch.zeros(n, 1, dtype=torch.bool),
+            },
+        },
+        [n],
+    )
+    targets = {}
+    for updater in (SoftUpdate, FusedSoftUpdate):
+        loss = _ddpg_loss(task)
+        opt_a = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=1e-2)
+        opt_c = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=1e-2)
+        update = updater(loss, tau=0.05)
+        start = loss.target_value_network_params.clone()
+        for _ in range(5):
+            ddpg_update(loss, batch, opt_a, opt_c, update)
+        targets[updater] = (loss.target_actor_network_params.clone(), loss.target_value_network_params.clone())
+        moved = [
+            (a - b).abs().max() > 0
+            for a, b in zip(targets[updater][1].values(True, True), start.values(True, True))
+            if a.is_floating_point()
+        ]
+        assert any(moved)
+    for ours, theirs in zip(targets[FusedSoftUpdate], targets[SoftUpdate]):
+        assert set(ours.keys(True, True)) == set(theirs.keys(True, True))
+        assert all(torch.equal(ours[k], theirs[k]) for k in theirs.keys(True, True))
+    with pytest.raises(RuntimeError, match="initialized"):
+        update.initialized = False
+        update.step()
+
+
 def test_the_demonstration_term_pulls_the_actor_to_the_demonstrations_and_leaves_the_critic(one_thread):
     from torchrl.objectives import SoftUpdate
 

@@ -1,5 +1,6 @@
-"""Losses: TRPO (TorchRL has none), its pure maths, the linear baseline, and the
-demonstration terms: Q-filtered behaviour cloning for DDPG, DAPG's weight for TRPO."""
+"""Losses: TRPO (TorchRL has none), its pure maths, the linear baseline, the
+demonstration terms (Q-filtered behaviour cloning for DDPG, DAPG's weight for TRPO) and
+DDPG's soft target update in one fused call."""
 
 from __future__ import annotations
 
@@ -11,9 +12,11 @@ from r3l_torchrl.objectives.functional import (
     fisher_vector_product,
     flat_grad,
 )
+from r3l_torchrl.objectives.target_update import FusedSoftUpdate
 from r3l_torchrl.objectives.trpo import TRPOLoss, TRPOStep, trpo_step
 
 __all__ = [
+    "FusedSoftUpdate",
     "LinearFeatureBaseline",
     "TRPOLoss",
     "TRPOStep",

@@ -16,7 +16,7 @@ and :mod:`~r3l_torchrl.train.pipeline`, the linear script ``train(cfg)``:
 2. Pretrain: behaviour cloning of the Gaussian MLP actor on the demonstrations.
 3. Refine: TRPO (:class:`~r3l_torchrl.objectives.TRPOLoss`, :class:`~r3l_torchrl.objectives.TRPOStep`)
    with the linear feature baseline and GAE, or DDPG (TorchRL's ``DDPGLoss`` and
-   ``SoftUpdate``, the demonstrations mixed into the replay buffer, Gaussian action
+   ``SoftUpdate``, fused, the demonstrations mixed into the replay buffer, Gaussian action
    noise decaying from 0.3 to 0.05, the actor's mean network BC-pretrained; with
    ``--ddpg-bc-weight``, a Q-filtered behaviour-cloning term on the demonstrations in
    the actor's loss, not the paper's), on batched environments. ``--trpo-bc-weight``

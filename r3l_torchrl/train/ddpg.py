@@ -1,4 +1,4 @@
-"""DDPG refinement (TorchRL's ``DDPGLoss`` and ``SoftUpdate``), the demonstrations in its buffer."""
+"""DDPG refinement (TorchRL's ``DDPGLoss`` and its ``SoftUpdate``, fused), the demonstrations in its buffer."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import ProbabilisticActor
-from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
+from torchrl.objectives import DDPGLoss, ValueEstimators
 
 from r3l_torchrl.modules.actor import deterministic_actor, make_critic
-from r3l_torchrl.objectives import demo_bc_loss
+from r3l_torchrl.objectives import FusedSoftUpdate, demo_bc_loss
 from r3l_torchrl.train.checkpoint import BufferState
 from r3l_torchrl.train.collection import rl_collector
 from r3l_torchrl.train.config import TrainConfig
@@ -79,7 +79,7 @@ def refine_ddpg(run: Run) -> None:
     critic = make_critic(task, env.action_spec.shape[-1], hidden=cfg.hidden_sizes)
     loss = DDPGLoss(policy, critic, delay_actor=True, delay_value=True)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.discount)
-    target_update = SoftUpdate(loss, tau=cfg.ddpg_tau)
+    target_update = FusedSoftUpdate(loss, tau=cfg.ddpg_tau)
     opt_actor = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=cfg.ddpg_actor_lr)
     opt_critic = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=cfg.ddpg_critic_lr)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.ddpg_buffer_size), batch_size=cfg.ddpg_batch_size)

@@ -491,8 +491,8 @@ def test_the_fused_soft_update_is_torchrls_bit_for_bit(one_thread):
     for ours, theirs in zip(targets[FusedSoftUpdate], targets[SoftUpdate]):
         assert set(ours.keys(True, True)) == set(theirs.keys(True, True))
         assert all(torch.equal(ours[k], theirs[k]) for k in theirs.keys(True, True))
+    update.initialized = False  # (the last one built: the fused one)
     with pytest.raises(RuntimeError, match="initialized"):
-        update.initialized = False
         update.step()
 
 

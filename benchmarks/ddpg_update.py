@@ -25,47 +25,33 @@ import numpy as np
 import torch
 from _common import RESULTS, stamp, write_result
 from tensordict import TensorDict
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
+from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.objectives import SoftUpdate
 
 import r3l_torchrl  # noqa: F401
 from r3l_torchrl.config import load_settings
 from r3l_torchrl.envs import make_rl_env
-from r3l_torchrl.modules.actor import deterministic_actor, make_actor, make_critic
+from r3l_torchrl.modules.actor import make_actor
 from r3l_torchrl.objectives import FusedSoftUpdate
 from r3l_torchrl.train import TrainConfig, ddpg_update
+from r3l_torchrl.train.ddpg import ddpg_learner
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def twin(cfg: TrainConfig, updater: type) -> tuple:
-    """A DDPG loss, its optimisers and target updater, on weights seeded alike."""
-    spec = make_rl_env(cfg.env_name, 1, 0).action_spec
-    task, space, action_dim = cfg.task_spec, spec.space, spec.shape[-1]
+def twin(cfg: TrainConfig, spec: Bounded, updater: type[SoftUpdate]) -> tuple:
+    """A DDPG loss, its optimisers and target updater (``refine_ddpg``'s), on weights seeded alike."""
     torch.manual_seed(0)
+    bounds = (spec.space.low[0], spec.space.high[0])
     actor = make_actor(
-        task,
-        action_dim,
-        hidden=cfg.hidden_sizes,
-        activation=cfg.activation,
-        action_bounds=(space.low[0], space.high[0]),
+        cfg.task_spec, spec.shape[-1], hidden=cfg.hidden_sizes, activation=cfg.activation, action_bounds=bounds
     )
-    loss = DDPGLoss(
-        deterministic_actor(actor),
-        make_critic(task, action_dim, hidden=cfg.hidden_sizes),
-        delay_actor=True,
-        delay_value=True,
-    )
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.discount)
-    opt_a = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=cfg.ddpg_actor_lr)
-    opt_c = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=cfg.ddpg_critic_lr)
-    return loss, opt_a, opt_c, updater(loss, tau=cfg.ddpg_tau)
+    return ddpg_learner(actor, spec.shape[-1], cfg, updater)
 
 
-def replay(cfg: TrainConfig, n: int) -> TensorDictReplayBuffer:
+def replay(cfg: TrainConfig, action_dim: int, n: int) -> TensorDictReplayBuffer:
     """A buffer of ``n`` random transitions in the task's bounds, sampling ``ddpg_batch_size``."""
     task = cfg.task_spec
-    action_dim = make_rl_env(cfg.env_name, 1, 0).action_spec.shape[-1]
     low, high = torch.as_tensor(task.state_low), torch.as_tensor(task.state_high)
     obs = low + (high - low) * torch.rand(n, task.state_dim)
     transitions = TensorDict(
@@ -101,8 +87,9 @@ def main() -> None:
     cfg = TrainConfig.from_dict(load_settings(path))
     if cfg.algo != "ddpg":
         raise SystemExit(f"--config {args.config}: algo is {cfg.algo!r}, not 'ddpg'")
-    buffer = replay(cfg, 10_000)
-    twins = {"torchrl_soft_update": twin(cfg, SoftUpdate), "fused_soft_update": twin(cfg, FusedSoftUpdate)}
+    spec = make_rl_env(cfg.env_name, 1, 0).action_spec
+    buffer = replay(cfg, spec.shape[-1], 10_000)
+    twins = {"torchrl_soft_update": twin(cfg, spec, SoftUpdate), "fused_soft_update": twin(cfg, spec, FusedSoftUpdate)}
     update_s: dict[str, list[float]] = {k: [] for k in twins}
     target_s: dict[str, list[float]] = {k: [] for k in twins}
     for _ in range(args.windows):  # alternate: the machine's speed drifts

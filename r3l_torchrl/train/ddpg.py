@@ -9,7 +9,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import ProbabilisticActor
-from torchrl.objectives import DDPGLoss, ValueEstimators
+from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from r3l_torchrl.modules.actor import deterministic_actor, make_critic
 from r3l_torchrl.objectives import FusedSoftUpdate, demo_bc_loss
@@ -18,7 +18,7 @@ from r3l_torchrl.train.collection import rl_collector
 from r3l_torchrl.train.config import TrainConfig
 from r3l_torchrl.train.run import Run, linear_decay
 
-__all__ = ["TRANSITION_KEYS", "NoisyRolloutActor", "ddpg_update", "refine_ddpg"]
+__all__ = ["TRANSITION_KEYS", "NoisyRolloutActor", "ddpg_learner", "ddpg_update", "refine_ddpg"]
 
 
 def ddpg_update(
@@ -57,6 +57,20 @@ def ddpg_update(
     return {"loss_actor": float(out["loss_actor"].detach()), "loss_value": float(out["loss_value"].detach()), **logs}
 
 
+def ddpg_learner(
+    actor: ProbabilisticActor, action_dim: int, cfg: TrainConfig, updater: type[SoftUpdate] = FusedSoftUpdate
+) -> tuple[DDPGLoss, torch.optim.Adam, torch.optim.Adam, SoftUpdate]:
+    """What DDPG learns with: ``DDPGLoss`` on ``actor``'s mean and a fresh critic (TD(0),
+    ``cfg.discount``), its Adam optimisers and its target updater (``cfg.ddpg_tau``)."""
+    critic = make_critic(cfg.task_spec, action_dim, hidden=cfg.hidden_sizes)
+    loss = DDPGLoss(deterministic_actor(actor), critic, delay_actor=True, delay_value=True)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.discount)
+    target_update = updater(loss, tau=cfg.ddpg_tau)
+    opt_actor = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=cfg.ddpg_actor_lr)
+    opt_critic = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=cfg.ddpg_critic_lr)
+    return loss, opt_actor, opt_critic, target_update
+
+
 #: What DDPG's replay buffer keeps of each transition (the demonstrations' too).
 TRANSITION_KEYS = (
     "observation",
@@ -75,13 +89,7 @@ def refine_ddpg(run: Run) -> None:
     """
     cfg, task, env, actor, state = run.cfg, run.task, run.env, run.actor, run.state
     tracker, checkpoint, demos, bar = run.tracker, run.checkpoint, run.demos, run.bar
-    policy = deterministic_actor(actor)
-    critic = make_critic(task, env.action_spec.shape[-1], hidden=cfg.hidden_sizes)
-    loss = DDPGLoss(policy, critic, delay_actor=True, delay_value=True)
-    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.discount)
-    target_update = FusedSoftUpdate(loss, tau=cfg.ddpg_tau)
-    opt_actor = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=cfg.ddpg_actor_lr)
-    opt_critic = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=cfg.ddpg_critic_lr)
+    loss, opt_actor, opt_critic, target_update = ddpg_learner(actor, env.action_spec.shape[-1], cfg)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.ddpg_buffer_size), batch_size=cfg.ddpg_batch_size)
     objects = {
         "actor": actor,

@@ -370,19 +370,7 @@ def test_ddpg_update_changes_the_weights_and_soft_updates_the_targets():
     opt_c = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=1e-2)
     n = 256
     obs = torch.rand(n, 2) * torch.tensor([1.8, 0.14]) - torch.tensor([1.2, 0.07])
-    batch = TensorDict(
-        {
-            "observation": obs,
-            "action": torch.rand(n, 1) * 2 - 1,
-            "next": {
-                "observation": obs,
-                "reward": -torch.ones(n, 1),
-                "done": torch.zeros(n, 1, dtype=torch.bool),
-                "terminated": torch.zeros(n, 1, dtype=torch.bool),
-            },
-        },
-        [n],
-    )
+    batch = _replay_batch(obs, obs)
     online_before = loss.value_network_params.clone()
     target_before = loss.target_value_network_params.clone()
     actor_before = [p.detach().clone() for p in actor.parameters()]
@@ -427,6 +415,24 @@ def test_q_filtered_bc_is_the_mean_squared_error_over_the_rows_the_critic_prefer
         q_filtered_bc(action, demo[:, :1])
 
 
+def _replay_batch(obs, next_obs):
+    """A batch of non-terminal -1-reward transitions from ``obs`` to ``next_obs``, random actions in [-1, 1]."""
+    n = len(obs)
+    return TensorDict(
+        {
+            "observation": obs,
+            "action": torch.rand(n, 1) * 2 - 1,
+            "next": {
+                "observation": next_obs,
+                "reward": -torch.ones(n, 1),
+                "done": torch.zeros(n, 1, dtype=torch.bool),
+                "terminated": torch.zeros(n, 1, dtype=torch.bool),
+            },
+        },
+        [n],
+    )
+
+
 def _ddpg_loss(task):
     """A DDPGLoss on a freshly seeded actor and critic (the same weights at every call)."""
     from torchrl.objectives import DDPGLoss, ValueEstimators
@@ -459,19 +465,7 @@ def test_the_fused_soft_update_is_torchrls_bit_for_bit(one_thread):
     n = 64
     torch.manual_seed(1)
     obs = torch.rand(n, 2) * torch.tensor([1.8, 0.14]) - torch.tensor([1.2, 0.07])
-    batch = TensorDict(
-        {
-            "observation": obs,
-            "action": torch.rand(n, 1) * 2 - 1,
-            "next": {
-                "observation": obs + 0.01,
-                "reward": -torch.ones(n, 1),
-                "done": torch.zeros(n, 1, dtype=torch.bool),
-                "terminated": torch.zeros(n, 1, dtype=torch.bool),
-            },
-        },
-        [n],
-    )
+    batch = _replay_batch(obs, obs + 0.01)
     targets = {}
     for updater in (SoftUpdate, FusedSoftUpdate):
         loss = _ddpg_loss(task)
@@ -519,19 +513,7 @@ def test_the_demonstration_term_pulls_the_actor_to_the_demonstrations_and_leaves
     out = demo_bc_loss(loss, demos)
     assert float(out["bc_kept"]) == 0.0 and float(out["loss_bc"].detach()) == 0.0
     # DDPG updates on one replay batch: with the term the actor ends nearer the demonstrations
-    batch = TensorDict(
-        {
-            "observation": obs,
-            "action": torch.rand(n, 1) * 2 - 1,
-            "next": {
-                "observation": obs,
-                "reward": -torch.ones(n, 1),
-                "done": torch.zeros(n, 1, dtype=torch.bool),
-                "terminated": torch.zeros(n, 1, dtype=torch.bool),
-            },
-        },
-        [n],
-    )
+    batch = _replay_batch(obs, obs)
     errors = {}
     for weight in (0.0, 10.0):
         loss = _ddpg_loss(task)

@@ -214,14 +214,19 @@ def explore_speed() -> str:
 
 
 def _point(median_steps: float | None, median_s: float | None) -> str:
-    return "not by the median" if median_steps is None else f"{median_steps / 1000:.1f}k, {median_s / 60:.1f} min"
+    if median_steps is None:
+        return "not by the median"
+    wall = "wall-clock not recorded" if median_s is None else f"{median_s / 60:.1f} min"
+    return f"{median_steps / 1000:.1f}k, {wall}"
 
 
 def _ratio(entry: dict, side: str) -> str:
     wall, steps = entry["base_over_r3l_settled_seconds"], entry["base_over_r3l_settled_timesteps"]
     if side == "r3l":
         return ""
-    return "-" if wall is None else f"{wall:.2f}x ({steps:.2f}x)"
+    if wall is None:
+        return "-" if steps is None else f"- ({steps:.2f}x)"
+    return f"{wall:.2f}x ({steps:.2f}x)"
 
 
 def time_to_result() -> str:

@@ -69,14 +69,19 @@ def median_of(points: list[list | None], index: int) -> float | None:
 
 
 def side(summaries: list[dict], target: float) -> dict:
-    """One side's per-seed points and medians."""
+    """One side's per-seed points and medians. Runs made before runs recorded their
+    wall-clock (no ``eval_wall_curve``) give their points' seconds as ``None``, and the
+    side says so (``wall_clock``): its timesteps stand, its seconds are not known."""
     first, settled = [], []
+    timed = all("eval_wall_curve" in s for s in summaries)
     for s in summaries:
-        curve, walls = s["eval_curve"], [w for _, w in s["eval_wall_curve"]]
+        curve = s["eval_curve"]
+        walls = [w for _, w in s["eval_wall_curve"]] if timed else [None] * len(curve)
         first.append(first_at(curve, walls, target))
         settled.append(settled_at(curve, walls, target))
     return {
         "seeds": len(summaries),
+        "wall_clock": timed,
         "first": first,
         "settled": settled,
         "reached": sum(p is not None for p in first),
@@ -118,12 +123,17 @@ def main() -> None:
     base_label = args.label if args.base_label is None else args.base_label
     for variant, label in (("r3l", args.label), ("base", base_label)):
         keys = [archive_key(run_dir(args.task, args.algo, variant, seed, budget, label)) for seed in range(args.seeds)]
-        missing += [k for k in keys if k not in runs or "eval_wall_curve" not in runs[k]]
+        missing += [k for k in keys if k not in runs]
         sides[variant] = [runs[k] for k in keys if k in runs]
     if missing:
         sys.exit(
-            f"time_to_result: {len(missing)} runs missing from {ARCHIVE.name}, or made before runs "
-            f"recorded their wall-clock (eval_wall_curve), first {missing[0]}: run learning_curves.py first"
+            f"time_to_result: {len(missing)} runs missing from {ARCHIVE.name}, first {missing[0]}: "
+            "run learning_curves.py first"
+        )
+    if not all("eval_wall_curve" in s for s in sides["r3l"]):
+        sys.exit(
+            "time_to_result: R3L's runs were made before runs recorded their wall-clock (eval_wall_curve): "
+            "rerun them (learning_curves.py --adopt --replace)"
         )
     r3l, base = side(sides["r3l"], target), side(sides["base"], target)
     pair_key = entry_key(args.task, args.algo, budget, args.label)  # the pair's learning_curves.json entry

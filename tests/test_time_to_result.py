@@ -41,3 +41,13 @@ def test_side_reads_each_summary():
     assert s["reached"] == 2 and s["settled_count"] == 2
     assert s["settled_median_timesteps"] == 6000 and s["settled_median_seconds"] == 120.0
     assert s["first"][2] is None and s["run_median_seconds"] == 170.0
+
+
+def test_a_side_run_before_wall_clocks_were_recorded_keeps_its_timesteps_only():
+    timed = {"eval_curve": CURVE, "eval_wall_curve": [[t, w] for (t, _), w in zip(CURVE, WALLS)]}
+    untimed = {"eval_curve": CURVE, "wall_seconds": 170.0, "final_eval_return": -66.0}
+    s = side([untimed, untimed, {**untimed, **timed}], -68)  # one run without them: none are used
+    assert s["wall_clock"] is False and s["reached"] == 3
+    assert s["first"][0] == [6000, None] and s["first"][2] == [6000, None]
+    assert s["settled_median_timesteps"] == 6000 and s["settled_median_seconds"] is None
+    assert side([{**untimed, **timed}], -68)["wall_clock"] is True

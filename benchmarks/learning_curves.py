@@ -17,10 +17,10 @@ their figures again).
     python benchmarks/learning_curves.py --algos trpo ddpg --budget 300000 --seeds 5 --workers 2
     python benchmarks/learning_curves.py --tasks r3l/MountainCarSparse-v0 --vime --vime-seeds 4 --vime-updates 500
     python benchmarks/learning_curves.py --tasks r3l/ReacherSparse-v0 --budget 1000000 \
-        --r3l-config configs/reacher-trpo-hindsight.toml --label hindsight
+        --r3l-config configs/ablations/reacher-trpo-hindsight.toml --label hindsight
     python benchmarks/learning_curves.py --tasks r3l/ReacherSparse-v0 --budget 5000000 \
-        --r3l-config configs/reacher-trpo-hindsight-value.toml \
-        --base-config configs/reacher-trpo-value.toml --label hindsight-value
+        --r3l-config configs/reacher-trpo.toml \
+        --base-config configs/ablations/reacher-trpo-value.toml --label hindsight-value
 
 ``--r3l-config`` runs the R3L variant with other settings than the task's config (the
 baseline keeps the task's, so its finished runs are reused); ``--base-config`` does the

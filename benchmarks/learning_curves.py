@@ -30,8 +30,7 @@ is compared with an earlier label's baseline runs (reused when finished, made wi
 ``--base-config`` when not). ``--variants r3l`` runs (or aggregates) one side only; the
 comparison flags then stay ``null``. ``--partial`` prints the comparison over the runs
 finished so far; ``--adopt DIR ...`` archives screens made with ``r3l train --out DIR`` as
-the command's jobs, after checking that each ran exactly the job's settings (with
-``--replace``, in place of runs archived before: a rerun that re-measures a pair's side).
+the command's jobs, after checking that each ran exactly the job's settings.
 
 For the TRPO pair, ``moonshot`` compares R3L's median at half the paper's budget (or at
 the runs' own budget, when that is smaller) with the paper's final R3L-TRPO median: the
@@ -195,12 +194,11 @@ def job_config(job: Job) -> TrainConfig:
 UNTRAINED = ("out", "wandb", "progress")
 
 
-def adopt(jobs: list[Job], folders: list[Path], replace: bool = False) -> None:
+def adopt(jobs: list[Job], folders: list[Path]) -> None:
     """Archives finished runs made outside this script (a screen's ``r3l train --out DIR``)
     as the command's jobs they are: each folder's ``config.json`` must hold what
     ``one_run`` would train for that job, setting by setting (where it writes and shows
-    aside), or nothing is archived. A job already finished keeps its run, unless
-    ``replace``: then the folder's run (a rerun of the job) takes its place in the archive."""
+    aside), or nothing is archived. A job already finished keeps its run."""
     import dataclasses
 
     from r3l_torchrl.train.pipeline import load_config
@@ -209,7 +207,7 @@ def adopt(jobs: list[Job], folders: list[Path], replace: bool = False) -> None:
         return {k: v for k, v in dataclasses.asdict(cfg).items() if k not in UNTRAINED}
 
     by_identity = {job[:5]: job for job in jobs}
-    adopted, archived, replaced = {}, archived_runs(), set()
+    adopted, archived = {}, archived_runs()
     for folder in folders:
         if not (folder / "summary.json").is_file():
             raise SystemExit(f"--adopt {folder}: no summary.json (not a finished r3l train run)")
@@ -227,19 +225,13 @@ def adopt(jobs: list[Job], folders: list[Path], replace: bool = False) -> None:
         if differ:
             raise SystemExit(f"--adopt {folder}: not the job's settings: {', '.join(differ)}")
         key = archive_key(job.out)
-        if key in adopted:
-            raise SystemExit(f"--adopt {folder}: a second folder for {key}")
-        if replace and (job.out / "summary.json").exists():  # it, not the archive, is what the job reads
-            raise SystemExit(f"--adopt {folder}: {job.out} holds the job's run; --replace replaces archived ones")
-        if finished_run(job.out, archived) is not None:
-            if not replace:
-                print(f"{key}: already finished; {folder} not adopted (--replace puts it in its place)")
-                continue
-            replaced.add(key)
+        if key in adopted or finished_run(job.out, archived) is not None:
+            print(f"{key}: already finished; {folder} not adopted")
+            continue
         adopted[key] = json.loads((folder / "summary.json").read_text())
     archive(adopted)
     for key in adopted:
-        print(f"adopted as {key}" + (" (in place of the run archived before)" if key in replaced else ""))
+        print(f"adopted as {key}")
 
 
 def _curve_stats(summaries: list[dict], grid: np.ndarray) -> dict:
@@ -599,12 +591,6 @@ def main() -> None:
         "whose settings they ran; run nothing else",
     )
     parser.add_argument(
-        "--replace",
-        action="store_true",
-        help="with --adopt: a folder whose job is archived already takes its place (a rerun "
-        "that re-measures it); rerun the command without --adopt to rewrite its entry",
-    )
-    parser.add_argument(
         "--refresh",
         action="store_true",
         help="derive every stored entry's comparisons again from its curves and "
@@ -633,11 +619,9 @@ def main() -> None:
     for flag, label in (("--label", args.label), ("--base-label", args.base_label)):
         if label and not label.replace("-", "").isalnum():
             parser.error(f"{flag} must be letters, digits and '-', got {label!r}")
-    if args.replace and not args.adopt:
-        parser.error("--replace goes with --adopt")
     jobs = _jobs(args)
     if args.adopt:
-        adopt(jobs, args.adopt, replace=args.replace)
+        adopt(jobs, args.adopt)
         return
     if args.partial:
         partial(args, jobs)

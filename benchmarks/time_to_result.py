@@ -133,7 +133,7 @@ def main() -> None:
     if not all("eval_wall_curve" in s for s in sides["r3l"]):
         sys.exit(
             "time_to_result: R3L's runs were made before runs recorded their wall-clock (eval_wall_curve): "
-            "rerun them (learning_curves.py --adopt --replace)"
+            "rerun them under a label of their own (learning_curves.py --label L --base-label B)"
         )
     r3l, base = side(sides["r3l"], target), side(sides["base"], target)
     pair_key = entry_key(args.task, args.algo, budget, args.label)  # the pair's learning_curves.json entry

@@ -95,8 +95,8 @@ def test_adopt_archives_a_screen_only_when_it_ran_the_jobs_settings(tmp_path, mo
         (folder / "summary.json").write_text(json.dumps({"final_eval_return": -33.0, "name": name}))
         return str(folder)
 
-    def adopt(*folders, replace=False):
-        monkeypatch.setattr(sys, "argv", argv + list(folders) + ["--replace"] * replace)
+    def adopt(*folders):
+        monkeypatch.setattr(sys, "argv", argv + list(folders))
         learning_curves.main()
         return capsys.readouterr().out
 
@@ -111,15 +111,5 @@ def test_adopt_archives_a_screen_only_when_it_ran_the_jobs_settings(tmp_path, mo
         assert not (tmp_path / "runs.json").exists()  # one bad folder: none archived
     assert "adopted as ReacherSparse-v0/ddpg-x-4k-seed1" in adopt(good)
     assert learning_curves.archived_runs()["ReacherSparse-v0/ddpg-x-4k-seed1"]["name"] == "good"
-    again = screen("again")
-    assert "already finished" in adopt(again)
+    assert "already finished" in adopt(screen("again"))
     assert learning_curves.archived_runs()["ReacherSparse-v0/ddpg-x-4k-seed1"]["name"] == "good"
-    with pytest.raises(SystemExit, match="a second folder for ReacherSparse-v0/ddpg-x-4k-seed1"):
-        adopt(again, screen("twice"), replace=True)
-    assert "in place of the run archived before" in adopt(again, replace=True)
-    assert learning_curves.archived_runs()["ReacherSparse-v0/ddpg-x-4k-seed1"]["name"] == "again"
-    own = tmp_path / "runs" / "ReacherSparse-v0" / "ddpg-x-4k-seed1"  # the job's own finished folder
-    own.mkdir(parents=True)
-    (own / "summary.json").write_text("{}")
-    with pytest.raises(SystemExit, match="holds the job's run"):
-        adopt(good, replace=True)

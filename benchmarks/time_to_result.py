@@ -130,12 +130,12 @@ def main() -> None:
             f"time_to_result: {len(missing)} runs missing from {ARCHIVE.name}, first {missing[0]}: "
             "run learning_curves.py first"
         )
-    if not all("eval_wall_curve" in s for s in sides["r3l"]):
+    r3l, base = side(sides["r3l"], target), side(sides["base"], target)
+    if not r3l["wall_clock"]:
         sys.exit(
             "time_to_result: R3L's runs were made before runs recorded their wall-clock (eval_wall_curve): "
             "rerun them under a label of their own (learning_curves.py --label L --base-label B)"
         )
-    r3l, base = side(sides["r3l"], target), side(sides["base"], target)
     pair_key = entry_key(args.task, args.algo, budget, args.label)  # the pair's learning_curves.json entry
     pair = json.loads(STORED.read_text())["runs"].get(pair_key, {}) if STORED.exists() else {}
     key = f"{pair_key}@{target:g}"  # one entry per pair and target

@@ -339,6 +339,7 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
         ),
         ({"baseline": "value", "value_pretrain_epochs": -1}, "value-pretrain-epochs must be >= 0"),
         ({"max_kl_end": 0.0}, "max-kl-end must be > 0, got 0.0"),
+        ({"algo": "ddpg", "learn_std": False}, "no-learn-std goes with --algo trpo"),
     ],
 )
 def test_bad_train_settings(kwargs, match):
@@ -643,6 +644,20 @@ def test_max_kl_end_shrinks_the_trust_region_of_each_step_toward_the_budget(tmp_
     expected = [0.01] * 5 if end is None else [0.01 - 0.009 * k / 5 for k in range(1, 6)]
     assert regions == pytest.approx(expected)
     assert all(k <= r * (1 + 1e-4) for k, r in zip(kl, regions, strict=True)) and max(kl) > 0
+
+
+@pytest.mark.parametrize("learn", [True, False])
+def test_no_learn_std_keeps_the_policy_std_at_its_initial_value_while_trpo_moves_the_mean(tmp_path, learn):
+    train(_tiny(tmp_path, wandb="disabled", explore=False, total_timesteps=8000, init_std=0.5, learn_std=learn))
+    stds, kl = _csv(tmp_path / "run", "policy_std"), _csv(tmp_path / "run", "kl")
+    assert len(stds) == 4 and max(kl) > 0  # steps were taken
+    if learn:
+        assert any(abs(s - 0.5) > 1e-4 for s in stds)
+    else:
+        assert all(s == pytest.approx(0.5, abs=1e-7) for s in stds)
+    saved = torch.load(tmp_path / "run" / "policy.pt")
+    log_std = next(v for k, v in saved.items() if k.endswith("log_std"))
+    assert (float(log_std.exp()) == pytest.approx(0.5, abs=1e-7)) != learn
 
 
 def test_training_seeds_explore_with_disjoint_runs_unless_the_stride_says_otherwise(tmp_path, monkeypatch):

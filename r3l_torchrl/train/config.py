@@ -167,6 +167,13 @@ class TrainConfig(TaskChoice):
     cg_iters: int = field(default=10, metadata={"help": "conjugate-gradient iterations"})
     cg_damping: float = field(default=0.1, metadata={"help": "Fisher damping"})
     init_std: float = field(default=0.3, metadata={"help": "initial policy standard deviation"})
+    learn_std: bool = field(
+        default=True,
+        metadata={
+            "help": "TRPO: the policy's standard deviation is a parameter TRPO learns (--no-learn-std: "
+            "it stays at --init-std and TRPO moves the mean only, garage's learn_std=False)"
+        },
+    )
     ddpg_actor_lr: float = field(default=1e-5, metadata={"help": "DDPG actor learning rate"})
     ddpg_critic_lr: float = field(default=1e-3, metadata={"help": "DDPG critic learning rate"})
     ddpg_tau: float = field(default=1e-3, metadata={"help": "DDPG soft target update rate"})
@@ -324,6 +331,8 @@ class TrainConfig(TaskChoice):
                 f"--trpo-bc-weight must be >= 0 and --trpo-bc-decay in (0, 1], got "
                 f"{self.trpo_bc_weight} and {self.trpo_bc_decay}"
             )
+        if not self.learn_std and self.algo != "trpo":
+            raise ValueError("--no-learn-std goes with --algo trpo (DDPG's noise is --noise-start and --noise-end)")
         if self.out is None:
             name = self.task.split("/")[-1]
             prefix = "r3l-" if self.explore else ""

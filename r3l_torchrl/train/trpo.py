@@ -89,6 +89,8 @@ def refine_trpo(run: Run) -> None:
             normalize_targets=cfg.value_normalize,
         )
     )
+    if not cfg.learn_std:  # (before the loss collects the parameters it steps)
+        actor.module[0].module.log_std.requires_grad_(False)
     loss = TRPOLoss(actor)
     step = TRPOStep(loss, max_kl=cfg.max_kl, damping=cfg.cg_damping, cg_iters=cfg.cg_iters)
     objects: dict[str, Any] = {"actor": actor, "baseline": baseline}

@@ -127,9 +127,16 @@ class RunFolder:
         try:
             fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = os.pread(self._fd, 200, 0).decode(errors="replace").strip() or "another process"
+            holder = ""
+            for _ in range(50):  # the holder names itself just after taking the lock: give it 0.5 s
+                holder = os.pread(self._fd, 200, 0).decode(errors="replace").strip()
+                if holder:
+                    break
+                time.sleep(0.01)
             os.close(self._fd)
-            raise FolderInUse(f"{self.path} is in use by {holder}; wait for it or use another --out") from None
+            raise FolderInUse(
+                f"{self.path} is in use by {holder or 'another process'}; wait for it or use another --out"
+            ) from None
         os.ftruncate(self._fd, 0)
         started = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime())
         os.pwrite(self._fd, f"process {os.getpid()} (started {started})\n".encode(), 0)

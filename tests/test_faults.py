@@ -56,6 +56,23 @@ def test_a_second_process_on_a_folder_exits_at_once_naming_the_first(tmp_path):
     RunFolder(tmp_path).release()  # a dead process's lock never blocks
 
 
+def test_a_holder_that_has_not_named_itself_yet_is_still_named(tmp_path):
+    # Two processes starting together: the loser may look before the winner has written its name.
+    script = (
+        "import fcntl, os, sys, time; fd = os.open(os.path.join(sys.argv[1], '.lock'), os.O_RDWR | os.O_CREAT); "
+        "fcntl.flock(fd, fcntl.LOCK_EX); print('locked', flush=True); time.sleep(0.1); "
+        "os.pwrite(fd, b'process 4242 (started then)', 0); time.sleep(60)"
+    )
+    holder = subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        with pytest.raises(FolderInUse, match=r"is in use by process 4242 \(started then\)"):
+            RunFolder(tmp_path)
+    finally:
+        holder.kill()
+        holder.wait()
+
+
 def test_two_explores_on_one_folder_one_runs_the_other_is_refused(tmp_path):
     out = tmp_path / "run"
     args = ("explore", "--out", str(out), "--n-demos", "2", "--budget", "50000", "--no-progress")

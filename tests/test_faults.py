@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -32,27 +33,26 @@ def _r3l(*args: str, **kwargs) -> subprocess.Popen:
     )
 
 
-def test_a_second_process_on_a_folder_exits_at_once_naming_the_first(tmp_path):
-    holder = subprocess.Popen(
-        [
-            sys.executable,
-            "-c",
-            (
-                "import sys, time; from r3l_torchrl._io import RunFolder; f = RunFolder(sys.argv[1]); "
-                "print('held', flush=True); time.sleep(60)"
-            ),
-            str(tmp_path),
-        ],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
+@contextlib.contextmanager
+def _holder(script: str, folder: Path, ready: str):
+    """A process running ``script`` on ``folder``, once it has printed ``ready``; killed after."""
+    proc = subprocess.Popen([sys.executable, "-c", script, str(folder)], stdout=subprocess.PIPE, text=True)
     try:
-        assert holder.stdout.readline().strip() == "held"
+        assert proc.stdout.readline().strip() == ready
+        yield proc
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def test_a_second_process_on_a_folder_exits_at_once_naming_the_first(tmp_path):
+    script = (
+        "import sys, time; from r3l_torchrl._io import RunFolder; f = RunFolder(sys.argv[1]); "
+        "print('held', flush=True); time.sleep(60)"
+    )
+    with _holder(script, tmp_path, "held") as holder:
         with pytest.raises(FolderInUse, match=rf"is in use by process {holder.pid} \(started "):
             RunFolder(tmp_path)
-    finally:
-        holder.kill()
-        holder.wait()
     RunFolder(tmp_path).release()  # a dead process's lock never blocks
 
 
@@ -63,14 +63,9 @@ def test_a_holder_that_has_not_named_itself_yet_is_still_named(tmp_path):
         "fcntl.flock(fd, fcntl.LOCK_EX); print('locked', flush=True); time.sleep(0.1); "
         "os.pwrite(fd, b'process 4242 (started then)', 0); time.sleep(60)"
     )
-    holder = subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], stdout=subprocess.PIPE, text=True)
-    try:
-        assert holder.stdout.readline().strip() == "locked"
+    with _holder(script, tmp_path, "locked"):
         with pytest.raises(FolderInUse, match=r"is in use by process 4242 \(started then\)"):
             RunFolder(tmp_path)
-    finally:
-        holder.kill()
-        holder.wait()
 
 
 def test_two_explores_on_one_folder_one_runs_the_other_is_refused(tmp_path):

@@ -52,6 +52,8 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 from _common import RESULTS, atomic_file, config_path, locked, stamp, write_result, write_text
 
+from r3l_torchrl.train.config import ALGOS
+
 if TYPE_CHECKING:
     from r3l_torchrl.train import TrainConfig
 
@@ -534,7 +536,7 @@ def partial(args: argparse.Namespace, jobs: list[Job]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="*", default=["r3l/MountainCarSparse-v0", "r3l/PendulumSparse-v0"])
-    parser.add_argument("--algos", nargs="*", default=["trpo"], choices=["trpo", "ddpg"])
+    parser.add_argument("--algos", nargs="*", default=["trpo"], choices=list(ALGOS))
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--budget", type=int, default=None, help="timesteps (default: the paper's)")
     parser.add_argument("--workers", type=int, default=2)

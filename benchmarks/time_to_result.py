@@ -37,6 +37,8 @@ import numpy as np
 from _common import RESULTS, locked, stamp, write_result
 from learning_curves import ARCHIVE, PAPER, STORED, archive_key, archived_runs, entry_key, run_dir
 
+from r3l_torchrl.train.config import ALGOS
+
 OUT = RESULTS / "time_to_result.json"
 
 
@@ -102,7 +104,7 @@ def _ratio(base: float | None, ours: float | None) -> float | None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", required=True)
-    parser.add_argument("--algo", required=True, choices=["trpo", "ddpg"])
+    parser.add_argument("--algo", required=True, choices=list(ALGOS))
     parser.add_argument("--budget", type=int, default=None, help="the pair's timesteps (default: the paper's)")
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--label", default="", help="the pair's learning_curves.py --label")

@@ -164,13 +164,16 @@ def _preset_file(parser: argparse.ArgumentParser, args: argparse.Namespace, argv
     preset = args.preset or ("best" if task_given else "none")
     if preset == "none":
         return None
-    name = f"{preset_name(args.task)}-{args.algo}.toml"
-    path = CONFIGS / name if preset == "best" else CONFIGS / "paper" / name
+    folder = CONFIGS if preset == "best" else CONFIGS / "paper"
+    path = folder / f"{preset_name(args.task)}-{args.algo}.toml"
+    if args.algo == "td3" and not path.exists():  # TD3 is DDPG's loop: DDPG's settings, TD3's loss
+        path = folder / f"{preset_name(args.task)}-ddpg.toml"
     if not path.exists():
         if args.preset is None and not CONFIGS.is_dir():
             return None  # an install without the checkout's configs/: the built-in defaults
         parser.error(f"--preset {preset}: no {path} (presets: {CONFIGS})")
-    print(f"r3l train: {preset} preset {path}", file=sys.stderr)
+    with_td3 = " (DDPG's, run as TD3)" if args.algo == "td3" and path.stem.endswith("-ddpg") else ""
+    print(f"r3l train: {preset} preset {path}{with_td3}", file=sys.stderr)
     return str(path)
 
 

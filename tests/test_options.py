@@ -218,6 +218,11 @@ def test_train_with_a_task_runs_its_preset_and_print_config_shows_it(tmp_path, c
     assert paper["baseline"] == "linear" and paper["planner"]["goal_at_rest"] == 0.0
     assert cli.main(["train", "--task", "r3l/PendulumSparse-v0", "--n-demos", "7", "--print-config"]) == 0
     assert tomllib.loads(capsys.readouterr().out)["n_demos"] == 7  # a flag overrides the preset
+    assert cli.main(["train", "--task", "r3l/PendulumSparse-v0", "--algo", "td3", "--print-config"]) == 0
+    out = capsys.readouterr()  # TD3 has no presets of its own: DDPG's, with TD3's loss
+    td3, ddpg = tomllib.loads(out.out), tomllib.loads((cli.CONFIGS / "pendulum-ddpg.toml").read_text())
+    assert "pendulum-ddpg.toml (DDPG's, run as TD3)" in out.err and td3["algo"] == "td3"
+    assert td3["ddpg_actor_lr"] == ddpg["ddpg_actor_lr"] and td3["n_demos"] == ddpg["n_demos"]
     assert cli.main(["train", "--print-config"]) == 0  # the quick start: the built-in defaults
     assert tomllib.loads(capsys.readouterr().out)["total_timesteps"] == 200_000
     assert list(tmp_path.iterdir()) == []  # printing makes no run folder

@@ -340,6 +340,9 @@ def test_resumed_run_equals_the_uninterrupted_one(tmp_path, monkeypatch):
         ({"baseline": "value", "value_pretrain_epochs": -1}, "value-pretrain-epochs must be >= 0"),
         ({"max_kl_end": 0.0}, "max-kl-end must be > 0, got 0.0"),
         ({"algo": "ddpg", "learn_std": False}, "no-learn-std goes with --algo trpo"),
+        ({"td3_noise_clip": 0.3}, "td3-noise-clip goes with --algo td3, got --algo trpo"),
+        ({"algo": "td3", "td3_policy_delay": 0}, "td3-policy-delay >= 1, got 0.2, 0.5 and 0"),
+        ({"algo": "td3", "td3_policy_noise": -0.1}, "td3-policy-noise and --td3-noise-clip must be >= 0"),
     ],
 )
 def test_bad_train_settings(kwargs, match):
@@ -396,6 +399,76 @@ def test_ddpg_update_changes_the_weights_and_soft_updates_the_targets():
     assert all(torch.equal(p.detach(), q) for p, q in zip(actor.parameters(), actor_now))
     critic_after = [p.detach() for p in loss.value_network_params.values(True, True) if p.requires_grad]
     assert all((a - b).abs().max() > 0 for a, b in zip(critic_after, critic_now))
+
+
+def test_td3_twin_critics_regress_on_the_smaller_of_their_targets():
+    from r3l_torchrl.train.ddpg import ddpg_learner
+
+    torch.manual_seed(0)
+    cfg = TrainConfig(algo="td3", td3_policy_noise=0.0)  # no target smoothing: a closed form
+    low, high = torch.tensor([-1.0]), torch.tensor([1.0])
+    actor = make_actor(cfg.task_spec, 1, action_bounds=(low, high))
+    loss, *_ = ddpg_learner(actor, 1, cfg, bounds=(low, high))
+    n = 64
+    obs = torch.rand(n, 2) * torch.tensor([1.8, 0.14]) - torch.tensor([1.2, 0.07])
+    next_obs = obs + 0.01
+    batch = _replay_batch(obs, next_obs)
+    critic, policy = loss.qvalue_network, loss.actor_network
+
+    def q(params, o, a):  # each critic's Q(o, a): [2, n]
+        values = []
+        for i in range(2):
+            with params[i].to_module(critic):
+                values.append(critic(TensorDict({"observation": o, "action": a}, [n]))["state_action_value"])
+        return torch.stack(values).squeeze(-1)
+
+    with torch.no_grad():
+        with loss.target_actor_network_params.to_module(policy):
+            next_action = policy(TensorDict({"observation": next_obs}, [n]))["action"]
+        target_q = q(loss.target_qvalue_network_params, next_obs, next_action)
+        assert (target_q[0] - target_q[1]).abs().max() > 1e-3  # two critics, initialised apart
+        y = -1.0 + cfg.discount * target_q.min(0).values
+        expected = ((q(loss.qvalue_network_params, obs, batch["action"]) - y) ** 2).sum(0).mean()
+    assert float(loss(batch)["loss_qvalue"].detach()) == pytest.approx(float(expected), rel=1e-5)
+    # The target policy's noise is in half action ranges (Pendulum's: 2).
+    wide = TrainConfig(task="r3l/PendulumSparse-v0", algo="td3")
+    low, high = torch.tensor([-2.0]), torch.tensor([2.0])
+    loss, *_ = ddpg_learner(make_actor(wide.task_spec, 1, action_bounds=(low, high)), 1, wide, bounds=(low, high))
+    torch.testing.assert_close(loss.policy_noise, torch.tensor([0.4]))
+    torch.testing.assert_close(loss.noise_clip, torch.tensor([1.0]))
+
+
+def test_td3_delayed_steps_move_the_critics_alone(tmp_path, monkeypatch):
+    """The actor and the target networks learn on every td3_policy_delay-th update only."""
+    import r3l_torchrl.train.ddpg as ddpg_module
+
+    real, steps = ddpg_module.ddpg_update, []
+
+    def recorded(loss, batch, opt_actor, opt_critic, target_update, **kw):
+        before = {
+            "actor": [p.detach().clone() for p in loss.actor_network_params.values(True, True)],
+            "targets": [p.detach().clone() for p in loss.target_qvalue_network_params.values(True, True)],
+        }
+        out = real(loss, batch, opt_actor, opt_critic, target_update, **kw)
+        moved = {
+            "actor": any(
+                not torch.equal(p, q) for p, q in zip(loss.actor_network_params.values(True, True), before["actor"])
+            ),
+            "targets": any(
+                not torch.equal(p, q)
+                for p, q in zip(loss.target_qvalue_network_params.values(True, True), before["targets"])
+            ),
+        }
+        steps.append((moved["actor"], moved["targets"]))
+        return out
+
+    monkeypatch.setattr(ddpg_module, "ddpg_update", recorded)
+    settings = dict(algo="td3", explore=False, wandb="disabled", total_timesteps=1200, num_envs=2, eval_every=100)
+    train(_tiny(tmp_path, **settings, eval_episodes=1, ddpg_warmup=300, ddpg_updates_per_step=2, td3_policy_delay=3))
+    assert len(steps) >= 12
+    assert steps == [((i + 1) % 3 == 0,) * 2 for i in range(len(steps))]
+    with pytest.raises(ValueError, match="--td3-policy-delay goes with --algo td3, got --algo ddpg"):
+        _tiny(tmp_path, algo="ddpg", td3_policy_delay=3)
 
 
 def test_q_filtered_bc_is_the_mean_squared_error_over_the_rows_the_critic_prefers():
@@ -456,27 +529,31 @@ def one_thread():
         yield
 
 
-def test_the_fused_soft_update_is_torchrls_bit_for_bit(one_thread):
+@pytest.mark.parametrize("algo", ["ddpg", "td3"])
+def test_the_fused_soft_update_is_torchrls_bit_for_bit(one_thread, algo):
     from torchrl.objectives import SoftUpdate
 
     from r3l_torchrl.objectives import FusedSoftUpdate
     from r3l_torchrl.train import ddpg_update
+    from r3l_torchrl.train.ddpg import ddpg_learner
 
-    task = get_task(MC)
+    cfg = TrainConfig(algo=algo, ddpg_tau=0.05, ddpg_actor_lr=1e-2, ddpg_critic_lr=1e-2)
+    bounds = (torch.tensor([-1.0]), torch.tensor([1.0]))
     n = 64
     torch.manual_seed(1)
     obs = torch.rand(n, 2) * torch.tensor([1.8, 0.14]) - torch.tensor([1.2, 0.07])
     batch = _replay_batch(obs, obs + 0.01)
     targets = {}
     for updater in (SoftUpdate, FusedSoftUpdate):
-        loss = _ddpg_loss(task)
-        opt_a = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=1e-2)
-        opt_c = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=1e-2)
-        update = updater(loss, tau=0.05)
-        start = loss.target_value_network_params.clone()
+        torch.manual_seed(0)
+        actor = make_actor(cfg.task_spec, 1, action_bounds=bounds)
+        loss, opt_a, opt_c, update = ddpg_learner(actor, 1, cfg, updater, bounds=bounds)
+        critic_targets = "target_qvalue_network_params" if algo == "td3" else "target_value_network_params"
+        start = getattr(loss, critic_targets).clone()
         for _ in range(5):
+            torch.manual_seed(2)  # (TD3's target noise)
             ddpg_update(loss, batch, opt_a, opt_c, update)
-        targets[updater] = (loss.target_actor_network_params.clone(), loss.target_value_network_params.clone())
+        targets[updater] = (loss.target_actor_network_params.clone(), getattr(loss, critic_targets).clone())
         moved = [
             (a - b).abs().max() > 0
             for a, b in zip(targets[updater][1].values(True, True), start.values(True, True))
@@ -526,6 +603,29 @@ def test_the_demonstration_term_pulls_the_actor_to_the_demonstrations_and_leaves
         assert ("loss_bc" in logs) == (weight > 0)
         errors[weight] = float(demo_bc_loss(loss, demos, q_filter=False)["loss_bc"].detach())
     assert errors[10.0] < 0.5 * errors[0.0]
+
+
+def test_td3s_demonstration_term_filters_on_the_first_critic_as_its_actor_loss_does():
+    from r3l_torchrl.objectives import demo_bc_loss
+    from r3l_torchrl.train.ddpg import ddpg_learner
+
+    torch.manual_seed(0)
+    cfg = TrainConfig(algo="td3")
+    bounds = (torch.tensor([-1.0]), torch.tensor([1.0]))
+    loss, *_ = ddpg_learner(make_actor(cfg.task_spec, 1, action_bounds=bounds), 1, cfg, bounds=bounds)
+    n = 256
+    obs = torch.rand(n, 2) * torch.tensor([1.8, 0.14]) - torch.tensor([1.2, 0.07])
+    demos = TensorDict({"observation": obs, "action": torch.sign(obs[:, 1:2])}, [n])
+    out = demo_bc_loss(loss, demos)
+    assert 0.0 < float(out["bc_kept"]) < 1.0
+    out["loss_bc"].backward()
+    assert all(p.grad is None or not p.grad.any() for p in loss.qvalue_network_params.values(True, True))
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in loss.actor_network_params.values(True, True))
+    with torch.no_grad():  # the first critic rates every action alike; the second does not
+        for p in loss.qvalue_network_params.values(True, True):
+            if p.requires_grad:
+                p[0].zero_()
+    assert float(demo_bc_loss(loss, demos)["bc_kept"]) == 0.0
 
 
 def test_a_bounded_mean_stays_in_the_action_range_where_a_critic_pushes_it_out():
@@ -736,13 +836,12 @@ def test_exploration_workers_give_the_serial_demonstrations(tmp_path):
     assert parallel["explore_timesteps"] >= serial["explore_timesteps"]
 
 
-def test_ddpg_pipeline_runs_end_to_end(tmp_path):
+@pytest.mark.parametrize("algo", ["ddpg", "td3"])
+def test_ddpg_pipeline_runs_end_to_end(tmp_path, algo):
     summary = train(
-        _tiny(
-            tmp_path, algo="ddpg", wandb="disabled", total_timesteps=12_000, ddpg_warmup=1000, ddpg_updates_per_step=1
-        )
+        _tiny(tmp_path, algo=algo, wandb="disabled", total_timesteps=12_000, ddpg_warmup=1000, ddpg_updates_per_step=1)
     )
-    assert summary["algo"] == "ddpg" and summary["total_timesteps"] <= 12_000
+    assert summary["algo"] == algo and summary["total_timesteps"] <= 12_000
     assert all(math.isfinite(r) for _, r in summary["eval_curve"])
     # DDPG's actor is the bounded mean (TRPO's is not: its env clips Gaussian samples).
     weights = torch.load(tmp_path / "run" / "policy.pt")
@@ -837,13 +936,14 @@ def test_ddpg_explored_transitions_fill_the_buffer_with_every_exploration_step(t
         _tiny(tmp_path, ddpg_explored_transitions=True, explore_workers=2, **settings)
 
 
-def test_interrupted_ddpg_run_resumes_exactly(tmp_path, monkeypatch):
-    """The replay buffer, the envs' episodes and the noise schedule come back with it."""
+@pytest.mark.parametrize("algo", ["ddpg", "td3"])
+def test_interrupted_ddpg_run_resumes_exactly(tmp_path, monkeypatch, algo):
+    """The replay buffer, the envs' episodes and the noise schedule (and TD3's delay) come back with it."""
     import r3l_torchrl.train.pipeline as train_module
 
     cfg = _tiny(
         tmp_path,
-        algo="ddpg",
+        algo=algo,
         wandb="disabled",
         total_timesteps=14_000,
         eval_every=1,

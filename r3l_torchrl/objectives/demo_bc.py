@@ -58,14 +58,19 @@ def q_filtered_bc(
 
 
 def demo_bc_loss(loss: Any, demos: TensorDictBase, *, q_filter: bool = True) -> TensorDict:
-    """The behaviour-cloning term of ``loss``'s actor (a TorchRL ``DDPGLoss``) on ``demos``.
+    """The behaviour-cloning term of ``loss``'s actor (a TorchRL ``DDPGLoss`` or ``TD3Loss``) on ``demos``.
 
     ``demos`` holds ``observation`` and the demonstrated ``action`` (TorchRL's keys, the
     actor's and critic's in-keys). Returns ``loss_bc`` (differentiable in the actor's
-    parameters only: the Q-filter reads the critic without a gradient) and ``bc_kept``, the
-    share of demonstration steps the filter kept.
+    parameters only: the Q-filter reads the critic without a gradient; TD3's first critic,
+    the one its actor's loss reads) and ``bc_kept``, the share of demonstration steps the
+    filter kept.
     """
-    actor, critic = loss.actor_network, loss.value_network
+    actor = loss.actor_network
+    if hasattr(loss, "qvalue_network"):  # TD3Loss: its critics' parameters are stacked
+        critic, critic_params = loss.qvalue_network, loss.qvalue_network_params[0]
+    else:
+        critic, critic_params = loss.value_network, loss.value_network_params
     action_key = actor.out_keys[0]
     demo_action = demos.get(action_key)
     with loss.actor_network_params.to_module(actor):
@@ -74,7 +79,7 @@ def demo_bc_loss(loss: Any, demos: TensorDictBase, *, q_filter: bool = True) -> 
     if q_filter:
         value_key = critic.out_keys[0]
         obs = demos.select(*(k for k in critic.in_keys if k != action_key))
-        with torch.no_grad(), loss.value_network_params.to_module(critic):
+        with torch.no_grad(), critic_params.to_module(critic):
             q_ours = critic(obs.clone().set(action_key, ours.detach())).get(value_key)
             q_demo = critic(obs.clone().set(action_key, demo_action)).get(value_key)
     value, kept = q_filtered_bc(ours, demo_action, q_ours, q_demo)

@@ -19,7 +19,9 @@ and :mod:`~r3l_torchrl.train.pipeline`, the linear script ``train(cfg)``:
    ``SoftUpdate``, fused, the demonstrations mixed into the replay buffer, Gaussian action
    noise decaying from 0.3 to 0.05, the actor's mean network BC-pretrained; with
    ``--ddpg-bc-weight``, a Q-filtered behaviour-cloning term on the demonstrations in
-   the actor's loss, not the paper's), on batched environments. ``--trpo-bc-weight``
+   the actor's loss, not the paper's), or TD3 (``--algo td3``: DDPG's loop on TorchRL's
+   ``TD3Loss``, twin critics, target policy smoothing and a delayed actor; not the
+   paper's), on batched environments. ``--trpo-bc-weight``
    gives TRPO DAPG's augmented gradient on the demonstrations (not the paper's either).
 
 Tracking: wandb (``--wandb auto``: online when an account is configured, offline
@@ -37,6 +39,7 @@ from r3l_torchrl._lazy import lazy_exports
 # name -> the module that defines it (imported on first use)
 _NAMES = {
     "ALGOS": "config",
+    "OFF_POLICY": "config",
     "BufferState": "checkpoint",
     "Checkpoint": "checkpoint",
     "Run": "run",
@@ -65,6 +68,7 @@ __getattr__, __dir__ = lazy_exports(__name__, _NAMES)
 
 __all__ = [
     "ALGOS",
+    "OFF_POLICY",
     "BufferState",
     "Checkpoint",
     "Run",

@@ -41,6 +41,8 @@ class RunState:
         code: the code each stretch of the run ran (``from_timestep`` and the version).
         rl_start: the timestep refinement started at (DDPG's noise and ``--max-kl-end``'s
             trust region decay from it).
+        updates: DDPG's and TD3's gradient updates so far (TD3's actor learns on every
+            ``td3_policy_delay``-th).
 
     DDPG's episodes in flight are the RL env's (its ``sim_state_dict``, in the
     checkpoint beside this state); a resumed run's collector goes on with them.
@@ -56,6 +58,7 @@ class RunState:
     rl_start: int | None = None
     curve_wall: list[float] = field(default_factory=list)
     wall_seconds: float = 0.0
+    updates: int = 0
 
     def __post_init__(self) -> None:
         self._since = time.perf_counter()  # this stretch's clock starts with the state

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -11,9 +11,12 @@ from r3l_torchrl.config import config_from_dict
 from r3l_torchrl.envs.user import TaskChoice
 from r3l_torchrl.planning.config import PlannerConfig
 
-__all__ = ["ALGOS", "TrainConfig"]
+__all__ = ["ALGOS", "OFF_POLICY", "TrainConfig"]
 
-ALGOS = ("trpo", "ddpg")
+ALGOS = ("trpo", "ddpg", "td3")
+#: The algorithms that learn from a replay buffer with a deterministic, bounded actor and a
+#: critic: TD3 is DDPG's loop with TorchRL's ``TD3Loss`` (every ``--ddpg-*`` option applies).
+OFF_POLICY = ("ddpg", "td3")
 
 
 @dataclass
@@ -28,7 +31,13 @@ class TrainConfig(TaskChoice):
             "env) or a gymnasium id you registered; the env carries its TaskSpec as env.task"
         },
     )
-    algo: str = field(default="trpo", metadata={"help": "RL algorithm", "choices": list(ALGOS)})
+    algo: str = field(
+        default="trpo",
+        metadata={
+            "help": "RL algorithm (td3: DDPG with TD3's twin critics, every --ddpg-* option applies)",
+            "choices": list(ALGOS),
+        },
+    )
     seed: int = field(default=0, metadata={"help": "seeds torch, numpy, exploration and the envs"})
     out: str | None = field(
         default=None,
@@ -225,6 +234,20 @@ class TrainConfig(TaskChoice):
         default=0.3, metadata={"help": "DDPG Gaussian action noise at the start (times half the action range)"}
     )
     noise_end: float = field(default=0.05, metadata={"help": "DDPG action noise at the end"})
+    td3_policy_noise: float = field(
+        default=0.2,
+        metadata={
+            "help": "TD3: standard deviation of the noise on the target policy's action (times half "
+            "the action range; Fujimoto et al.'s target policy smoothing)"
+        },
+    )
+    td3_noise_clip: float = field(
+        default=0.5, metadata={"help": "TD3: the target policy's noise is clipped to +-this (times half the range)"}
+    )
+    td3_policy_delay: int = field(
+        default=2,
+        metadata={"help": "TD3: critic updates per actor update (the target networks update with the actor)"},
+    )
     intrinsic: str = field(
         default="none",
         metadata={
@@ -331,6 +354,14 @@ class TrainConfig(TaskChoice):
                 f"--trpo-bc-weight must be >= 0 and --trpo-bc-decay in (0, 1], got "
                 f"{self.trpo_bc_weight} and {self.trpo_bc_decay}"
             )
+        if self.td3_policy_noise < 0 or self.td3_noise_clip < 0 or self.td3_policy_delay < 1:
+            raise ValueError(
+                f"--td3-policy-noise and --td3-noise-clip must be >= 0 and --td3-policy-delay >= 1, got "
+                f"{self.td3_policy_noise}, {self.td3_noise_clip} and {self.td3_policy_delay}"
+            )
+        td3_set = [name for name in _TD3_OPTIONS if getattr(self, name) != _TD3_DEFAULTS[name]]
+        if td3_set and self.algo != "td3":
+            raise ValueError(f"--{td3_set[0].replace('_', '-')} goes with --algo td3, got --algo {self.algo}")
         if not self.learn_std and self.algo != "trpo":
             raise ValueError("--no-learn-std goes with --algo trpo (DDPG's noise is --noise-start and --noise-end)")
         if self.out is None:
@@ -352,7 +383,7 @@ class TrainConfig(TaskChoice):
 
     @property
     def label(self) -> str:
-        """The algorithm as the paper names it: ``trpo``, ``ddpg`` or ``vime-trpo``."""
+        """The algorithm as the paper names it: ``trpo``, ``ddpg`` or ``vime-trpo`` (or ``td3``)."""
         return "vime-trpo" if self.intrinsic == "vime" else self.algo
 
     @classmethod
@@ -363,6 +394,10 @@ class TrainConfig(TaskChoice):
             TypeError: an unknown key, by name.
         """
         return config_from_dict(cls, d)
+
+
+_TD3_OPTIONS = ("td3_policy_noise", "td3_noise_clip", "td3_policy_delay")
+_TD3_DEFAULTS = {f.name: f.default for f in fields(TrainConfig) if f.name in _TD3_OPTIONS}
 
 
 def _layer_sizes(option: str, sizes: Any) -> tuple[int, ...]:

@@ -1,4 +1,10 @@
-"""DDPG refinement (TorchRL's ``DDPGLoss`` and its ``SoftUpdate``, fused), the demonstrations in its buffer."""
+"""DDPG refinement (TorchRL's ``DDPGLoss`` and its ``SoftUpdate``, fused), the demonstrations in its buffer.
+
+TD3 (``--algo td3``, Fujimoto et al., 2018) is the same loop on TorchRL's ``TD3Loss``:
+twin critics (the targets take their minimum), clipped noise on the target policy's
+action, and the actor and the target networks updated on every ``td3_policy_delay``-th
+critic update.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +15,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import ProbabilisticActor
-from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
+from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss, ValueEstimators
 
 from r3l_torchrl.modules.actor import deterministic_actor, make_critic
 from r3l_torchrl.objectives import FusedSoftUpdate, demo_bc_loss
@@ -32,16 +38,20 @@ def ddpg_update(
     bc_weight: float = 0.0,
     q_filter: bool = True,
     actor: bool = True,
+    targets: bool = True,
 ) -> dict[str, float]:
-    """One DDPG step: critic and actor gradients from ``DDPGLoss``, then the soft target update.
+    """One DDPG step: critic and actor gradients from ``DDPGLoss`` (or ``TD3Loss``), then the
+    soft target update.
 
     With ``demos`` and ``bc_weight > 0``, the actor's loss gains ``bc_weight`` times the
     behaviour-cloning term on those demonstration steps
     (:func:`~r3l_torchrl.objectives.demo_bc_loss`, Q-filtered unless ``q_filter`` is off).
-    With ``actor=False`` only the critic learns (the actor's loss is reported, not applied).
+    With ``actor=False`` only the critic learns (the actor's loss is reported, not applied);
+    with ``targets=False`` the target networks stay (TD3's delayed steps).
     """
     out = loss(batch)
-    total = out["loss_value"] + out["loss_actor"] if actor else out["loss_value"]
+    critic_loss = out["loss_qvalue"] if isinstance(loss, TD3Loss) else out["loss_value"]
+    total = critic_loss + out["loss_actor"] if actor else critic_loss
     logs = {}
     if actor and demos is not None and bc_weight > 0:
         bc = demo_bc_loss(loss, demos, q_filter=q_filter)
@@ -53,21 +63,50 @@ def ddpg_update(
     opt_critic.step()
     if actor:
         opt_actor.step()
-    target_update.step()
-    return {"loss_actor": float(out["loss_actor"].detach()), "loss_value": float(out["loss_value"].detach()), **logs}
+    if targets:
+        target_update.step()
+    return {"loss_actor": float(out["loss_actor"].detach()), "loss_value": float(critic_loss.detach()), **logs}
 
 
 def ddpg_learner(
-    actor: ProbabilisticActor, action_dim: int, cfg: TrainConfig, updater: type[SoftUpdate] = FusedSoftUpdate
-) -> tuple[DDPGLoss, torch.optim.Adam, torch.optim.Adam, SoftUpdate]:
+    actor: ProbabilisticActor,
+    action_dim: int,
+    cfg: TrainConfig,
+    updater: type[SoftUpdate] = FusedSoftUpdate,
+    *,
+    bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
+) -> tuple[DDPGLoss | TD3Loss, torch.optim.Adam, torch.optim.Adam, SoftUpdate]:
     """What DDPG learns with: ``DDPGLoss`` on ``actor``'s mean and a fresh critic (TD(0),
-    ``cfg.discount``), its Adam optimisers and its target updater (``cfg.ddpg_tau``)."""
+    ``cfg.discount``), its Adam optimisers and its target updater (``cfg.ddpg_tau``).
+
+    With ``cfg.algo == "td3"``, ``TD3Loss`` with two such critics (each initialised apart,
+    as TorchRL does), the squared TD error as DDPG's, and the target policy's noise in
+    half ranges of the action ``bounds`` (``(low, high)``, which TD3 needs).
+    """
     critic = make_critic(cfg.task_spec, action_dim, hidden=cfg.hidden_sizes)
-    loss = DDPGLoss(deterministic_actor(actor), critic, delay_actor=True, delay_value=True)
+    loss: DDPGLoss | TD3Loss
+    if cfg.algo == "td3":
+        if bounds is None:
+            raise ValueError("TD3 needs the action bounds (its target policy's action is clipped to them)")
+        low, high = bounds
+        half = (high - low) / 2
+        loss = TD3Loss(
+            deterministic_actor(actor),
+            critic,
+            bounds=(low, high),
+            num_qvalue_nets=2,
+            policy_noise=cfg.td3_policy_noise * half,
+            noise_clip=cfg.td3_noise_clip * half,
+            loss_function="l2",
+        )
+        critic_params = loss.qvalue_network_params
+    else:
+        loss = DDPGLoss(deterministic_actor(actor), critic, delay_actor=True, delay_value=True)
+        critic_params = loss.value_network_params
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.discount)
     target_update = updater(loss, tau=cfg.ddpg_tau)
     opt_actor = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=cfg.ddpg_actor_lr)
-    opt_critic = torch.optim.Adam(list(loss.value_network_params.values(True, True)), lr=cfg.ddpg_critic_lr)
+    opt_critic = torch.optim.Adam(list(critic_params.values(True, True)), lr=cfg.ddpg_critic_lr)
     return loss, opt_actor, opt_critic, target_update
 
 
@@ -89,7 +128,10 @@ def refine_ddpg(run: Run) -> None:
     """
     cfg, task, env, actor, state = run.cfg, run.task, run.env, run.actor, run.state
     tracker, checkpoint, demos, bar = run.tracker, run.checkpoint, run.demos, run.bar
-    loss, opt_actor, opt_critic, target_update = ddpg_learner(actor, env.action_spec.shape[-1], cfg)
+    low, high = env.action_spec.space.low, env.action_spec.space.high  # [num_envs, action_dim]
+    loss, opt_actor, opt_critic, target_update = ddpg_learner(
+        actor, env.action_spec.shape[-1], cfg, bounds=(low[0], high[0])
+    )
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.ddpg_buffer_size), batch_size=cfg.ddpg_batch_size)
     objects = {
         "actor": actor,
@@ -103,7 +145,6 @@ def refine_ddpg(run: Run) -> None:
             buffer.extend(run.explored.select(*TRANSITION_KEYS))
         elif demos is not None and len(demos):
             buffer.extend(demos[:].select(*TRANSITION_KEYS))  # demonstrations mixed in
-    low, high = env.action_spec.space.low, env.action_spec.space.high
     if state.rl_start is None:
         state.rl_start = state.timestep  # the noise decays from here
     start = state.rl_start
@@ -114,6 +155,7 @@ def refine_ddpg(run: Run) -> None:
     # caught up one vectorised step at a time, evaluating at every eval_every-th of them.
     state.iteration = max(state.iteration, state.timestep // per_iteration)
     with_bc = cfg.ddpg_bc_weight > 0 and demos is not None and len(demos) > 0
+    delay = cfg.td3_policy_delay if cfg.algo == "td3" else 1
     losses = {"loss_actor": 0.0, "loss_value": 0.0, **({"loss_bc": 0.0, "bc_kept": 0.0} if with_bc else {})}
     if state.timestep + n > cfg.total_timesteps:
         return
@@ -131,7 +173,10 @@ def refine_ddpg(run: Run) -> None:
             if len(buffer) >= cfg.ddpg_warmup:
                 learn_actor = state.timestep - start > cfg.ddpg_actor_start
                 for _ in range(cfg.ddpg_updates_per_step):
-                    bc = demos.sample(cfg.ddpg_batch_size) if with_bc and learn_actor and bc_weight > 0 else None
+                    state.updates += 1
+                    on_delay = state.updates % delay == 0  # (every update for DDPG)
+                    actor_step = learn_actor and on_delay
+                    bc = demos.sample(cfg.ddpg_batch_size) if with_bc and actor_step and bc_weight > 0 else None
                     losses = ddpg_update(
                         loss,
                         buffer.sample(),
@@ -141,7 +186,8 @@ def refine_ddpg(run: Run) -> None:
                         demos=bc,
                         bc_weight=bc_weight,
                         q_filter=cfg.ddpg_q_filter,
-                        actor=learn_actor,
+                        actor=actor_step,
+                        targets=on_delay,
                     )
             if state.timestep // per_iteration > state.iteration:
                 state.iteration += 1

@@ -24,7 +24,7 @@ from r3l_torchrl.explore.config import FORMAT
 from r3l_torchrl.modules.actor import make_actor
 from r3l_torchrl.pretrain import pretrain_bc
 from r3l_torchrl.train.checkpoint import Checkpoint, RunState
-from r3l_torchrl.train.config import TrainConfig
+from r3l_torchrl.train.config import OFF_POLICY, TrainConfig
 from r3l_torchrl.train.ddpg import TRANSITION_KEYS, refine_ddpg
 from r3l_torchrl.train.evaluation import evaluate
 from r3l_torchrl.train.run import Run
@@ -34,7 +34,7 @@ from r3l_torchrl.train.trpo import refine_trpo
 __all__ = ["REFINE", "load_config", "seed_everything", "train"]
 
 #: The refinement step of each algorithm.
-REFINE = {"trpo": refine_trpo, "ddpg": refine_ddpg}
+REFINE = {"trpo": refine_trpo, "ddpg": refine_ddpg, "td3": refine_ddpg}
 
 
 def seed_everything(seed: int) -> None:
@@ -96,7 +96,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
     # far out of the action range (|a| 2.5-21 on MountainCar), where the env's clipping
     # made it a constant action.
     space = env.action_spec.space  # [num_envs, action_dim]; every row has the same bounds
-    bounds = (space.low[0], space.high[0]) if cfg.algo == "ddpg" else None
+    bounds = (space.low[0], space.high[0]) if cfg.algo in OFF_POLICY else None
     actor = make_actor(
         task,
         env.action_spec.shape[-1],
@@ -126,7 +126,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
     demos = TensorDictReplayBuffer(storage=LazyTensorStorage(1_000_000), batch_size=cfg.bc_batch_size)
     demo_path, explored_path = out / "demos", out / "explored"
     explored: TensorDict | None = None
-    keep = cfg.algo == "ddpg" and cfg.ddpg_explored_transitions
+    keep = cfg.algo in OFF_POLICY and cfg.ddpg_explored_transitions
     if cfg.explore and state.explore is None:
         found = collect_demonstrations(
             cfg.make_env(),

@@ -10,6 +10,7 @@ from torchrl.modules import ProbabilisticActor
 
 from r3l_torchrl.envs.user import make_task_env, resolve_task
 from r3l_torchrl.modules.actor import make_actor
+from r3l_torchrl.train.config import OFF_POLICY
 from r3l_torchrl.train.pipeline import load_config
 
 __all__ = ["load_policy"]
@@ -32,7 +33,7 @@ def load_policy(run_dir: Path | str) -> ProbabilisticActor:
     space = make_task_env(cfg.env_name).action_space
     assert isinstance(space, gym.spaces.Box) and space.shape is not None  # (every task's)
     bounds = None
-    if cfg.algo == "ddpg":
+    if cfg.algo in OFF_POLICY:
         bounds = (torch.as_tensor(space.low, dtype=torch.float32), torch.as_tensor(space.high, dtype=torch.float32))
     actor = make_actor(
         task,

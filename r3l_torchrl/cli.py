@@ -164,6 +164,12 @@ def _preset_file(parser: argparse.ArgumentParser, args: argparse.Namespace, argv
     preset = args.preset or ("best" if task_given else "none")
     if preset == "none":
         return None
+    from r3l_torchrl.envs.tasks import get_task
+
+    try:  # a mistyped id is named as such, not as a missing preset file
+        get_task(args.task)
+    except ValueError as err:
+        parser.error(f"--task: {err}")
     folder = CONFIGS if preset == "best" else CONFIGS / "paper"
     path = folder / f"{preset_name(args.task)}-{args.algo}.toml"
     if args.algo == "td3" and not path.exists():  # TD3 is DDPG's loop: DDPG's settings, TD3's loss

@@ -223,6 +223,10 @@ def test_train_with_a_task_runs_its_preset_and_print_config_shows_it(tmp_path, c
     td3, ddpg = tomllib.loads(out.out), tomllib.loads((cli.CONFIGS / "pendulum-ddpg.toml").read_text())
     assert "pendulum-ddpg.toml (DDPG's, run as TD3)" in out.err and td3["algo"] == "td3"
     assert td3["ddpg_actor_lr"] == ddpg["ddpg_actor_lr"] and td3["n_demos"] == ddpg["n_demos"]
+    with pytest.raises(SystemExit):  # a mistyped task is named, not its missing preset file
+        cli.main(["train", "--task", "r3l/PendulumSparse-v1", "--print-config"])
+    err = capsys.readouterr().err
+    assert "unknown task 'r3l/PendulumSparse-v1'" in err and "preset" not in err and len(err.splitlines()) == 1
     assert cli.main(["train", "--print-config"]) == 0  # the quick start: the built-in defaults
     assert tomllib.loads(capsys.readouterr().out)["total_timesteps"] == 200_000
     assert list(tmp_path.iterdir()) == []  # printing makes no run folder

@@ -232,6 +232,19 @@ def test_train_on_fetch_reach_writes_its_checkpoint_and_summary(tmp_path):
     assert np.isfinite(summary["final_eval_return"])
 
 
+def test_a_budget_that_exploration_spends_says_no_rl_ran(tmp_path, capsys):
+    # total_timesteps counts exploration; when exploration spends it, the run still ends
+    # (BC's policy, evaluated) and says so on stderr, progress off or not.
+    summary = train(_tiny(tmp_path, wandb="disabled", total_timesteps=500))
+    err = capsys.readouterr().err
+    assert summary["iterations"] == 0 and summary["total_timesteps"] == summary["explore_timesteps"] > 500
+    assert f"exploration used {summary['explore_timesteps']} timesteps of --total-timesteps 500" in err
+    assert "behaviour cloning's" in err and len(err.splitlines()) == 1
+    capsys.readouterr()
+    train(_tiny(tmp_path, wandb="disabled", total_timesteps=2000, explore=False, out=str(tmp_path / "vanilla")))
+    assert "exploration used" not in capsys.readouterr().err
+
+
 def _csv_values(path):
     """The values column of a CSV metric file."""
     return [float(line.split(",")[-1]) for line in path.read_text().splitlines() if line]

@@ -211,6 +211,13 @@ def _train(cfg: TrainConfig, out: Path, resume: bool) -> dict[str, Any]:
     )
     REFINE[cfg.algo](Run(cfg, task, env, actor, state, tracker, checkpoint, demos, bar, run_eval, explored))
     bar.close()
+    if cfg.explore and state.timestep == state.explore_timesteps:  # (shown with --no-progress too)
+        print(
+            f"r3l train: exploration used {state.timestep} timesteps of --total-timesteps "
+            f"{cfg.total_timesteps}, too few left for one {cfg.algo.upper()} step: the policy is "
+            f"{'behaviour cloning' if len(demos) else 'the initial one'}'s",
+            file=sys.stderr,
+        )
     record = not state.curve or state.curve[-1][0] != state.timestep
     final = state.evaluate(run_eval, record=record)
     if record:

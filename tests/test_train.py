@@ -458,21 +458,14 @@ def test_td3_delayed_steps_move_the_critics_alone(tmp_path, monkeypatch):
     real, steps = ddpg_module.ddpg_update, []
 
     def recorded(loss, batch, opt_actor, opt_critic, target_update, **kw):
-        before = {
-            "actor": [p.detach().clone() for p in loss.actor_network_params.values(True, True)],
-            "targets": [p.detach().clone() for p in loss.target_qvalue_network_params.values(True, True)],
-        }
+        watched = (loss.actor_network_params, loss.target_qvalue_network_params)  # (actor moved, targets moved)
+        before = [[p.detach().clone() for p in params.values(True, True)] for params in watched]
         out = real(loss, batch, opt_actor, opt_critic, target_update, **kw)
-        moved = {
-            "actor": any(
-                not torch.equal(p, q) for p, q in zip(loss.actor_network_params.values(True, True), before["actor"])
-            ),
-            "targets": any(
-                not torch.equal(p, q)
-                for p, q in zip(loss.target_qvalue_network_params.values(True, True), before["targets"])
-            ),
-        }
-        steps.append((moved["actor"], moved["targets"]))
+        moved = tuple(
+            any(not torch.equal(p, q) for p, q in zip(params.values(True, True), old, strict=True))
+            for params, old in zip(watched, before, strict=True)
+        )
+        steps.append(moved)
         return out
 
     monkeypatch.setattr(ddpg_module, "ddpg_update", recorded)
